@@ -1,0 +1,1 @@
+"""The stages' logic as plain Python: importable and testable without Dagster."""

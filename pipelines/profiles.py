@@ -1,0 +1,44 @@
+"""Run profiles: one object holds every size a run uses, so a run's scale is one name in its lineage.
+
+`smoke` is for tests (seconds), `quick` is the default main job (minutes on a 2-core laptop),
+`paper` is the paper's scale. Choose with `--profile` or `ILSG_PROFILE`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+from dataclasses import dataclass
+
+DEFAULT_PROFILE = "quick"
+
+
+@dataclass(frozen=True)
+class Profile:
+    """Every size of a run. Later stages add their fields here, never as module constants."""
+
+    name: str
+    #: Minutes of synthetic drone recording generated when `landing/` is empty.
+    synth_minutes: float
+    #: Seed of that synthetic drop (same seed, byte-identical drop).
+    synth_seed: int
+
+    def as_dict(self) -> dict[str, object]:
+        return dataclasses.asdict(self)
+
+
+PROFILES: dict[str, Profile] = {
+    "smoke": Profile(name="smoke", synth_minutes=2.0, synth_seed=7),
+    "quick": Profile(name="quick", synth_minutes=10.0, synth_seed=7),
+    "paper": Profile(name="paper", synth_minutes=60.0, synth_seed=7),
+}
+
+
+def get_profile(name: str | None = None) -> Profile:
+    """The named profile, else `$ILSG_PROFILE`, else `quick`; an unknown name is an error listing the known ones."""
+    chosen = name or os.environ.get("ILSG_PROFILE") or DEFAULT_PROFILE
+    try:
+        return PROFILES[chosen]
+    except KeyError:
+        known = ", ".join(sorted(PROFILES))
+        raise ValueError(f"unknown profile {chosen!r}; known profiles: {known}") from None

@@ -1,0 +1,79 @@
+"""Building a site's SUMO network from its plain XML sources, cached under the data root.
+
+The cache key is the hash of the sources, the netconvert options and SUMO's version, so an
+edited source (or a new SUMO) rebuilds the network and an unchanged one reuses it.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import subprocess
+from functools import lru_cache
+from pathlib import Path
+
+import sumo
+
+from pipelines.atomic import atomic_dir
+from pipelines.paths import DataRoot
+from pipelines.sites import Site
+
+SOURCE_SUFFIXES = ("nod", "edg", "con", "tll")
+NETCONVERT_OPTIONS = (
+    "--offset.disable-normalization", "true",  # keep the site's coordinates (origin at the centre)
+    "--no-turnarounds", "true",
+    "--junctions.corner-detail", "5",
+)
+
+
+def sumo_binary(name: str = "sumo") -> str:
+    """Path of a SUMO tool (sumo, netconvert) from the eclipse-sumo wheel."""
+    path = Path(sumo.SUMO_HOME) / "bin" / name
+    if not path.exists():
+        raise FileNotFoundError(f"SUMO tool {name!r} not found at {path}; is eclipse-sumo installed?")
+    return str(path)
+
+
+@lru_cache(maxsize=1)
+def sumo_version() -> str:
+    out = subprocess.run([sumo_binary("sumo"), "--version"], capture_output=True, text=True, check=True)
+    return out.stdout.splitlines()[0].strip()
+
+
+def network_sources(site: Site) -> list[Path]:
+    sources = [site.network_dir / f"site.{suffix}.xml" for suffix in SOURCE_SUFFIXES]
+    missing = [str(p) for p in sources if not p.exists()]
+    if missing:
+        raise FileNotFoundError(f"site {site.name!r} is missing network sources: {missing}")
+    return sources
+
+
+def network_key(site: Site) -> str:
+    h = hashlib.sha256()
+    for path in network_sources(site):
+        h.update(path.name.encode())
+        h.update(path.read_bytes())
+    h.update(" ".join(NETCONVERT_OPTIONS).encode())
+    h.update(sumo_version().encode())
+    return h.hexdigest()[:16]
+
+
+def build_network(site: Site, root: DataRoot) -> Path:
+    """The site's `.net.xml`, built with netconvert only when its sources changed."""
+    key = network_key(site)
+    target_dir = root.cache / "networks" / site.name / key
+    net = target_dir / f"{site.name}.net.xml"
+    if net.exists():
+        return net
+    nod, edg, con, tll = network_sources(site)
+    with atomic_dir(target_dir) as tmp:
+        cmd = [
+            sumo_binary("netconvert"),
+            "--node-files", str(nod), "--edge-files", str(edg),
+            "--connection-files", str(con), "--tllogic-files", str(tll),
+            *NETCONVERT_OPTIONS,
+            "--output-file", str(tmp / net.name),
+        ]
+        result = subprocess.run(cmd, capture_output=True, text=True)
+        if result.returncode != 0:
+            raise RuntimeError(f"netconvert failed for site {site.name!r}:\n{result.stderr.strip()}")
+    return net
