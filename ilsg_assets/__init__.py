@@ -1,0 +1,1 @@
+"""The thin Dagster layer: assets, checks, partitions, resources, sensors over `pipelines/`, `models/`, `warehouse/`."""

@@ -1,0 +1,1 @@
+"""The `ilsg` command line."""

@@ -164,7 +164,8 @@ def _simulate(site: Site, cfg: SynthConfig, net: Path, routes: Path,
 
     warm_steps = int(round(cfg.warmup_s / cfg.step_s))
     rec_steps = int(round(cfg.minutes * 60.0 / cfg.step_s))
-    total = warm_steps + rec_steps
+    # One sample past the end, so that the last frames interpolate towards it like the others.
+    total = warm_steps + rec_steps + 1
     cols = {k: array(t) for k, t in (("m", "i"), ("veh", "i"), ("x", "d"), ("y", "d"),
                                       ("angle", "d"), ("speed", "d"), ("lane", "i"))}
     tls_states: list[str] = []
@@ -184,9 +185,8 @@ def _simulate(site: Site, cfg: SynthConfig, net: Path, routes: Path,
                 traci.vehicle.subscribe(vid, vars_)
             if k >= warm_steps:
                 m = k - warm_steps
-                if m >= rec_steps:
-                    break
-                tls_states.append(traci.trafficlight.getRedYellowGreenState(site.tls_id))
+                if m < rec_steps:
+                    tls_states.append(traci.trafficlight.getRedYellowGreenState(site.tls_id))
                 for vid, r in traci.vehicle.getAllSubscriptionResults().items():
                     x, y = r[tc.VAR_POSITION]
                     if x_lo <= x <= x_hi and y_lo <= y <= y_hi:
@@ -300,6 +300,10 @@ def _citysim_table(frames: dict[str, np.ndarray], drivers, site: Site, cfg: Synt
     t = frames["frame"] / cfg.fps
     jx, jy = _jitter(frames["track"], t, n_tracks, cfg.position_noise_m, rng)
     cx, cy = frames["cx"] + jx, frames["cy"] + jy
+    # The image border cuts what is recorded, jitter included.
+    seen = fr.contains(cx, cy)
+    frames = {k: v[seen] for k, v in frames.items()}
+    cx, cy = cx[seen], cy[seen]
     th = np.radians(frames["heading"])
     ux, uy = np.sin(th), np.cos(th)  # SUMO frame, y north
     rx, ry = uy, -ux  # the driver's right
@@ -345,7 +349,10 @@ def _signal_table(site: Site, tls_states: list[str], cfg: SynthConfig, rng: np.r
                 end_frame = m * step_frames - 1 if m < len(seq) else last_frame
                 rows.append((group.name, seq[start], start * step_frames, end_frame))
                 start = m
-    removed = rng.random(len(rows)) < cfg.signal_gap_share
+    # A group's first interval is always kept: the log names every group from frame 0, and
+    # the gaps fall inside the recording as they do in real logs.
+    first = np.array([i == 0 or rows[i][0] != rows[i - 1][0] for i in range(len(rows))], dtype=bool)
+    removed = (rng.random(len(rows)) < cfg.signal_gap_share) & ~first
     kept = [r for r, gone in zip(rows, removed) if not gone]
     df = pl.DataFrame(kept, schema={"signal_group": pl.String, "state": pl.String,
                                     "start_frame": pl.Int64, "end_frame": pl.Int64}, orient="row")
@@ -375,6 +382,8 @@ def synthesize_drop(out_dir: Path, cfg: SynthConfig, root: DataRoot | None = Non
         rec, tls_states, _ = _simulate(site, cfg, net, routes, progress)
         tracks = _tracks(rec, drivers, site, cfg, rng)
         frames = _upsample(tracks, int(round(step_frames)))
+        in_recording = frames["frame"] < len(tls_states) * int(round(step_frames))
+        frames = {k: v[in_recording] for k, v in frames.items()}
         table = _citysim_table(frames, drivers, site, cfg, rng)
         signal, removed = _signal_table(site, tls_states, cfg, rng)
         table.write_csv(tmp / citysim.TRAJECTORIES_FILE)

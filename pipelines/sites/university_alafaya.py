@@ -74,7 +74,7 @@ SITE = Site(
     study_stop_line_m=((-16.0, 20.0), (0.0, 20.0)),
     study_direction_m=(0.0, -1.0),
     # Calibrated so that an hour holds about the paper's 4,035 tracked trajectories.
-    demand_veh_per_h={"N2C": 900.0, "S2C": 900.0, "E2C": 800.0, "W2C": 800.0},
+    demand_veh_per_h={"N2C": 800.0, "S2C": 800.0, "E2C": 650.0, "W2C": 650.0},
     movements=_movements(),
     approach_edges=_APPROACHES,
 )

@@ -1,0 +1,1 @@
+"""Ingest: a CitySim drop in `landing/` becomes validated parquet in the lake."""

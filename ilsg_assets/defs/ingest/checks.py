@@ -1,0 +1,36 @@
+"""Schema checks on the lake partitions: the pandera contract, re-read from what was written."""
+
+import dagster as dg
+import pandera.polars as pa
+
+from ilsg_assets.defs.ingest.assets import RAW_SIGNAL_TIMING, RAW_TRAJECTORIES
+from ilsg_assets.defs.ingest.partitions import drops_partitions
+from ilsg_assets.defs.resources import IlsgResource
+from pipelines.lake import read_partition
+from pipelines.schemas import RawTrajectories, SignalTiming
+
+
+def _validate(model: type[pa.DataFrameModel], table: str, context: dg.AssetCheckExecutionContext,
+              ilsg: IlsgResource) -> dg.AssetCheckResult:
+    df = read_partition(ilsg.root(), table, context.partition_key)
+    try:
+        model.validate(df, lazy=True)
+    except pa.errors.SchemaErrors as e:
+        cases = e.failure_cases
+        return dg.AssetCheckResult(passed=False, metadata={
+            "failures": cases.height,
+            "failure_cases": dg.MetadataValue.md(str(cases.head(20))),
+        })
+    return dg.AssetCheckResult(passed=True, metadata={"rows": df.height, "model": model.__name__})
+
+
+@dg.asset_check(asset=RAW_TRAJECTORIES, blocking=True, partitions_def=drops_partitions,
+                description="The partition satisfies the RawTrajectories pandera model.")
+def raw_trajectories_schema(context: dg.AssetCheckExecutionContext, ilsg: IlsgResource) -> dg.AssetCheckResult:
+    return _validate(RawTrajectories, "raw_trajectories", context, ilsg)
+
+
+@dg.asset_check(asset=RAW_SIGNAL_TIMING, blocking=True, partitions_def=drops_partitions,
+                description="The partition satisfies the SignalTiming pandera model.")
+def raw_signal_timing_schema(context: dg.AssetCheckExecutionContext, ilsg: IlsgResource) -> dg.AssetCheckResult:
+    return _validate(SignalTiming, "raw_signal_timing", context, ilsg)

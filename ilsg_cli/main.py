@@ -1,0 +1,166 @@
+"""`ilsg`: synthetic drops, drop validation, the main job, the Dagster UI and benchmarks."""
+
+from __future__ import annotations
+
+import json
+import os
+import sys
+from pathlib import Path
+
+import click
+
+from pipelines.paths import DataRoot
+from pipelines.profiles import PROFILES, get_profile
+
+
+def _progress_bar(desc: str):
+    from tqdm import tqdm
+
+    bar = tqdm(total=None, desc=desc, unit="step", file=sys.stderr, dynamic_ncols=True, leave=True)
+
+    def update(done: int, total: int) -> None:
+        if bar.total != total:
+            bar.total = total
+        bar.n = done
+        bar.refresh()
+
+    return bar, update
+
+
+@click.group(context_settings={"help_option_names": ["-h", "--help"]})
+@click.option("--profile", type=click.Choice(sorted(PROFILES)), default=None,
+              help="Run profile (default: $ILSG_PROFILE, else quick).")
+@click.option("--home", type=click.Path(file_okay=False, path_type=Path), default=None,
+              help="Data root (default: $ILSG_HOME, else .ilsg/ in the checkout).")
+def cli(profile: str | None, home: Path | None) -> None:
+    """ilsg: learning safe speed guidance at signalized intersections from drone trajectories."""
+    # Exported so that every part of the run (Dagster resources, subprocesses) sees the same choice.
+    if profile:
+        os.environ["ILSG_PROFILE"] = profile
+    if home:
+        os.environ["ILSG_HOME"] = str(home.expanduser().resolve())
+
+
+@cli.command()
+@click.option("--minutes", type=float, default=None, help="Minutes of recording (default: the profile's).")
+@click.option("--seed", type=int, default=None, help="Random seed (default: the profile's).")
+@click.option("--out", "out", type=click.Path(file_okay=False, path_type=Path), required=True,
+              help="Drop folder to write (its name is the drop_id), e.g. .ilsg/landing/mydrop.")
+@click.option("--site", default="university_alafaya", show_default=True, help="Site module in pipelines/sites/.")
+def synth(minutes: float | None, seed: int | None, out: Path, site: str) -> None:
+    """Simulate human drivers in SUMO and write a CitySim-format drop."""
+    from pipelines.synth import SynthConfig, synthesize_drop
+
+    prof = get_profile()
+    cfg = SynthConfig(minutes=minutes if minutes is not None else prof.synth_minutes,
+                      seed=seed if seed is not None else prof.synth_seed, site=site)
+    bar, update = _progress_bar(f"synth {out.name}")
+    try:
+        summary = synthesize_drop(out, cfg, DataRoot.resolve(), progress=update)
+    finally:
+        bar.close()
+    click.echo(f"wrote {summary.drop_dir}: {summary.trajectories:,} trajectories "
+               f"({summary.study_trajectories:,} on the study lanes), {summary.rows:,} rows, "
+               f"{summary.vehicles_simulated:,} vehicles simulated, {summary.signal_intervals} signal intervals "
+               f"({summary.signal_intervals_removed} left out as gaps)")
+
+
+@cli.command()
+@click.argument("drop_dir", type=click.Path(path_type=Path))
+def validate(drop_dir: Path) -> None:
+    """Check a drop folder against the contract; print a summary, or the first problem and exit 1."""
+    from pipelines.ingest import DropError, read_drop
+
+    try:
+        drop = read_drop(drop_dir)
+    except DropError as e:
+        click.echo(f"invalid drop: {e}", err=True)
+        sys.exit(1)
+    t = drop.trajectories
+    click.echo(json.dumps({
+        "drop_id": drop.meta.drop_id, "site": drop.meta.site, "fps": drop.meta.fps,
+        "rows": t.height, "vehicles": t["car_id"].n_unique(),
+        "duration_s": round(float(t["t_s"].max() - t["t_s"].min()), 2),
+        "signal_intervals": drop.signal_timing.height,
+        "study_approach": drop.meta.study_approach,
+        "study_approach_is_default": drop.meta.study_approach_is_default,
+        "sha256": drop.sha256,
+    }, indent=2))
+
+
+@cli.command()
+def run() -> None:
+    """The main job: materialize the whole asset graph for every drop in landing/ (synthetic drop if empty)."""
+    from ilsg_assets.definitions import defs
+    from ilsg_assets.main_job import run_main_job
+    from pipelines.synth import SynthConfig, synthesize_drop
+
+    root, prof = DataRoot.resolve(), get_profile()
+    click.echo(f"ilsg main job: profile {prof.name}, data root {root.home}")
+
+    def synthesize(drop_id: str) -> None:
+        bar, update = _progress_bar(f"synth {drop_id}")
+        try:
+            synthesize_drop(root.landing / drop_id,
+                            SynthConfig(minutes=prof.synth_minutes, seed=prof.synth_seed), root, progress=update)
+        finally:
+            bar.close()
+
+    result = run_main_job(root, prof, defs(), synthesize, say=click.echo)
+    for drop in result.drops:
+        state = "FAILED" if drop in result.failed else "ok"
+        click.echo(f"  {drop}: {state}  raw partition: {root.lake_partition('raw_trajectories', drop)}")
+    click.echo(f"Dagster runs are in {root.dagster} (see them with `make ui`).")
+    if not result.success:
+        sys.exit(1)
+
+
+@cli.command()
+@click.option("--port", type=int, default=3000, show_default=True)
+@click.option("--host", default="127.0.0.1", show_default=True)
+def ui(port: int, host: str) -> None:
+    """Start `dagster dev` on this project, with the instance under the data root."""
+    from ilsg_assets.instance import prepare_dagster_home
+
+    root = DataRoot.resolve()
+    os.environ.setdefault("DAGSTER_HOME", str(prepare_dagster_home(root)))
+    exe = Path(sys.executable).with_name("dagster")
+    os.execv(str(exe), [str(exe), "dev", "-m", "ilsg_assets.definitions", "-h", host, "-p", str(port)])
+
+
+@cli.command("site")
+@click.option("--site", default="university_alafaya", show_default=True)
+def site_cmd(site: str) -> None:
+    """Build (or reuse) the site's SUMO network and print its facts."""
+    from pipelines.sites import get_site
+    from pipelines.sumo_network import build_network
+
+    s = get_site(site)
+    net = build_network(s, DataRoot.resolve())
+    click.echo(json.dumps({"site": s.name, "title": s.title, "network": str(net),
+                           "study_approach": s.default_study_approach(),
+                           "signal_groups": {g.name: g.description for g in s.signal_groups}}, indent=2))
+
+
+@cli.group()
+def bench() -> None:
+    """Benchmarks: each reports a figure next to its reference, measured in the same run."""
+
+
+@bench.command("ingest")
+@click.option("--minutes", type=float, default=10.0, show_default=True, help="Length of the synthetic drop.")
+@click.option("--json", "as_json", is_flag=True, help="Print one JSON object.")
+def bench_ingest(minutes: float, as_json: bool) -> None:
+    """Reading and validating a drop, next to the floor: its CSV read and written as parquet."""
+    from pipelines.benchmarks import bench_ingest as run_bench
+
+    res = run_bench(DataRoot.resolve(), minutes)
+    if as_json:
+        click.echo(json.dumps(res))
+    else:
+        for k, v in res.items():
+            click.echo(f"{k:>14}: {v}")
+
+
+if __name__ == "__main__":
+    cli()

@@ -1,0 +1,50 @@
+"""Benchmarks: each stage's time next to its floor, measured in the same run, reported as a ratio."""
+
+from __future__ import annotations
+
+import resource
+import shutil
+import tempfile
+import time
+from pathlib import Path
+
+import polars as pl
+
+from pipelines import citysim
+from pipelines.ingest import read_drop
+from pipelines.lake import write_partition
+from pipelines.paths import DataRoot
+from pipelines.synth import SynthConfig, synthesize_drop
+
+
+def bench_drop(root: DataRoot, minutes: float, seed: int = 1) -> Path:
+    """A synthetic drop of that length, made once and kept in the cache for later benchmark runs."""
+    drop = root.cache / "bench" / f"bench_{minutes:g}min_s{seed}"
+    if not (drop / citysim.DROP_META_FILE).exists():
+        synthesize_drop(drop, SynthConfig(minutes=minutes, seed=seed), root)
+    return drop
+
+
+def peak_rss_mb() -> float:
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+
+
+def bench_ingest(root: DataRoot, minutes: float = 10.0) -> dict[str, float | int]:
+    """Reading + validating + writing a drop's lake tables vs reading its CSV and writing parquet."""
+    drop = bench_drop(root, minutes)
+    csv = drop / citysim.TRAJECTORIES_FILE
+    pl.read_csv(csv).head(1)  # warm the page cache, so neither side pays the disk
+    with tempfile.TemporaryDirectory(dir=root.cache) as tmp:
+        t0 = time.perf_counter()
+        pl.read_csv(csv).write_parquet(Path(tmp) / "floor.parquet", compression="zstd")
+        floor_s = time.perf_counter() - t0
+        scratch = DataRoot(Path(tmp) / "home")
+        t0 = time.perf_counter()
+        parsed = read_drop(drop)
+        write_partition(scratch, "raw_trajectories", parsed.meta.drop_id, parsed.trajectories)
+        write_partition(scratch, "raw_signal_timing", parsed.meta.drop_id, parsed.signal_timing)
+        ingest_s = time.perf_counter() - t0
+        shutil.rmtree(scratch.home, ignore_errors=True)
+    return {"ingest_s": round(ingest_s, 3), "floor_s": round(floor_s, 3),
+            "ratio": round(ingest_s / floor_s, 3), "rows": parsed.trajectories.height,
+            "minutes": minutes, "peak_rss_mb": round(peak_rss_mb(), 1)}

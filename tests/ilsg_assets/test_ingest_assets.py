@@ -1,0 +1,107 @@
+"""The ingest layer on a real Dagster instance: sensor, partitions, materialization, checks."""
+
+from __future__ import annotations
+
+import json
+import shutil
+
+import dagster as dg
+import polars as pl
+import pytest
+
+from ilsg_assets.defs.ingest.assets import raw_drop
+from ilsg_assets.defs.ingest.checks import raw_signal_timing_schema, raw_trajectories_schema
+from ilsg_assets.defs.ingest.partitions import drops_partitions
+from ilsg_assets.defs.ingest.sensors import landing_sensor
+from ilsg_assets.defs.resources import IlsgResource
+from ilsg_assets.definitions import defs
+from pipelines import citysim
+from pipelines.ingest import file_sha256
+from pipelines.paths import DataRoot
+from tests.conftest import copy_drop
+
+
+@pytest.fixture
+def home(tmp_path) -> DataRoot:
+    root = DataRoot(tmp_path / "home")
+    root.landing.mkdir(parents=True)
+    return root
+
+
+def _evaluate(instance, root, cursor=None):
+    ctx = dg.build_sensor_context(instance=instance, cursor=cursor, definitions=defs(),
+                                  resources={"ilsg": IlsgResource(home=str(root.home))})
+    return landing_sensor(ctx), ctx
+
+
+def test_sensor_adds_a_partition_once_and_ignores_incomplete_folders(home, small_drop):
+    copy_drop(small_drop, home.landing, "drop_a", max_rows=200)
+    (home.landing / "drop_b").mkdir()  # still being copied: no drop.json yet
+    (home.landing / "drop_b" / citysim.TRAJECTORIES_FILE).write_text("frameNum\n")
+    with dg.instance_for_test() as instance:
+        result, _ = _evaluate(instance, home)
+        assert [r.partition_key for r in result.run_requests] == ["drop_a"]
+        assert result.run_requests[0].run_key == "drop:drop_a"
+        (add,) = result.dynamic_partitions_requests
+        assert add.partition_keys == ["drop_a"] and add.partitions_def_name == drops_partitions.name
+        # build_sensor_context does not apply the add request; the daemon would.
+        instance.add_dynamic_partitions(drops_partitions.name, ["drop_a"])
+        again, _ = _evaluate(instance, home, cursor=result.cursor)
+        assert isinstance(again, dg.SkipReason)
+        # drop_b completes: it is requested now, and drop_a is not requested again.
+        copy_drop(small_drop, home.landing / "tmp", "drop_b", max_rows=200)
+        shutil.rmtree(home.landing / "drop_b")
+        shutil.move(home.landing / "tmp" / "drop_b", home.landing / "drop_b")
+        third, _ = _evaluate(instance, home, cursor=result.cursor)
+        assert [r.partition_key for r in third.run_requests] == ["drop_b"]
+        assert json.loads(third.cursor) == ["drop_a", "drop_b"]
+
+
+def _materialize(instance, root, key):
+    return dg.materialize(
+        [raw_drop, raw_trajectories_schema, raw_signal_timing_schema],
+        partition_key=key, instance=instance, raise_on_error=False,
+        resources={"ilsg": IlsgResource(home=str(root.home))},
+    )
+
+
+def test_materializing_a_drop_writes_validated_partitions_with_lineage(home, small_drop):
+    copy_drop(small_drop, home.landing, "drop_a")
+    with dg.instance_for_test() as instance:
+        instance.add_dynamic_partitions(drops_partitions.name, ["drop_a"])
+        result = _materialize(instance, home, "drop_a")
+        assert result.success
+        traj = pl.read_parquet(home.lake_partition("raw_trajectories", "drop_a"))
+        assert traj.height == pl.read_csv(small_drop / citysim.TRAJECTORIES_FILE).height
+        manifest = pl.read_parquet(home.lake_partition("drop_manifest", "drop_a"))
+        assert manifest["sha256_trajectories_csv"][0] == file_sha256(home.landing / "drop_a" / citysim.TRAJECTORIES_FILE)
+        mat = instance.get_latest_materialization_event(dg.AssetKey("raw_trajectories")).asset_materialization
+        assert mat.partition == "drop_a"
+        md = mat.metadata
+        assert md["dagster/row_count"].value == traj.height
+        assert md["vehicles"].value == traj["car_id"].n_unique()
+        assert md["sha256 trajectories.csv"].value == manifest["sha256_trajectories_csv"][0]
+        assert "preview" in md and md["duration_s"].value > 50
+        checks = result.get_asset_check_evaluations()
+        assert len(checks) == 2 and all(c.passed for c in checks)
+        # Re-running replaces the partition, never duplicates it.
+        assert _materialize(instance, home, "drop_a").success
+        assert pl.read_parquet(home.lake_partition("raw_trajectories", "drop_a")).height == traj.height
+
+
+def test_a_bad_drop_fails_with_its_error_and_writes_nothing(home, small_drop):
+    bad = copy_drop(small_drop, home.landing, "bad", max_rows=100)
+    lines = (bad / citysim.TRAJECTORIES_FILE).read_text().splitlines()
+    header = lines[0].split(",")
+    cells = lines[50].split(",")
+    cells[header.index("speed")] = "-3"
+    lines[50] = ",".join(cells)
+    (bad / citysim.TRAJECTORIES_FILE).write_text("\n".join(lines) + "\n")
+    with dg.instance_for_test() as instance:
+        instance.add_dynamic_partitions(drops_partitions.name, ["bad"])
+        result = _materialize(instance, home, "bad")
+        assert not result.success
+        (failure,) = result.get_step_failure_events()
+        message = failure.step_failure_data.user_failure_data.description
+        assert "trajectories.csv" in message and "'speed'" in message and "line 51" in message
+        assert not home.lake.exists() or not any(p.is_file() for p in home.lake.rglob("*"))

@@ -1,0 +1,26 @@
+"""Profiles: one object per scale, chosen by name or $ILSG_PROFILE."""
+
+import dataclasses
+
+import pytest
+
+from pipelines.profiles import PROFILES, get_profile
+
+
+def test_profile_is_chosen_by_argument_then_environment_then_default(monkeypatch):
+    assert get_profile().name == "quick"
+    monkeypatch.setenv("ILSG_PROFILE", "smoke")
+    assert get_profile().name == "smoke"
+    assert get_profile("paper").name == "paper"
+
+
+def test_unknown_profile_names_the_known_ones():
+    with pytest.raises(ValueError, match="known profiles: paper, quick, smoke"):
+        get_profile("huge")
+
+
+def test_profiles_grow_in_scale_and_paper_matches_the_paper():
+    assert PROFILES["smoke"].synth_minutes < PROFILES["quick"].synth_minutes < PROFILES["paper"].synth_minutes
+    assert PROFILES["paper"].synth_minutes == 60  # the paper's 60 minutes of recording
+    for p in PROFILES.values():
+        assert set(p.as_dict()) == {f.name for f in dataclasses.fields(p)}
