@@ -19,6 +19,23 @@ def prepare_dagster_home(root: DataRoot) -> Path:
     return home
 
 
+CODE_LOCATION = "ilsg"
+
+
+def write_workspace(root: DataRoot) -> Path:
+    """A workspace file for `dagster dev`: this checkout's definitions as code location `ilsg`."""
+    path = prepare_dagster_home(root) / "workspace.yaml"
+    path.write_text(
+        "# Written by `ilsg ui`; edits are overwritten.\n"
+        "load_from:\n"
+        "  - python_module:\n"
+        "      module_name: ilsg_assets.definitions\n"
+        f"      location_name: {CODE_LOCATION}\n"
+        f"      working_directory: {REPO_ROOT}\n"
+    )
+    return path
+
+
 def instance_for(root: DataRoot) -> dg.DagsterInstance:
     """The persistent instance of this data root (a user's own DAGSTER_HOME wins if set)."""
     if "DAGSTER_HOME" not in os.environ:

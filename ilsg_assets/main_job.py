@@ -19,6 +19,10 @@ from pipelines.paths import DataRoot
 from pipelines.profiles import Profile
 
 
+#: The console shows the assets' own INFO logs (counts, progress), not every engine event.
+QUIET_CONSOLE = {"loggers": {"console": {"config": {"log_level": "INFO"}}}}
+
+
 @dataclass
 class MainJobResult:
     drops: list[str]
@@ -56,6 +60,7 @@ def run_main_job(root: DataRoot, profile: Profile, defs: dg.Definitions,
     for i, drop in enumerate(drops, 1):
         say(f"[{i}/{len(drops)}] drop {drop}: materializing {job.name} ...")
         run = job.execute_in_process(instance=instance, partition_key=drop, raise_on_error=False,
+                                     run_config=QUIET_CONSOLE,
                                      tags={"ilsg/profile": profile.name, "ilsg/trigger": "main_job"})
         result.run_ids[drop] = run.run_id
         if not run.success:

@@ -124,8 +124,13 @@ def ui(port: int, host: str) -> None:
 
     root = DataRoot.resolve()
     os.environ.setdefault("DAGSTER_HOME", str(prepare_dagster_home(root)))
+    from ilsg_assets.instance import write_workspace
+
     exe = Path(sys.executable).with_name("dagster")
-    os.execv(str(exe), [str(exe), "dev", "-m", "ilsg_assets.definitions", "-h", host, "-p", str(port)])
+    workspace = write_workspace(root)
+    # Started from the instance folder: no stray dagster.yaml in the working directory competes with it.
+    os.chdir(workspace.parent)
+    os.execv(str(exe), [str(exe), "dev", "-w", str(workspace), "-h", host, "-p", str(port)])
 
 
 @cli.command("site")

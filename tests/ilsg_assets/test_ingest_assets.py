@@ -105,3 +105,12 @@ def test_a_bad_drop_fails_with_its_error_and_writes_nothing(home, small_drop):
         message = failure.step_failure_data.user_failure_data.description
         assert "trajectories.csv" in message and "'speed'" in message and "line 51" in message
         assert not home.lake.exists() or not any(p.is_file() for p in home.lake.rglob("*"))
+
+
+def test_sensor_does_not_rerun_a_drop_the_main_job_already_ingested(home, small_drop):
+    copy_drop(small_drop, home.landing, "drop_a", max_rows=200)
+    with dg.instance_for_test() as instance:
+        instance.add_dynamic_partitions(drops_partitions.name, ["drop_a"])
+        assert _materialize(instance, home, "drop_a").success
+        result, _ = _evaluate(instance, home)
+        assert result.run_requests == [] and json.loads(result.cursor) == ["drop_a"]

@@ -5,6 +5,7 @@ import re
 
 import dagster as dg
 
+from ilsg_assets.defs.ingest.assets import RAW_TRAJECTORIES
 from ilsg_assets.defs.ingest.partitions import drops_partitions
 from ilsg_assets.defs.resources import IlsgResource
 from pipelines.ingest import is_complete
@@ -40,8 +41,13 @@ def landing_sensor(context: dg.SensorEvaluationContext, ilsg: IlsgResource) -> d
         return dg.SkipReason("no new complete drop")
     known = set(context.instance.get_dynamic_partitions(drops_partitions.name))
     to_add = [k for k in new if k not in known]
+    # A drop already ingested by another route (the main job, the UI) needs no run of its own.
+    done = context.instance.get_materialized_partitions(RAW_TRAJECTORIES) if known else set()
+    to_run = [k for k in new if k not in done]
+    if len(to_run) < len(new):
+        context.log.info(f"already ingested, not requested again: {', '.join(k for k in new if k in done)}")
     return dg.SensorResult(
-        run_requests=[dg.RunRequest(partition_key=k, run_key=f"drop:{k}") for k in new],
+        run_requests=[dg.RunRequest(partition_key=k, run_key=f"drop:{k}") for k in to_run],
         dynamic_partitions_requests=[drops_partitions.build_add_request(to_add)] if to_add else [],
         cursor=json.dumps(sorted(seen | set(new))),
     )
