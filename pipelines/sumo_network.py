@@ -6,8 +6,10 @@ edited source (or a new SUMO) rebuilds the network and an unchanged one reuses i
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import subprocess
+import sys
 from functools import lru_cache
 from pathlib import Path
 
@@ -31,6 +33,19 @@ def sumo_binary(name: str = "sumo") -> str:
     if not path.exists():
         raise FileNotFoundError(f"SUMO tool {name!r} not found at {path}; is eclipse-sumo installed?")
     return str(path)
+
+
+def load_libsumo():
+    """libsumo (one simulation per process), imported on first use, never at module import.
+
+    Its import prints a pyarrow-version notice on stdout (the wheel is built against libarrow
+    23; parquet works with pyarrow 26, STACK-NOTES), which would corrupt `--json` output: it
+    goes to stderr instead.
+    """
+    if "libsumo" not in sys.modules:
+        with contextlib.redirect_stdout(sys.stderr):
+            import libsumo  # noqa: F401
+    return sys.modules["libsumo"]
 
 
 @lru_cache(maxsize=1)

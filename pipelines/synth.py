@@ -35,7 +35,7 @@ from pipelines import citysim
 from pipelines.atomic import atomic_dir
 from pipelines.paths import DataRoot
 from pipelines.sites import Site, get_site
-from pipelines.sumo_network import build_network, sumo_binary, sumo_version
+from pipelines.sumo_network import build_network, load_libsumo, sumo_binary, sumo_version
 
 GENERATOR_VERSION = 1
 
@@ -153,8 +153,8 @@ def write_routes(path: Path, site: Site, departs, moves, lanes, drivers) -> None
 def _simulate(site: Site, cfg: SynthConfig, net: Path, routes: Path,
               progress: Callable[[int, int], None] | None):
     """Run SUMO and record every vehicle near the field of view at each step."""
-    import libsumo as traci  # one simulation per process; imported here, never at module import
-    from libsumo import constants as tc
+    traci = load_libsumo()
+    tc = traci.constants
 
     fr = site.frame
     margin = 15.0  # m: the recorded point is the front bumper; the exact test uses the centre

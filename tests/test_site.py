@@ -9,12 +9,11 @@ import numpy as np
 import pytest
 
 import pipelines.sites as sites
-from pipelines.sumo_network import build_network, network_key, sumo_binary
+from pipelines.sumo_network import build_network, load_libsumo, network_key, sumo_binary
 
 
 def _start(net, *extra):
-    import libsumo
-
+    libsumo = load_libsumo()
     libsumo.start([sumo_binary("sumo"), "--net-file", str(net), "--step-length", "0.5",
                    "--no-step-log", "true", "--no-warnings", "true", *extra])
     return libsumo
