@@ -61,3 +61,109 @@ class SignalTiming(pa.DataFrameModel):
     @pa.dataframe_check(name="start_not_after_end")
     def _ordered(cls, data: pa.PolarsData) -> pl.LazyFrame:
         return data.lazyframe.select(pl.col("start_frame") <= pl.col("end_frame"))
+
+
+_FINITE = r"^(t_s|d|v|t_cur|t_next|p_cur|dd|dv|da|a|jerk|r_e|r_u|r_s|r_slow|r|.*_next)$"
+
+
+class MdpTransitions(pa.DataFrameModel):
+    """One row per 0.5 s step of one vehicle on the study approach: (s, a, r, s', terminal, truncated).
+
+    State columns follow `pipelines.features.STATE`; `*_next` is s'. `ttc` (s, at t+1) is null
+    where ego is not closing on a leader; `leader_id` is null where there is no leader.
+    """
+
+    drop_id: str
+    episode_id: str
+    car_id: int
+    step: int = pa.Field(ge=0)
+    t_s: float = pa.Field(ge=0)
+    lane_id: int
+    d: float
+    v: float = pa.Field(ge=0)
+    t_cur: float = pa.Field(ge=0)
+    t_next: float = pa.Field(ge=0)
+    p_cur: float = pa.Field(isin=[0.0, 1.0])
+    dd: float
+    dv: float
+    da: float
+    leader_id: int = pa.Field(nullable=True)
+    a: float = pa.Field(ge=-4.5, le=2.6)
+    jerk: float
+    ttc: float = pa.Field(nullable=True)
+    r_e: float
+    r_u: float = pa.Field(le=0)
+    r_s: float = pa.Field(le=0)
+    r_slow: float = pa.Field(le=0)
+    r: float
+    d_next: float
+    v_next: float = pa.Field(ge=0)
+    t_cur_next: float = pa.Field(ge=0)
+    t_next_next: float = pa.Field(ge=0)
+    p_cur_next: float = pa.Field(isin=[0.0, 1.0])
+    dd_next: float
+    dv_next: float
+    da_next: float
+    leader_id_next: int = pa.Field(nullable=True)
+    terminal: bool
+    truncated: bool
+
+    class Config:
+        strict = True
+        ordered = True
+        unique = ["episode_id", "step"]
+
+    @classmethod
+    def column_names(cls) -> list[str]:
+        return list(cls.to_schema().columns)
+
+    @pa.check(_FINITE, regex=True, name="not_nan")
+    def _finite(cls, data: pa.PolarsData) -> pl.LazyFrame:
+        return data.lazyframe.select(pl.col(data.key).is_finite())
+
+    @pa.check("ttc", name="ttc_not_nan")
+    def _ttc(cls, data: pa.PolarsData) -> pl.LazyFrame:
+        return data.lazyframe.select(pl.col("ttc").is_null() | pl.col("ttc").is_finite())
+
+    @pa.dataframe_check(name="t_next_zero_exactly_when_green")
+    def _green(cls, data: pa.PolarsData) -> pl.LazyFrame:
+        return data.lazyframe.select(((pl.col("t_next") == 0) == (pl.col("p_cur") == 1))
+                                     & ((pl.col("t_next_next") == 0) == (pl.col("p_cur_next") == 1)))
+
+    @pa.dataframe_check(name="leader_defaults_exactly_without_leader")
+    def _leader(cls, data: pa.PolarsData) -> pl.LazyFrame:
+        def defaults(sfx: str) -> pl.Expr:
+            return (pl.col("dd" + sfx) == 1000.0) & (pl.col("dv" + sfx) == 0.0) & (pl.col("da" + sfx) == 0.0)
+        return data.lazyframe.select((pl.col("leader_id").is_null() == defaults(""))
+                                     & (pl.col("leader_id_next").is_null() == defaults("_next")))
+
+    @pa.dataframe_check(name="steps_contiguous_from_zero")
+    def _contiguous(cls, data: pa.PolarsData) -> pl.LazyFrame:
+        return data.lazyframe.select((pl.col("step").min().over("episode_id") == 0)
+                                     & (pl.col("step").max().over("episode_id") + 1 == pl.len().over("episode_id")))
+
+    @pa.dataframe_check(name="episode_ends_once")
+    def _ends(cls, data: pa.PolarsData) -> pl.LazyFrame:
+        last = pl.col("step") == pl.col("step").max().over("episode_id")
+        return data.lazyframe.select(~(pl.col("terminal") & pl.col("truncated"))
+                                     & ((pl.col("terminal") | pl.col("truncated")) == last))
+
+
+class MdpAccounting(pa.DataFrameModel):
+    """One row per input vehicle of a drop: kept as an episode, or dropped with a reason."""
+
+    drop_id: str
+    car_id: int = pa.Field(unique=True)
+    kept: bool
+    reason: str = pa.Field(nullable=True, isin=["not_on_study_lanes", "wrong_direction", "no_transition",
+                                                "path_too_short"])
+    path_m: float
+    transitions: int = pa.Field(ge=0)
+
+    class Config:
+        strict = True
+        ordered = True
+
+    @pa.dataframe_check(name="reason_exactly_when_dropped")
+    def _reason(cls, data: pa.PolarsData) -> pl.LazyFrame:
+        return data.lazyframe.select(pl.col("kept") == pl.col("reason").is_null())
