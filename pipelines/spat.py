@@ -38,8 +38,9 @@ class SpatTimeline:
     repaired_s: float
     #: Seconds removed where intervals overlapped.
     overlap_s: float
-    #: Gaps filled between logged intervals.
+    #: Gaps filled between logged intervals, and their total length (s), inside the span or not.
     gaps: int
+    filled_s: float
 
     def at(self, t):
         """(t_cur, t_next, p_cur) at times t (s)."""
@@ -126,11 +127,12 @@ def repair_timeline(states, start_s, end_s, span: tuple[float, float], horizon_s
         clean.append(cur)
     iv = _merge(clean)
     avg = _averages(iv)
-    out, gaps = [iv[0]], 0
+    out, gaps, filled = [iv[0]], 0, 0.0
     for nxt in iv[1:]:
         prev = out[-1]
         if nxt[1] > prev[2] + 1e-9:
             gaps += 1
+            filled += nxt[1] - prev[2]
             out.extend(_fill(prev, nxt, avg))
         out.append(nxt)
     out = _merge(out)
@@ -155,7 +157,7 @@ def repair_timeline(states, start_s, end_s, span: tuple[float, float], horizon_s
     return SpatTimeline(
         starts=np.array([x[1] for x in out]), ends=np.array([x[2] for x in out]),
         states=np.array([x[0] for x in out]), average_s=avg,
-        repaired_s=max(0.0, (t1 - t0) - logged), overlap_s=overlap, gaps=gaps,
+        repaired_s=max(0.0, (t1 - t0) - logged), overlap_s=overlap, gaps=gaps, filled_s=filled,
     )
 
 
