@@ -117,11 +117,12 @@ class MdpTransitions(pa.DataFrameModel):
     def column_names(cls) -> list[str]:
         return list(cls.to_schema().columns)
 
-    @pa.check(_FINITE, regex=True, name="not_nan")
+    # NaN is already refused as a null by pandera; this also refuses infinities.
+    @pa.check(_FINITE, regex=True, name="finite")
     def _finite(cls, data: pa.PolarsData) -> pl.LazyFrame:
         return data.lazyframe.select(pl.col(data.key).is_finite())
 
-    @pa.check("ttc", name="ttc_not_nan")
+    @pa.check("ttc", name="ttc_finite_or_null")
     def _ttc(cls, data: pa.PolarsData) -> pl.LazyFrame:
         return data.lazyframe.select(pl.col("ttc").is_null() | pl.col("ttc").is_finite())
 

@@ -155,8 +155,11 @@ def test_the_contract_holds_and_refuses_a_broken_table(build):
     with pytest.raises(Exception, match="leader_defaults_exactly_without_leader"):
         MdpTransitions.validate(no_leader_but_gap)
     nan = build.transitions.with_columns(pl.lit(float("nan")).alias("dv"))
-    with pytest.raises(Exception, match="not_nan"):
+    with pytest.raises(Exception, match="'dv' contains null"):
         MdpTransitions.validate(nan)
+    inf = build.transitions.with_columns(pl.lit(float("inf")).alias("r"))
+    with pytest.raises(Exception, match="finite"):
+        MdpTransitions.validate(inf)
 
 
 def test_each_ablation_removes_exactly_its_feature_or_term(build):
