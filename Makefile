@@ -28,7 +28,8 @@ ui: install
 
 ## Benchmarks, each next to its reference in the same run.
 bench: install
-	$(BIN)/ilsg bench ingest --minutes 60
+	$(BIN)/ilsg bench ingest --minutes 60 --json
+	$(BIN)/ilsg bench mdp --minutes 60 --json
 
 ## Remove everything produced under the data root (.ilsg/ unless ILSG_HOME is set).
 clean-data:

@@ -1,8 +1,9 @@
 """The main job: bring every asset up to date for every complete drop in `landing/`.
 
 What `make run` and `ilsg run` do: make a synthetic drop first when `landing/` has none, add
-a partition per drop, run each drop's partitioned assets, then the assets over all drops.
-Runs go through the persistent instance, so they show in the Dagster UI afterwards.
+a partition per drop, run each drop's partitioned assets (`drop_job`), then the assets over
+all drops (`dataset_job`). Runs go through the persistent instance, so they show in the
+Dagster UI afterwards.
 """
 
 from __future__ import annotations
@@ -18,9 +19,9 @@ from pipelines.ingest import is_complete
 from pipelines.paths import DataRoot
 from pipelines.profiles import Profile
 
-
 #: The console shows the assets' own INFO logs (counts, progress), not every engine event.
 QUIET_CONSOLE = {"loggers": {"console": {"config": {"log_level": "INFO"}}}}
+ALL_DROPS = "*"
 
 
 @dataclass
@@ -42,6 +43,16 @@ def complete_drops(root: DataRoot) -> list[str]:
                   if p.is_dir() and not p.name.startswith(".") and is_complete(p))
 
 
+def _execute(job, instance, result: MainJobResult, key: str, profile: Profile, say, **kwargs) -> None:
+    run = job.execute_in_process(instance=instance, raise_on_error=False, run_config=QUIET_CONSOLE,
+                                 tags={"ilsg/profile": profile.name, "ilsg/trigger": "main_job"}, **kwargs)
+    result.run_ids[key] = run.run_id
+    if not run.success:
+        errors = [e.step_failure_data.error for e in run.get_step_failure_events()]
+        result.failed[key] = errors[0].message.strip() if errors and errors[0] else "run failed"
+        say(f"    failed: {result.failed[key]}")
+
+
 def run_main_job(root: DataRoot, profile: Profile, defs: dg.Definitions,
                  synthesize: Callable[[str], None], say: Callable[[str], None] = print) -> MainJobResult:
     synthesized = None
@@ -56,15 +67,11 @@ def run_main_job(root: DataRoot, profile: Profile, defs: dg.Definitions,
     if missing:
         instance.add_dynamic_partitions(drops_partitions.name, missing)
     result = MainJobResult(drops=drops, synthesized=synthesized)
-    job = defs.resolve_job_def("drop_job")
+    drop_job = defs.resolve_job_def("drop_job")
     for i, drop in enumerate(drops, 1):
-        say(f"[{i}/{len(drops)}] drop {drop}: materializing {job.name} ...")
-        run = job.execute_in_process(instance=instance, partition_key=drop, raise_on_error=False,
-                                     run_config=QUIET_CONSOLE,
-                                     tags={"ilsg/profile": profile.name, "ilsg/trigger": "main_job"})
-        result.run_ids[drop] = run.run_id
-        if not run.success:
-            errors = [e.step_failure_data.error for e in run.get_step_failure_events()]
-            result.failed[drop] = errors[0].message.strip() if errors and errors[0] else "run failed"
-            say(f"    failed: {result.failed[drop]}")
+        say(f"[{i}/{len(drops)}] drop {drop}: materializing {drop_job.name} ...")
+        _execute(drop_job, instance, result, drop, profile, say, partition_key=drop)
+    if len(result.failed) < len(drops):
+        say("over all drops: materializing dataset_job ...")
+        _execute(defs.resolve_job_def("dataset_job"), instance, result, ALL_DROPS, profile, say)
     return result

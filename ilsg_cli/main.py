@@ -89,10 +89,46 @@ def validate(drop_dir: Path) -> None:
 
 
 @cli.command()
+@click.argument("drop_dir", type=click.Path(path_type=Path))
+@click.option("--out", "out", type=click.Path(dir_okay=False, path_type=Path), required=True,
+              help="Parquet file to write the transitions to.")
+@click.option("--config", "config_file", type=click.Path(exists=True, dir_okay=False, path_type=Path),
+              default=None, help="JSON file of MdpConfig fields (e.g. {\"reward\": {\"w1\": 2.0}}).")
+@click.option("--variant", type=click.Choice(["full", "relvel_minus", "spat_minus", "jerk_minus", "slowpen_minus"]),
+              default="full", show_default=True, help="Ablation of the paper's section 5.4.")
+def mdp(drop_dir: Path, out: Path, config_file: Path | None, variant: str) -> None:
+    """Validate a landing-format drop and write its MDP transitions (nothing is written on bad input)."""
+    from pipelines.atomic import write_atomic
+    from pipelines.ingest import DropError, read_drop
+    from pipelines.mdp import MdpConfig, MdpError, build_transitions
+
+    try:
+        cfg = MdpConfig.from_dict(json.loads(config_file.read_text())) if config_file else MdpConfig()
+    except (ValueError, TypeError) as e:
+        click.echo(f"invalid MDP config {config_file}: {e}", err=True)
+        sys.exit(2)
+    cfg = cfg.variant(variant)
+    try:
+        drop = read_drop(drop_dir)
+        build = build_transitions(drop.trajectories, drop.signal_timing, drop.meta, cfg)
+    except (DropError, MdpError) as e:
+        click.echo(f"invalid drop: {e}", err=True)
+        sys.exit(1)
+    t = build.transitions
+    write_atomic(out, lambda tmp: t.write_parquet(tmp, compression="zstd"))
+    click.echo(json.dumps({
+        "out": str(out), "transitions": t.height, "episodes": t["episode_id"].n_unique(),
+        "vehicles": drop.trajectories["car_id"].n_unique(), "dropped": build.drop_counts,
+        "signal_repaired_s": round(build.spat.repaired_s, 2), "signal_gaps": build.spat.gaps,
+        "state_features": list(cfg.state_features()), "mdp_config_hash": cfg.config_hash(),
+    }, indent=2))
+
+
+@cli.command()
 def run() -> None:
     """The main job: materialize the whole asset graph for every drop in landing/ (synthetic drop if empty)."""
     from ilsg_assets.definitions import defs
-    from ilsg_assets.main_job import run_main_job
+    from ilsg_assets.main_job import ALL_DROPS, run_main_job
     from pipelines.synth import SynthConfig, synthesize_drop
 
     root, prof = DataRoot.resolve(), get_profile()
@@ -109,8 +145,12 @@ def run() -> None:
     result = run_main_job(root, prof, defs(), synthesize, say=click.echo)
     for drop in result.drops:
         state = "FAILED" if drop in result.failed else "ok"
-        click.echo(f"  {drop}: {state}  raw partition: {root.lake_partition('raw_trajectories', drop)}")
-    click.echo(f"Dagster runs are in {root.dagster} (see them with `make ui`).")
+        click.echo(f"  {drop}: {state}  raw: {root.lake_partition('raw_trajectories', drop)}")
+        click.echo(f"  {' ' * len(drop)}        mdp: {root.lake_partition('mdp_transitions', drop)}")
+    if ALL_DROPS in result.run_ids:
+        state = "FAILED" if ALL_DROPS in result.failed else "ok"
+        click.echo(f"  MDP dataset: {state}  {root.lake_table('mdp_dataset')}/ (part-0.parquet, stats.json, manifest.json)")
+    click.echo(f"Figures are in {root.reports}; Dagster runs in {root.dagster} (see them with `make ui`).")
     if not result.success:
         sys.exit(1)
 
@@ -158,6 +198,21 @@ def bench() -> None:
 def bench_ingest(minutes: float, as_json: bool) -> None:
     """Reading and validating a drop, next to the floor: its CSV read and written as parquet."""
     from pipelines.benchmarks import bench_ingest as run_bench
+
+    res = run_bench(DataRoot.resolve(), minutes)
+    if as_json:
+        click.echo(json.dumps(res))
+    else:
+        for k, v in res.items():
+            click.echo(f"{k:>14}: {v}")
+
+
+@bench.command("mdp")
+@click.option("--minutes", type=float, default=60.0, show_default=True, help="Length of the synthetic drop.")
+@click.option("--json", "as_json", is_flag=True, help="Print one JSON object.")
+def bench_mdp(minutes: float, as_json: bool) -> None:
+    """The MDP build from a drop's CSV, next to the floor: reading that CSV and writing it as parquet."""
+    from pipelines.benchmarks import bench_mdp as run_bench
 
     res = run_bench(DataRoot.resolve(), minutes)
     if as_json:

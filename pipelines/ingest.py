@@ -50,6 +50,22 @@ class DropMeta:
         return {"drop_id": self.drop_id, "site": self.site, "fps": self.fps,
                 "study_approach": self.study_approach, **self.extra}
 
+    def manifest_row(self, sha256: dict[str, str], duration_s: float, rows: int, vehicles: int) -> pl.DataFrame:
+        """The drop's row of the lake's `drop_manifest` table."""
+        return pl.DataFrame({
+            "drop_id": [self.drop_id], "site": [self.site], "fps": [self.fps],
+            "study_approach_json": [json.dumps(self.study_approach, sort_keys=True)],
+            "study_approach_is_default": [self.study_approach_is_default],
+            "duration_s": [duration_s], "rows": [rows], "vehicles": [vehicles],
+            **{f"sha256_{name.replace('.', '_')}": [digest] for name, digest in sorted(sha256.items())},
+        })
+
+    @classmethod
+    def from_manifest(cls, manifest: pl.DataFrame) -> "DropMeta":
+        row = manifest.row(0, named=True)
+        return cls(row["drop_id"], row["site"], float(row["fps"]), json.loads(row["study_approach_json"]),
+                   bool(row["study_approach_is_default"]))
+
 
 @dataclass(frozen=True)
 class Drop:

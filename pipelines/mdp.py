@@ -31,6 +31,7 @@ from pipelines.citysim import FT_TO_M
 from pipelines.ingest import DropMeta
 from pipelines.rewards import RewardConfig, reward_parts, time_to_collision, total_reward
 from pipelines.schemas import MdpAccounting, MdpTransitions
+from pipelines.sites import get_site
 from pipelines.spat import SpatTimeline, repair_timeline
 
 DROP_REASONS = ("not_on_study_lanes", "wrong_direction", "no_transition", "path_too_short")
@@ -259,7 +260,10 @@ def _spat_timeline(signal: pl.DataFrame, meta: DropMeta, raw: pl.DataFrame, cfg:
     if rows.height == 0:
         raise MdpError(f"drop {meta.drop_id}: the signal log has no interval of the study group {group!r}")
     span = (float(raw["t_s"].min()), float(raw["t_s"].max()) + cfg.step_s)
-    return repair_timeline(rows["state"].to_list(), rows["start_s"].to_numpy(), rows["end_s"].to_numpy(), span)
+    site = get_site(meta.site)
+    nominal = site.nominal_durations_s.get(group)
+    return repair_timeline(rows["state"].to_list(), rows["start_s"].to_numpy(), rows["end_s"].to_numpy(), span,
+                           fallback_s=nominal)
 
 
 def _account(raw, cars, paths, cfg: MdpConfig, meta: DropMeta) -> pl.DataFrame:

@@ -55,8 +55,9 @@ class SpatTimeline:
         return spat_features(self.states[i], self.ends[i], next_green, t)
 
 
-def _averages(iv: list[list]) -> dict[str, float]:
-    """Mean duration per state, from intervals whose both neighbours were logged back to back."""
+def _averages(iv: list[list], fallback_s: dict[str, float] | None) -> dict[str, float]:
+    """Mean duration per state, from intervals whose both neighbours were logged back to back;
+    a state the log never shows takes the site's nominal duration."""
     full: dict[str, list[float]] = {s: [] for s in CYCLE}
     seen: dict[str, list[float]] = {s: [] for s in CYCLE}
     for k, (state, start, end) in enumerate(iv):
@@ -67,9 +68,13 @@ def _averages(iv: list[list]) -> dict[str, float]:
     out = {}
     for s in CYCLE:
         sample = full[s] or seen[s]
-        if not sample:
-            raise SpatError(f"the signal log has no {s} interval: the cycle cannot be repaired")
-        out[s] = float(np.mean(sample))
+        if sample:
+            out[s] = float(np.mean(sample))
+        elif fallback_s and s in fallback_s:
+            out[s] = float(fallback_s[s])
+        else:
+            raise SpatError(f"the signal log has no {s} interval and no nominal duration is known: "
+                            "the cycle cannot be repaired")
     return out
 
 
@@ -108,8 +113,12 @@ def _fill(prev: list, nxt: list, avg: dict[str, float]) -> list[list]:
     return pieces
 
 
-def repair_timeline(states, start_s, end_s, span: tuple[float, float], horizon_s: float = 300.0) -> SpatTimeline:
-    """A gap-free timeline covering `span` (plus `horizon_s` after it) from one group's logged intervals."""
+def repair_timeline(states, start_s, end_s, span: tuple[float, float], horizon_s: float = 300.0,
+                    fallback_s: dict[str, float] | None = None) -> SpatTimeline:
+    """A gap-free timeline covering `span` (plus `horizon_s` after it) from one group's logged intervals.
+
+    `fallback_s` (state -> seconds, the site's nominal program) stands in for a state that the
+    log never shows, as in a short recording."""
     order = np.argsort(np.asarray(start_s, dtype=float), kind="stable")
     iv = [[str(states[k]), float(start_s[k]), float(end_s[k])] for k in order]
     if not iv:
@@ -126,7 +135,7 @@ def repair_timeline(states, start_s, end_s, span: tuple[float, float], horizon_s
                 clean.pop()
         clean.append(cur)
     iv = _merge(clean)
-    avg = _averages(iv)
+    avg = _averages(iv, fallback_s)
     out, gaps, filled = [iv[0]], 0, 0.0
     for nxt in iv[1:]:
         prev = out[-1]

@@ -8,6 +8,8 @@ from __future__ import annotations
 
 import contextlib
 import hashlib
+import io
+import logging
 import subprocess
 import sys
 from functools import lru_cache
@@ -39,12 +41,15 @@ def load_libsumo():
     """libsumo (one simulation per process), imported on first use, never at module import.
 
     Its import prints a pyarrow-version notice on stdout (the wheel is built against libarrow
-    23; parquet works with pyarrow 26, STACK-NOTES), which would corrupt `--json` output: it
-    goes to stderr instead.
+    23; parquet works with pyarrow 26, STACK-NOTES), which would corrupt `--json` output and
+    progress bars: it goes to the debug log instead.
     """
     if "libsumo" not in sys.modules:
-        with contextlib.redirect_stdout(sys.stderr):
+        notice = io.StringIO()
+        with contextlib.redirect_stdout(notice):
             import libsumo  # noqa: F401
+        if notice.getvalue().strip():
+            logging.getLogger(__name__).debug("libsumo: %s", notice.getvalue().strip())
     return sys.modules["libsumo"]
 
 

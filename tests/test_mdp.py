@@ -215,3 +215,18 @@ def test_split_is_by_episode_and_stable():
     assert a.equals(assign_split(ids, 0.2, seed=0))
     assert 0.15 < (a == "validation").mean() < 0.25
     assert not a.equals(assign_split(ids, 0.2, seed=1))
+
+
+def test_a_synthetic_drop_gives_valid_episodes_and_accounts_for_every_vehicle(small_drop):
+    from pipelines.ingest import read_drop
+
+    drop = read_drop(small_drop)
+    b = build_transitions(drop.trajectories, drop.signal_timing, drop.meta)
+    t = b.transitions
+    assert t["episode_id"].n_unique() >= 5
+    assert b.accounting.height == drop.trajectories["car_id"].n_unique()
+    assert b.accounting["kept"].sum() == t["episode_id"].n_unique()
+    assert t["terminal"].sum() >= 1  # some vehicles cross the stop line within the minute
+    # Southbound only, on the study lanes, before the stop line.
+    assert t["lane_id"].is_in(drop.meta.study_approach["lanes"]).all() and (t["d"] > 0).all()
+    assert (t["v"] <= 20).all()

@@ -76,6 +76,12 @@ def test_signal_program_has_the_31_4_55_split_and_groups_are_consistent(site, ne
     for group in site.signal_groups:
         for s in states:
             assert len({s[i] for i in group.link_indices}) == 1, group.name
+    # Every group's G/Y/R split in the running program is the site file's nominal one.
+    for group in site.signal_groups:
+        i = group.link_indices[0]
+        seq = "".join({"G": "G", "g": "G", "y": "Y", "r": "R"}[s[i]] for s in states)
+        one = seq[int(site.cycle_s / 0.5): int(2 * site.cycle_s / 0.5)]
+        assert {k: one.count(k) * 0.5 for k in "GYR"} == site.nominal_durations_s[group.name], group.name
     sbt = site.group(site.study_signal_group).link_indices[0]
     assert controlled[sbt][0][0].startswith(site.study_edge + "_")
     seq = "".join({"G": "G", "g": "G", "y": "Y", "r": "R"}[s[sbt]] for s in states)

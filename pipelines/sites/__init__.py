@@ -121,8 +121,11 @@ class Site:
     #: Hourly demand per approach edge (all lanes), the basis of synthetic drops.
     demand_veh_per_h: dict[str, float]
     movements: tuple[Movement, ...]
-    #: Field of view holds the intersection; entry and exit ends of each leg (SUMO edge ids).
+    #: Approach edges (SUMO ids), one per leg.
     approach_edges: tuple[str, ...] = field(default=())
+    #: The fixed-time program's G/Y/R durations (s) per signal group; repairs of a signal log
+    #: fall back on them for a state the log never shows.
+    nominal_durations_s: dict[str, dict[str, float]] = field(default_factory=dict)
 
     @property
     def network_dir(self) -> Path:

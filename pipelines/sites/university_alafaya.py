@@ -77,4 +77,10 @@ SITE = Site(
     demand_veh_per_h={"N2C": 800.0, "S2C": 800.0, "E2C": 650.0, "W2C": 650.0},
     movements=_movements(),
     approach_edges=_APPROACHES,
+    nominal_durations_s={
+        "SBT": {"G": 31.0, "Y": 4.0, "R": 55.0}, "NBT": {"G": 31.0, "Y": 4.0, "R": 55.0},
+        "EBL": {"G": 10.0, "Y": 3.0, "R": 77.0}, "WBL": {"G": 10.0, "Y": 3.0, "R": 77.0},
+        "EBT": {"G": 22.0, "Y": 4.0, "R": 64.0}, "WBT": {"G": 22.0, "Y": 4.0, "R": 64.0},
+        "SBL": {"G": 8.0, "Y": 3.0, "R": 79.0}, "NBL": {"G": 8.0, "Y": 3.0, "R": 79.0},
+    },
 )

@@ -48,3 +48,29 @@ def test_main_job_generates_a_drop_when_landing_is_empty_and_ingests_every_drop(
     res = CliRunner().invoke(cli, ["--home", str(home), "--profile", "smoke", "run"])
     assert res.exit_code == 0, res.output
     assert pl.read_parquet(root.lake_partition("raw_trajectories", "second")).height == 500
+
+
+def test_mdp_writes_transitions_or_nothing(small_drop, tiny_drop, tmp_path):
+    out = tmp_path / "out" / "t.parquet"
+    res = CliRunner().invoke(cli, ["mdp", str(small_drop), "--out", str(out)])
+    assert res.exit_code == 0, res.output
+    summary = json.loads(res.output)
+    t = pl.read_parquet(out)
+    assert summary["transitions"] == t.height > 0 and summary["episodes"] == t["episode_id"].n_unique()
+    config = tmp_path / "w.json"
+    config.write_text(json.dumps({"reward": {"w1": 2.0}}))
+    out2 = tmp_path / "out" / "w.parquet"
+    assert CliRunner().invoke(cli, ["mdp", str(small_drop), "--out", str(out2), "--config", str(config)]).exit_code == 0
+    assert (pl.read_parquet(out2)["r"] - t["r"] - t["r_e"]).abs().max() < 1e-9
+    # A bad drop: an error naming file, column and line; nothing written.
+    lines = (tiny_drop / citysim.TRAJECTORIES_FILE).read_text().splitlines()
+    lines[3] = lines[3].replace(",", ",x", 1)
+    (tiny_drop / citysim.TRAJECTORIES_FILE).write_text("\n".join(lines) + "\n")
+    bad_out = tmp_path / "bad" / "t.parquet"
+    res = CliRunner().invoke(cli, ["mdp", str(tiny_drop), "--out", str(bad_out)])
+    assert res.exit_code == 1
+    assert "trajectories.csv" in res.output and "column 'carId'" in res.output and "line 4" in res.output
+    assert not bad_out.exists() and not (bad_out.parent.exists() and any(bad_out.parent.iterdir()))
+    config.write_text(json.dumps({"rewards": {}}))
+    res = CliRunner().invoke(cli, ["mdp", str(small_drop), "--out", str(out), "--config", str(config)])
+    assert res.exit_code == 2 and "unknown MDP config field" in res.output

@@ -1,9 +1,6 @@
 """The raw tables of a drop: typed, validated, SI units, in the lake."""
 
-import json
-
 import dagster as dg
-import polars as pl
 
 from ilsg_assets.defs.ingest.partitions import drops_partitions
 from ilsg_assets.defs.metadata import preview, table_schema
@@ -46,13 +43,7 @@ def raw_drop(context: dg.AssetExecutionContext, ilsg: IlsgResource):
     traj_path = write_partition(root, "raw_trajectories", drop_id, traj)
     signal_path = write_partition(root, "raw_signal_timing", drop_id, signal)
     duration_s = float(traj["t_s"].max() - traj["t_s"].min())
-    manifest = pl.DataFrame({
-        "drop_id": [drop_id], "site": [meta.site], "fps": [meta.fps],
-        "study_approach_json": [json.dumps(meta.study_approach, sort_keys=True)],
-        "study_approach_is_default": [meta.study_approach_is_default],
-        "duration_s": [duration_s], "rows": [traj.height], "vehicles": [traj["car_id"].n_unique()],
-        **{f"sha256_{name.replace('.', '_')}": [digest] for name, digest in drop.sha256.items()},
-    })
+    manifest = meta.manifest_row(drop.sha256, duration_s, traj.height, traj["car_id"].n_unique())
     manifest_path = write_partition(root, "drop_manifest", drop_id, manifest)
     hashes = {f"sha256 {name}": digest for name, digest in drop.sha256.items()}
     yield dg.MaterializeResult(asset_key=RAW_TRAJECTORIES, metadata={

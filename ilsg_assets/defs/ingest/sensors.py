@@ -10,11 +10,17 @@ from ilsg_assets.defs.ingest.partitions import drops_partitions
 from ilsg_assets.defs.resources import IlsgResource
 from pipelines.ingest import is_complete
 
-#: Runs for one drop partition: every asset partitioned by drop (later stages join this group).
+#: Runs for one drop partition: every asset partitioned by drop.
 drop_job = dg.define_asset_job(
     "drop_job",
-    selection=dg.AssetSelection.assets("raw_trajectories", "raw_signal_timing", "drop_manifest"),
-    description="Ingest one drop partition.",
+    selection=dg.AssetSelection.assets("raw_trajectories", "raw_signal_timing", "drop_manifest", "mdp_transitions"),
+    description="Ingest one drop and build its MDP transitions.",
+)
+#: The assets over all drops, after the drops' partitions.
+dataset_job = dg.define_asset_job(
+    "dataset_job",
+    selection=dg.AssetSelection.assets("mdp_dataset"),
+    description="Rebuild the assets over all drops (the MDP dataset).",
 )
 
 DROP_ID = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.\-]{0,127}$")

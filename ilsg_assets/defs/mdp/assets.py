@@ -1,0 +1,117 @@
+"""MDP transitions per drop, and the dataset over all drops."""
+
+import dagster as dg
+import polars as pl
+
+from ilsg_assets.defs.ingest.assets import DROP_MANIFEST, RAW_SIGNAL_TIMING, RAW_TRAJECTORIES
+from ilsg_assets.defs.ingest.partitions import drops_partitions
+from ilsg_assets.defs.mdp.resources import MdpResource
+from ilsg_assets.defs.metadata import preview, table_schema
+from ilsg_assets.defs.resources import IlsgResource
+from pipelines import features as F
+from pipelines.atomic import write_atomic
+from pipelines.dataset import build_dataset, write_dataset
+from pipelines.figures import markdown_image, state_distributions
+from pipelines.ingest import DropMeta
+from pipelines.lake import partitions, read_partition, write_partition
+from pipelines.mdp import build_transitions
+
+MDP_TRANSITIONS = dg.AssetKey("mdp_transitions")
+MDP_DATASET = dg.AssetKey("mdp_dataset")
+UNITS = {f.name: f.unit for f in F.STATE} | {"a": "m/s^2", "r": ""}
+
+
+def _reward_table(df: pl.DataFrame) -> dg.MetadataValue:
+    lines = ["| part | mean | min | max | share non-zero |", "|---|---|---|---|---|"]
+    for col in ("r_e", "r_u", "r_s", "r_slow", "r"):
+        s = df[col]
+        if s.len() == 0:
+            lines.append(f"| {col} | - | - | - | - |")
+            continue
+        lines.append(f"| {col} | {s.mean():.3f} | {s.min():.3f} | {s.max():.3f} | {(s != 0).mean():.3f} |")
+    return dg.MetadataValue.md("\n".join(lines))
+
+
+@dg.asset(
+    partitions_def=drops_partitions,
+    deps=[RAW_TRAJECTORIES, RAW_SIGNAL_TIMING, DROP_MANIFEST],
+    group_name="mdp",
+    kinds={"polars", "parquet"},
+)
+def mdp_transitions(context: dg.AssetExecutionContext, ilsg: IlsgResource, mdp: MdpResource) -> dg.MaterializeResult:
+    """The drop's (s, a, r, s') rows at 2 Hz for the study approach; every vehicle kept or dropped with a reason."""
+    root, drop, cfg = ilsg.root(), context.partition_key, mdp.config()
+    meta = DropMeta.from_manifest(read_partition(root, "drop_manifest", drop))
+    raw = read_partition(root, "raw_trajectories", drop)
+    build = build_transitions(raw, read_partition(root, "raw_signal_timing", drop), meta, cfg)
+    t = build.transitions
+    path = write_partition(root, "mdp_transitions", drop, t)
+    write_partition(root, "mdp_accounting", drop, build.accounting)
+    episodes = t["episode_id"].n_unique()
+    context.log.info(f"drop {drop}: {raw['car_id'].n_unique():,} vehicles -> {episodes:,} episodes, "
+                     f"{t.height:,} transitions; dropped {build.drop_counts}; "
+                     f"signal repaired {build.spat.repaired_s:.1f} s in {build.spat.gaps} gaps")
+    figure_md = {}
+    if t.height:
+        png = state_distributions(t, F.STATE_NAMES, UNITS, f"drop {drop}: state, action and reward")
+        figure = root.reports / "mdp" / drop / "state_distributions.png"
+        write_atomic(figure, lambda tmp: tmp.write_bytes(png))
+        figure_md = {"state_distributions": dg.MetadataValue.md(markdown_image(png, "state distributions")),
+                     "figure": dg.MetadataValue.path(str(figure))}
+    else:
+        context.log.warning(f"drop {drop} gives no episode on the study approach {meta.study_approach}")
+    return dg.MaterializeResult(metadata={
+        "dagster/row_count": t.height,
+        "dagster/column_schema": table_schema(t),
+        "episodes": episodes,
+        "terminal_episodes": int(t["terminal"].sum()),
+        "truncated_episodes": int(t["truncated"].sum()),
+        "share_with_leader": round(float(t["leader_id"].is_not_null().mean() or 0.0), 4),
+        "vehicles_in": raw["car_id"].n_unique(),
+        **{f"dropped {k}": v for k, v in build.drop_counts.items()},
+        "signal_repaired_s": round(build.spat.repaired_s, 2),
+        "signal_gaps": build.spat.gaps,
+        "signal_overlap_s": round(build.spat.overlap_s, 2),
+        "reward_parts": _reward_table(t),
+        "mdp_config": dg.MetadataValue.json(cfg.as_dict()),
+        "mdp_config_hash": cfg.config_hash(),
+        **figure_md,
+        "path": dg.MetadataValue.path(str(path)),
+        "preview": preview(t.select("episode_id", "step", *F.STATE_NAMES, "a", "r", "terminal", "truncated")),
+    })
+
+
+@dg.asset(deps=[MDP_TRANSITIONS], group_name="mdp", kinds={"polars", "parquet"})
+def mdp_dataset(context: dg.AssetExecutionContext, ilsg: IlsgResource, mdp: MdpResource) -> dg.MaterializeResult:
+    """Every drop's transitions, split into train and validation by episode, with normalisation statistics."""
+    root, cfg = ilsg.root(), mdp.config()
+    registered = set(context.instance.get_dynamic_partitions(drops_partitions.name))
+    drops = [d for d in partitions(root, "mdp_transitions") if d in registered]
+    missing = sorted(registered - set(drops))
+    if missing:
+        context.log.warning(f"drops without MDP transitions yet, left out: {', '.join(missing)}")
+    parts = {d: read_partition(root, "mdp_transitions", d) for d in drops}
+    hashes = {}
+    for d in drops:
+        row = read_partition(root, "drop_manifest", d).row(0, named=True)
+        hashes[d] = {k.removeprefix("sha256_"): v for k, v in row.items() if k.startswith("sha256_")}
+    ds = build_dataset(parts, hashes, cfg, ilsg.get_profile().name)
+    path = write_dataset(root, ds)
+    stats = ["| feature | mean | std | min | max |", "|---|---|---|---|---|"]
+    stats += [f"| {k} | {v['mean']:.3f} | {v['std']:.3f} | {v['min']:.3f} | {v['max']:.3f} |" for k, v in ds.stats.items()]
+    context.log.info(f"dataset {ds.dataset_id}: {len(drops)} drops, {ds.transitions.height:,} transitions, "
+                     f"episodes {ds.manifest['episodes']}")
+    return dg.MaterializeResult(metadata={
+        "dagster/row_count": ds.transitions.height,
+        "dataset_id": ds.dataset_id,
+        "drops": ", ".join(drops),
+        "drops_left_out": ", ".join(missing),
+        "episodes_train": ds.manifest["episodes"].get("train", 0),
+        "episodes_validation": ds.manifest["episodes"].get("validation", 0),
+        "state_features": ", ".join(ds.manifest["state_features"]),
+        "normalisation": dg.MetadataValue.md("\n".join(stats)),
+        "share_with_leader": round(float(ds.transitions["leader_id"].is_not_null().mean()), 4),
+        "reward_parts": _reward_table(ds.transitions),
+        "mdp_config_hash": cfg.config_hash(),
+        "path": dg.MetadataValue.path(str(path)),
+    })
