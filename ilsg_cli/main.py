@@ -192,34 +192,28 @@ def bench() -> None:
     """Benchmarks: each reports a figure next to its reference, measured in the same run."""
 
 
-@bench.command("ingest")
-@click.option("--minutes", type=float, default=10.0, show_default=True, help="Length of the synthetic drop.")
-@click.option("--json", "as_json", is_flag=True, help="Print one JSON object.")
-def bench_ingest(minutes: float, as_json: bool) -> None:
-    """Reading and validating a drop, next to the floor: its CSV read and written as parquet."""
-    from pipelines.benchmarks import bench_ingest as run_bench
+def _bench_command(name: str, default_minutes: float, doc: str):
+    """A `bench NAME` subcommand: run pipelines.benchmarks.bench_NAME on a synthetic drop, print JSON or a table."""
 
-    res = run_bench(DataRoot.resolve(), minutes)
-    if as_json:
-        click.echo(json.dumps(res))
-    else:
-        for k, v in res.items():
-            click.echo(f"{k:>14}: {v}")
+    @bench.command(name, help=doc)
+    @click.option("--minutes", type=float, default=default_minutes, show_default=True,
+                  help="Length of the synthetic drop.")
+    @click.option("--json", "as_json", is_flag=True, help="Print one JSON object.")
+    def command(minutes: float, as_json: bool) -> None:
+        from pipelines import benchmarks
+
+        res = getattr(benchmarks, f"bench_{name}")(DataRoot.resolve(), minutes)
+        if as_json:
+            click.echo(json.dumps(res))
+        else:
+            for k, v in res.items():
+                click.echo(f"{k:>14}: {v}")
+
+    return command
 
 
-@bench.command("mdp")
-@click.option("--minutes", type=float, default=60.0, show_default=True, help="Length of the synthetic drop.")
-@click.option("--json", "as_json", is_flag=True, help="Print one JSON object.")
-def bench_mdp(minutes: float, as_json: bool) -> None:
-    """The MDP build from a drop's CSV, next to the floor: reading that CSV and writing it as parquet."""
-    from pipelines.benchmarks import bench_mdp as run_bench
-
-    res = run_bench(DataRoot.resolve(), minutes)
-    if as_json:
-        click.echo(json.dumps(res))
-    else:
-        for k, v in res.items():
-            click.echo(f"{k:>14}: {v}")
+_bench_command("ingest", 60.0, "Reading and validating a drop, next to the floor: its CSV read and written as parquet.")
+_bench_command("mdp", 60.0, "The MDP build from a drop's CSV, next to the floor: reading that CSV and writing it as parquet.")
 
 
 if __name__ == "__main__":

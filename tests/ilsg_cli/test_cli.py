@@ -74,3 +74,13 @@ def test_mdp_writes_transitions_or_nothing(small_drop, tiny_drop, tmp_path):
     config.write_text(json.dumps({"rewards": {}}))
     res = CliRunner().invoke(cli, ["mdp", str(small_drop), "--out", str(out), "--config", str(config)])
     assert res.exit_code == 2 and "unknown MDP config field" in res.output
+
+
+def test_bench_commands_report_their_figures_next_to_the_floor():
+    for name, key in (("mdp", "mdp_s"), ("ingest", "ingest_s")):
+        res = CliRunner().invoke(cli, ["bench", name, "--minutes", "0.25", "--json"])
+        assert res.exit_code == 0, res.output
+        out = json.loads(res.output)
+        assert {key, "floor_s", "ratio", "rows", "peak_rss_mb"} <= set(out)
+        assert out["ratio"] == round(out[key] / out["floor_s"], 3) or abs(out["ratio"] - out[key] / out["floor_s"]) < 0.01
+        assert out["rows"] > 0
