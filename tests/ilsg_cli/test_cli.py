@@ -82,5 +82,6 @@ def test_bench_commands_report_their_figures_next_to_the_floor():
         assert res.exit_code == 0, res.output
         out = json.loads(res.output)
         assert {key, "floor_s", "ratio", "rows", "peak_rss_mb"} <= set(out)
-        assert out["ratio"] == round(out[key] / out["floor_s"], 3) or abs(out["ratio"] - out[key] / out["floor_s"]) < 0.01
+        # The ratio is taken before rounding the two times to milliseconds.
+        assert abs(out["ratio"] - out[key] / out["floor_s"]) < 0.05 * out["ratio"]
         assert out["rows"] > 0
