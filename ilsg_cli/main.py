@@ -124,6 +124,53 @@ def mdp(drop_dir: Path, out: Path, config_file: Path | None, variant: str) -> No
     }, indent=2))
 
 
+@cli.command("eval")
+@click.option("--method", required=True, help="idm, glosa, mpc or policy:REF (a registered model).")
+@click.option("--mpr", type=float, multiple=True, default=(1.0,), show_default=True,
+              help="CAV market penetration rate among study-approach through vehicles (repeatable).")
+@click.option("--volume", multiple=True, default=("medium",), show_default=True,
+              help="low, medium, high or vehicles per hour per lane (repeatable).")
+@click.option("--seeds", type=int, default=None, help="Seeds per scenario (default: the profile's).")
+@click.option("--duration", type=float, default=None, help="Simulated seconds per episode (default: the profile's).")
+@click.option("--warmup", type=float, default=None, help="Seconds left out of the metrics (default: the profile's).")
+@click.option("--workers", type=int, default=None, help="Worker processes (default: the profile's).")
+@click.option("--v2v-loss", is_flag=True, help="Fault: leader features lost.")
+@click.option("--v2i-loss", is_flag=True, help="Fault: SPaT lost.")
+@click.option("--delay", "delay_steps", type=int, default=0, help="Fault: V2X delay in 0.5 s steps.")
+@click.option("--packet-loss", type=float, default=0.0, help="Fault: V2X packet loss probability.")
+@click.option("--noise", type=float, default=0.0, help="Fault: Gaussian noise std on d, v, dd, dv.")
+@click.option("--out", "out", type=click.Path(file_okay=False, path_type=Path), required=True,
+              help="Folder for steps/episodes/summary/collisions/decisions parquet.")
+def eval_cmd(method, mpr, volume, seeds, duration, warmup, workers, v2v_loss, v2i_loss, delay_steps,
+             packet_loss, noise, out) -> None:
+    """Evaluate a method in SUMO over MPR x volume x seeds; write parquet and print the summary."""
+    import polars as pl
+
+    from pipelines.evaluation import evaluate, scenario_grid, write_evaluation
+    from pipelines.faults import FaultConfig
+    from pipelines.scenario import ScenarioConfig
+
+    prof = get_profile()
+    base = ScenarioConfig(duration_s=duration or prof.eval_duration_s,
+                          warmup_s=warmup if warmup is not None else prof.eval_warmup_s)
+    fault = FaultConfig(v2v_loss=v2v_loss, v2i_loss=v2i_loss, delay_steps=delay_steps,
+                        packet_loss=packet_loss, noise_std=noise)
+    specs = scenario_grid([method], list(mpr), list(volume), seeds or prof.eval_seeds, base, fault)
+    bar, update = _progress_bar(f"eval {method}")
+    bar.unit = "episode"
+    try:
+        result = evaluate(specs, DataRoot.resolve(), workers=workers or prof.eval_workers, progress=update)
+    finally:
+        bar.close()
+    paths = write_evaluation(out, result)
+    cols = ["method", "mpr", "volume", "fault", "is_cav", "vehicles", "ttc_mean", "jerk_mean", "time_headway_mean",
+            "near_miss_2s", "near_miss_05s", "collisions", "emergency_braking", "travel_time_mean", "stops_mean",
+            "throughput_veh_per_h"]
+    with pl.Config(tbl_cols=-1, tbl_width_chars=250, float_precision=3, tbl_hide_dataframe_shape=True):
+        click.echo(result.summary().select([c for c in cols if c in result.summary().columns]))
+    click.echo(f"wrote {', '.join(str(p) for p in paths.values())}")
+
+
 @cli.command()
 def run() -> None:
     """The main job: materialize the whole asset graph for every drop in landing/ (synthetic drop if empty)."""

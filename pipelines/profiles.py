@@ -22,15 +22,25 @@ class Profile:
     synth_minutes: float
     #: Seed of that synthetic drop (same seed, byte-identical drop).
     synth_seed: int
+    #: Simulated seconds of one SUMO evaluation episode, and the warm-up excluded from its metrics.
+    eval_duration_s: float
+    eval_warmup_s: float
+    #: Seeds per evaluated scenario.
+    eval_seeds: int
+    #: Worker processes for SUMO episodes (libsumo holds one simulation per process).
+    eval_workers: int
 
     def as_dict(self) -> dict[str, object]:
         return dataclasses.asdict(self)
 
 
 PROFILES: dict[str, Profile] = {
-    "smoke": Profile(name="smoke", synth_minutes=2.0, synth_seed=7),
-    "quick": Profile(name="quick", synth_minutes=10.0, synth_seed=7),
-    "paper": Profile(name="paper", synth_minutes=60.0, synth_seed=7),
+    "smoke": Profile(name="smoke", synth_minutes=2.0, synth_seed=7,
+                     eval_duration_s=240.0, eval_warmup_s=60.0, eval_seeds=1, eval_workers=1),
+    "quick": Profile(name="quick", synth_minutes=10.0, synth_seed=7,
+                     eval_duration_s=600.0, eval_warmup_s=120.0, eval_seeds=2, eval_workers=2),
+    "paper": Profile(name="paper", synth_minutes=60.0, synth_seed=7,
+                     eval_duration_s=3600.0, eval_warmup_s=300.0, eval_seeds=5, eval_workers=2),
 }
 
 

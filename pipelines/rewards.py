@@ -15,6 +15,10 @@ from dataclasses import asdict, dataclass
 import numpy as np
 
 
+#: Closing speeds below this (m/s) are rounding noise between equal speeds, not a conflict.
+CLOSING_EPS_MPS = 1e-6
+
+
 @dataclass(frozen=True)
 class RewardConfig:
     """Weights and thresholds of the reward; `jerk_term`/`slow_penalty_term` off are the Jerk−/SlowPen− ablations."""
@@ -48,7 +52,7 @@ def time_to_collision(has_leader, gap, v_ego, v_leader):
     """gap / (v_ego − v_leader) while closing on a leader, else NaN (no conflict)."""
     has = np.asarray(has_leader, dtype=bool)
     closing = np.asarray(v_ego, dtype=float) - np.asarray(v_leader, dtype=float)
-    ok = has & (closing > 0)
+    ok = has & (closing > CLOSING_EPS_MPS)
     with np.errstate(divide="ignore", invalid="ignore"):
         ttc = np.where(ok, np.asarray(gap, dtype=float) / np.where(ok, closing, 1.0), np.nan)
     return ttc

@@ -1,0 +1,118 @@
+"""Evaluation runs: episodes of (method, scenario, seed) in a process pool, written as parquet.
+
+libsumo holds one simulation per process, so episodes run in worker processes (spawned, so a
+parent that has libsumo loaded is never forked). Each episode is deterministic per seed.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import multiprocessing as mp
+from collections.abc import Callable
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import asdict, dataclass, replace
+from pathlib import Path
+
+import polars as pl
+
+from pipelines import metrics
+from pipelines.atomic import write_atomic
+from pipelines.controllers import make_controller
+from pipelines.faults import FaultConfig
+from pipelines.paths import DataRoot
+from pipelines.scenario import ScenarioConfig
+from pipelines.simulation import run_episode
+from pipelines.sites import get_site
+
+STEP_COLUMNS = ["eval_id", "method", "mpr", "volume", "seed", "variant", "fault", "veh_id", "is_cav", "t_s",
+                "lane", "d", "v", "a", "jerk", "gap", "ttc", "time_headway", "phase"]
+
+
+@dataclass(frozen=True)
+class EpisodeSpec:
+    method: str
+    scenario: ScenarioConfig
+    fault: FaultConfig = FaultConfig()
+    site: str = "university_alafaya"
+
+    @property
+    def eval_id(self) -> str:
+        key = json.dumps({"method": self.method, "scenario": self.scenario.as_dict(),
+                          "fault": self.fault.as_dict(), "site": self.site}, sort_keys=True)
+        return hashlib.sha256(key.encode()).hexdigest()[:12]
+
+
+@dataclass
+class EvaluationResult:
+    steps: pl.DataFrame
+    episodes: pl.DataFrame
+    collisions: pl.DataFrame
+    decisions: pl.DataFrame
+
+    def summary(self, by: list[str] | None = None) -> pl.DataFrame:
+        by = by or ["method", "mpr", "volume", "variant", "fault", "is_cav"]
+        evaluated = float(self.decisions["evaluated_s"].max()) if self.decisions.height else 0.0
+        return metrics.summarize(self.steps, self.collisions, by, evaluated, self.decisions)
+
+
+def _run(spec: EpisodeSpec, home: str) -> dict:
+    """Worker: one episode, returned as plain tables (picklable)."""
+    res = run_episode(get_site(spec.site), spec.scenario, make_controller(spec.method), spec.fault,
+                      DataRoot.resolve(home), method=spec.method)
+    keys = {"eval_id": spec.eval_id, "method": spec.method, "mpr": spec.scenario.mpr,
+            "volume": spec.scenario.volume, "seed": spec.scenario.seed, "variant": spec.scenario.variant,
+            "fault": spec.fault.name}
+    steps = res.steps.with_columns(*[pl.lit(v).alias(k) for k, v in keys.items()]).select(STEP_COLUMNS)
+    coll = pl.DataFrame(res.collisions, schema={"t_s": pl.Float64, "collider": pl.String, "victim": pl.String,
+                                                "type": pl.String, "lane": pl.String})
+    coll = coll.with_columns(*[pl.lit(v).alias(k) for k, v in keys.items()])
+    dec = pl.DataFrame([{**keys, "decisions": res.decisions, "decision_time_s": res.decision_time_s,
+                         "wall_s": res.wall_s, "sim_s": res.sim_s,
+                         "evaluated_s": spec.scenario.duration_s - spec.scenario.warmup_s}])
+    return {"steps": steps, "collisions": coll, "decisions": dec}
+
+
+def evaluate(specs: list[EpisodeSpec], root: DataRoot, workers: int = 1,
+             progress: Callable[[int, int], None] | None = None) -> EvaluationResult:
+    """Run every episode (in `workers` processes when more than one) and gather the tables."""
+    parts = []
+    if workers <= 1 or len(specs) <= 1:
+        for i, spec in enumerate(specs, 1):
+            parts.append(_run(spec, str(root.home)))
+            if progress:
+                progress(i, len(specs))
+    else:
+        with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn")) as pool:
+            futures = [pool.submit(_run, spec, str(root.home)) for spec in specs]
+            for i, fut in enumerate(futures, 1):
+                parts.append(fut.result())
+                if progress:
+                    progress(i, len(specs))
+    steps = pl.concat([p["steps"] for p in parts])
+    collisions = pl.concat([p["collisions"] for p in parts], how="diagonal_relaxed")
+    decisions = pl.concat([p["decisions"] for p in parts])
+    episodes = metrics.summarize(steps, collisions, [*metrics.KEYS, "is_cav"],
+                                 float(decisions["evaluated_s"].max()), decisions)
+    return EvaluationResult(steps, episodes, collisions, decisions)
+
+
+def write_evaluation(out_dir: Path, result: EvaluationResult) -> dict[str, Path]:
+    """steps.parquet, episodes.parquet, summary.parquet, collisions.parquet, decisions.parquet, atomically each."""
+    out_dir = Path(out_dir)
+    tables = {"steps": result.steps, "episodes": result.episodes, "summary": result.summary(),
+              "collisions": result.collisions, "decisions": result.decisions}
+    paths = {}
+    for name, df in tables.items():
+        paths[name] = write_atomic(out_dir / f"{name}.parquet", lambda tmp, df=df: df.write_parquet(tmp))
+    return paths
+
+
+def scenario_grid(methods: list[str], mprs: list[float], volumes: list[str], seeds: int,
+                  base: ScenarioConfig, fault: FaultConfig = FaultConfig()) -> list[EpisodeSpec]:
+    return [EpisodeSpec(m, replace(base, mpr=p, volume=v, seed=s), fault)
+            for m in methods for p in mprs for v in volumes for s in range(seeds)]
+
+
+def spec_dict(spec: EpisodeSpec) -> dict:
+    return {"method": spec.method, "scenario": spec.scenario.as_dict(), "fault": asdict(spec.fault)}

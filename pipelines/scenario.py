@@ -1,0 +1,105 @@
+"""The SUMO evaluation scenario on the site (paper §4.1, §5.1): demand by volume level, CAVs
+among the study-approach vehicles, IDM human drivers with the paper's Table 2 parameters.
+
+Vehicles arrive on every approach as Poisson processes at `volume` vehicles per hour per
+lane; on the study approach's through lanes each arrival is a CAV with probability `mpr`.
+Arrival times are uniform over time, hence over the signal cycle; lanes are drawn at random
+among the through lanes; every vehicle departs at `depart_speed` (0 by default, as in the
+paper). HDVs and CAVs share the IDM parameters; CAVs are told apart by their vType.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+
+from pipelines.sites import Site
+
+#: Vehicles per hour per lane on every approach.
+VOLUME_LEVELS = {"low": 100.0, "medium": 200.0, "high": 300.0}
+APPROACH_LANES = 5
+
+#: IDM, paper Table 2 (SUMO's defaults): s0, a, b_max, b, v0, startup delay, delta, internal step.
+IDM_PARAMS = {
+    "minGap": 2.5, "accel": 2.6, "emergencyDecel": 9.0, "decel": 4.5, "maxSpeed": 14.0,
+    "startupDelay": 0.0, "delta": 4.0, "stepping": 0.25, "tau": 1.0,
+}
+HDV_TYPE = "hdv"
+CAV_TYPE = "cav"
+GLOSA_OPTIONS = ("--device.glosa.min-speed", "5", "--device.glosa.max-speedfactor", "1.1")
+
+
+@dataclass(frozen=True)
+class ScenarioConfig:
+    """One evaluation scenario; every field is recorded with the results."""
+
+    #: Volume level name (VOLUME_LEVELS) or a number of vehicles per hour per lane.
+    volume: str = "medium"
+    #: Market penetration rate of CAVs among the study approach's through vehicles.
+    mpr: float = 1.0
+    seed: int = 0
+    #: Simulated seconds, and the first seconds left out of the metrics (network filling up).
+    duration_s: float = 600.0
+    warmup_s: float = 120.0
+    #: Departure speed of every vehicle (m/s); the paper departs CAVs at 0.
+    depart_speed: float = 0.0
+    #: SUMO step length (s): the decision interval.
+    step_s: float = 0.5
+    #: Name of the experiment variant (fault, ablation) the results belong to.
+    variant: str = "default"
+
+    @property
+    def veh_per_h_per_lane(self) -> float:
+        if self.volume in VOLUME_LEVELS:
+            return VOLUME_LEVELS[self.volume]
+        try:
+            return float(self.volume)
+        except ValueError:
+            raise ValueError(f"unknown volume level {self.volume!r}; known: {', '.join(VOLUME_LEVELS)} "
+                             "or a number of vehicles per hour per lane") from None
+
+    def as_dict(self) -> dict:
+        return asdict(self)
+
+
+def _vtype(type_id: str, color: str, glosa: bool) -> str:
+    attrs = " ".join(f'{k}="{v}"' for k, v in IDM_PARAMS.items())
+    param = '<param key="has.glosa.device" value="true"/>' if glosa else ""
+    return (f'    <vType id="{type_id}" vClass="passenger" carFollowModel="IDM" laneChangeModel="LC2013" '
+            f'length="5.0" speedFactor="1.0" speedDev="0" color="{color}" {attrs}>{param}</vType>')
+
+
+def write_routes(path: Path, site: Site, cfg: ScenarioConfig, glosa: bool) -> dict[str, bool]:
+    """The routes file of the scenario; returns {vehicle id: is_cav}."""
+    rng = np.random.default_rng(cfg.seed)
+    rate = cfg.veh_per_h_per_lane * APPROACH_LANES / 3600.0
+    lines = ['<?xml version="1.0" encoding="UTF-8"?>', "<routes>",
+             _vtype(HDV_TYPE, "1,1,0", False), _vtype(CAV_TYPE, "0,0.6,1", glosa)]
+    for i, m in enumerate(site.movements):
+        lines.append(f'    <route id="r{i}" edges="{m.approach} {m.exit}"/>')
+    vehicles = []
+    for approach in site.approach_edges:
+        n = rng.poisson(rate * cfg.duration_s)
+        times = np.sort(rng.uniform(0.0, cfg.duration_s, n))
+        idx = [i for i, m in enumerate(site.movements) if m.approach == approach]
+        shares = np.array([site.movements[i].share for i in idx])
+        moves = rng.choice(idx, size=n, p=shares / shares.sum())
+        lanes = rng.integers(1, 4, n)
+        cav = rng.random(n) < cfg.mpr
+        for t, mi, lane, c in zip(times, moves, lanes, cav):
+            turn = site.movements[mi].turn
+            is_cav = bool(c) and approach == site.study_edge and turn == "through"
+            lane = 0 if turn == "right" else 4 if turn == "left" else int(lane)
+            vehicles.append((round(float(t), 1), approach, int(mi), lane, is_cav))
+    vehicles.sort()
+    kinds = {}
+    for k, (t, approach, mi, lane, is_cav) in enumerate(vehicles):
+        vid = f"{'cav' if is_cav else 'hdv'}{k}"
+        kinds[vid] = is_cav
+        lines.append(f'    <vehicle id="{vid}" type="{CAV_TYPE if is_cav else HDV_TYPE}" route="r{mi}" '
+                     f'depart="{t:.1f}" departLane="{lane}" departSpeed="{cfg.depart_speed}" departPos="base"/>')
+    lines.append("</routes>")
+    path.write_text("\n".join(lines) + "\n", encoding="utf-8")
+    return kinds

@@ -1,0 +1,254 @@
+"""One SUMO evaluation episode through libsumo: observe the study approach, let the controller
+decide, apply the safety law, record every vehicle-step.
+
+Safety law (DESIGN.md, paper §4.4.2), for every controlled CAV at every 0.5 s step:
+    v(t) = clip(v(t − Δt) + min(a_policy, a_IDM)·Δt, 0, v_max)
+a_IDM is the CAV's own SUMO IDM (paper Table 2) response to its leader (`getFollowSpeed`) and,
+when the light is red, or yellow with room to stop, to the stop line (`getStopSpeed`). The
+speed is set with `setSpeed`; the vehicle keeps SUMO's default speed mode 31 (safe speed,
+maximum acceleration and deceleration, right of way, braking at red), a second layer under
+the law that never lets a CAV drive faster than SUMO's own IDM would. A CAV is released to
+SUMO (`setSpeed(-1)`) once it leaves the study approach.
+"""
+
+from __future__ import annotations
+
+import tempfile
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import polars as pl
+
+from pipelines import features as F
+from pipelines.controllers import Controller
+from pipelines.faults import FaultConfig, FaultModel
+from pipelines.paths import DataRoot
+from pipelines.rewards import time_to_collision
+from pipelines.scenario import GLOSA_OPTIONS, IDM_PARAMS, ScenarioConfig, write_routes
+from pipelines.sites import Site
+from pipelines.spat import SpatTimeline
+from pipelines.sumo_network import build_network, load_libsumo, sumo_binary
+
+#: How far ahead a vehicle sees its leader (m): about the drone view's approach.
+LEADER_RANGE_M = 200.0
+_TO_STATE = {"G": "G", "g": "G", "y": "Y", "Y": "Y", "r": "R", "R": "R", "s": "R", "u": "Y", "o": "R", "O": "R"}
+
+
+@dataclass
+class EpisodeResult:
+    steps: pl.DataFrame
+    collisions: list[dict]
+    decisions: int
+    decision_time_s: float
+    wall_s: float
+    sim_s: float
+    meta: dict = field(default_factory=dict)
+
+
+class SignalProgram:
+    """SPaT of one signal group from the running fixed-time program, as a timeline over many cycles."""
+
+    def __init__(self, traci, tls_id: str, link_index: int, horizon_s: float):
+        program = traci.trafficlight.getProgram(tls_id)
+        logic = next(p for p in traci.trafficlight.getAllProgramLogics(tls_id) if p.programID == program)
+        durations = [float(p.duration) for p in logic.phases]
+        states = [_TO_STATE[p.state[link_index]] for p in logic.phases]
+        # Anchor the cycle on the running phase: its end is getNextSwitch.
+        now = traci.simulation.getTime()
+        phase = traci.trafficlight.getPhase(tls_id)
+        phase_start = traci.trafficlight.getNextSwitch(tls_id) - durations[phase]
+        cycle_start = phase_start - sum(durations[:phase])
+        cycle = sum(durations)
+        starts, ends, letters = [], [], []
+        t = cycle_start - cycle
+        while t < now + horizon_s + cycle:
+            for d, s in zip(durations, states):
+                if letters and letters[-1] == s and abs(ends[-1] - t) < 1e-9:
+                    ends[-1] = t + d
+                else:
+                    starts.append(t)
+                    ends.append(t + d)
+                    letters.append(s)
+                t += d
+        self.timeline = SpatTimeline(np.array(starts), np.array(ends), np.array(letters),
+                                     average_s={}, repaired_s=0.0, overlap_s=0.0, gaps=0, filled_s=0.0)
+
+    def at(self, t: float):
+        t_cur, t_next, p_cur = self.timeline.at(np.array([t]))
+        return float(t_cur[0]), float(t_next[0]), float(p_cur[0])
+
+
+def observe(traci, veh_ids: list[str], spat: tuple[float, float, float], min_gap: float):
+    """State batch (n × 8, `features.STATE` order) of vehicles on the study approach, and the leaders' raw facts."""
+    n = len(veh_ids)
+    obs = np.zeros((n, len(F.STATE_NAMES)))
+    leader_ids: list[str | None] = []
+    has = np.zeros(n, dtype=bool)
+    gap = np.zeros(n)
+    v_l = np.zeros(n)
+    a_l = np.zeros(n)
+    v = np.zeros(n)
+    a = np.zeros(n)
+    d = np.zeros(n)
+    for k, vid in enumerate(veh_ids):
+        lane = traci.vehicle.getLaneID(vid)
+        d[k] = traci.lane.getLength(lane) - traci.vehicle.getLanePosition(vid)
+        v[k] = traci.vehicle.getSpeed(vid)
+        a[k] = traci.vehicle.getAcceleration(vid)
+        lead = traci.vehicle.getLeader(vid, LEADER_RANGE_M)
+        if lead and lead[0]:
+            has[k] = True
+            gap[k] = lead[1] + min_gap  # SUMO's gap leaves out minGap; ours is bumper to bumper
+            v_l[k] = traci.vehicle.getSpeed(lead[0])
+            a_l[k] = traci.vehicle.getAcceleration(lead[0])
+            leader_ids.append(lead[0])
+        else:
+            leader_ids.append(None)
+    dd, dv, da = F.leader_features(has, gap, v, v_l, a, a_l)
+    idx = {name: i for i, name in enumerate(F.STATE_NAMES)}
+    obs[:, idx["d"]], obs[:, idx["v"]] = d, v
+    obs[:, idx["t_cur"]], obs[:, idx["t_next"]], obs[:, idx["p_cur"]] = spat
+    obs[:, idx["dd"]], obs[:, idx["dv"]], obs[:, idx["da"]] = dd, dv, da
+    return obs, {"has_leader": has, "gap": gap, "v_leader": v_l, "a": a, "leader_id": leader_ids}
+
+
+def shield_speeds(traci, veh_ids, obs, accel, state_letter: str, step_s: float) -> tuple[np.ndarray, np.ndarray]:
+    """The safety law: the commanded speeds and the IDM accelerations they were bounded by."""
+    idx = {name: i for i, name in enumerate(F.STATE_NAMES)}
+    v = obs[:, idx["v"]]
+    d = obs[:, idx["d"]]
+    a_idm = np.empty(len(veh_ids))
+    for k, vid in enumerate(veh_ids):
+        v_safe = traci.vehicle.getMaxSpeed(vid)
+        lead = traci.vehicle.getLeader(vid, LEADER_RANGE_M)
+        if lead and lead[0]:
+            v_safe = min(v_safe, traci.vehicle.getFollowSpeed(
+                vid, v[k], lead[1], traci.vehicle.getSpeed(lead[0]), traci.vehicle.getDecel(lead[0]), lead[0]))
+        must_stop = state_letter == "R" or (state_letter == "Y" and d[k] > v[k] ** 2 / (2 * IDM_PARAMS["decel"]))
+        if must_stop:
+            v_safe = min(v_safe, traci.vehicle.getStopSpeed(vid, v[k], max(d[k], 0.0)))
+        a_idm[k] = (v_safe - v[k]) / step_s
+    a_cmd = np.minimum(F.clip_action(accel), a_idm)
+    v_cmd = np.clip(v + a_cmd * step_s, 0.0, IDM_PARAMS["maxSpeed"])
+    return v_cmd, a_idm
+
+
+def run_episode(site: Site, scn: ScenarioConfig, controller: Controller, faults: FaultConfig = FaultConfig(),
+                root: DataRoot | None = None, method: str | None = None) -> EpisodeResult:
+    """Simulate one scenario with one controller; every vehicle-step on the study approach after the warm-up."""
+    root = root or DataRoot.resolve()
+    traci = load_libsumo()
+    net = build_network(site, root)
+    method = method or controller.name
+    fault_model = FaultModel(faults, seed=scn.seed)
+    controller.reset(scn.seed)
+    t_wall = time.perf_counter()
+    with tempfile.TemporaryDirectory(prefix="ilsg-episode-") as tmp:
+        routes = Path(tmp) / "scenario.rou.xml"
+        kinds = write_routes(routes, site, scn, glosa=controller.glosa)
+        cmd = [sumo_binary("sumo"), "--net-file", str(net), "--route-files", str(routes),
+               "--step-length", str(scn.step_s), "--seed", str(scn.seed), "--end", str(scn.duration_s),
+               "--collision.action", "warn", "--collision.check-junctions", "true",
+               "--time-to-teleport", "-1", "--no-step-log", "true", "--no-warnings", "true",
+               "--duration-log.disable", "true"]
+        if controller.glosa:
+            cmd += list(GLOSA_OPTIONS)
+        traci.start(cmd)
+        try:
+            result = _loop(traci, site, scn, controller, fault_model, kinds, method)
+        finally:
+            traci.close()
+    result.wall_s = time.perf_counter() - t_wall
+    result.meta = {"method": method, "fault": faults.name, **scn.as_dict()}
+    return result
+
+
+def _loop(traci, site, scn, controller, fault_model, kinds, method) -> EpisodeResult:
+    group = site.group(site.study_signal_group)
+    program = None
+    rows = {k: [] for k in ("veh_id", "t_s", "lane", "d", "v", "a", "gap", "v_leader", "has_leader", "phase")}
+    controlled: set[str] = set()
+    collisions: list[dict] = []
+    decisions, decision_time = 0, 0.0
+    steps = int(round(scn.duration_s / scn.step_s))
+    for _ in range(steps):
+        traci.simulationStep()
+        t = traci.simulation.getTime()
+        if program is None:
+            program = SignalProgram(traci, site.tls_id, group.link_indices[0], scn.duration_s + 600.0)
+        for c in traci.simulation.getCollisions():
+            collisions.append({"t_s": t, "collider": c.collider, "victim": c.victim, "type": c.type,
+                               "lane": c.lane})
+        on_approach = list(traci.edge.getLastStepVehicleIDs(site.study_edge))
+        for vid in list(controlled):
+            if vid not in on_approach:
+                controlled.discard(vid)
+                fault_model.forget(vid)
+                if vid in traci.vehicle.getIDList():
+                    traci.vehicle.setSpeed(vid, -1.0)  # back to SUMO past the stop line
+        if not on_approach:
+            continue
+        spat = program.at(t)
+        obs, facts = observe(traci, on_approach, spat, IDM_PARAMS["minGap"])
+        letter = "G" if spat[2] == 1.0 else ("Y" if _state_now(program, t) == "Y" else "R")
+        if controller.external:
+            cav_idx = [k for k, vid in enumerate(on_approach) if kinds.get(vid, False)]
+            if cav_idx:
+                cav_ids = [on_approach[k] for k in cav_idx]
+                seen = fault_model.apply(cav_ids, obs[cav_idx])
+                t0 = time.perf_counter()
+                accel = np.asarray(controller.act(seen, cav_ids), dtype=float)
+                decision_time += time.perf_counter() - t0
+                decisions += len(cav_ids)
+                v_cmd, _ = shield_speeds(traci, cav_ids, obs[cav_idx], accel, letter, scn.step_s)
+                for vid, vc in zip(cav_ids, v_cmd):
+                    traci.vehicle.setSpeed(vid, float(vc))
+                    controlled.add(vid)
+        if t <= scn.warmup_s:
+            continue
+        rows["veh_id"] += on_approach
+        rows["t_s"] += [t] * len(on_approach)
+        rows["lane"] += [traci.vehicle.getLaneIndex(v) for v in on_approach]
+        rows["d"] += obs[:, 0].tolist()
+        rows["v"] += obs[:, 1].tolist()
+        rows["a"] += facts["a"].tolist()
+        rows["gap"] += facts["gap"].tolist()
+        rows["v_leader"] += facts["v_leader"].tolist()
+        rows["has_leader"] += facts["has_leader"].tolist()
+        rows["phase"] += [letter] * len(on_approach)
+    steps_df = _steps_frame(rows, kinds, scn)
+    return EpisodeResult(steps_df, collisions, decisions, decision_time, 0.0, scn.duration_s)
+
+
+def _state_now(program: SignalProgram, t: float) -> str:
+    tl = program.timeline
+    i = int(np.searchsorted(tl.starts, t, side="right") - 1)
+    return str(tl.states[i])
+
+
+def _steps_frame(rows, kinds, scn: ScenarioConfig) -> pl.DataFrame:
+    df = pl.DataFrame({
+        "veh_id": pl.Series(rows["veh_id"], dtype=pl.String),
+        "t_s": pl.Series(rows["t_s"], dtype=pl.Float64),
+        "lane": pl.Series(rows["lane"], dtype=pl.Int64),
+        "d": pl.Series(rows["d"], dtype=pl.Float64),
+        "v": pl.Series(rows["v"], dtype=pl.Float64),
+        "a": pl.Series(rows["a"], dtype=pl.Float64),
+        "gap": pl.Series(rows["gap"], dtype=pl.Float64),
+        "v_leader": pl.Series(rows["v_leader"], dtype=pl.Float64),
+        "has_leader": pl.Series(rows["has_leader"], dtype=pl.Boolean),
+        "phase": pl.Series(rows["phase"], dtype=pl.String),
+    })
+    ttc = time_to_collision(df["has_leader"].to_numpy(), df["gap"].to_numpy(), df["v"].to_numpy(),
+                            df["v_leader"].to_numpy())
+    return df.with_columns(
+        pl.col("veh_id").replace_strict(kinds, default=False, return_dtype=pl.Boolean).alias("is_cav"),
+        pl.when(pl.col("has_leader")).then(pl.col("gap")).otherwise(None).alias("gap"),
+        pl.Series("ttc", ttc).fill_nan(None),
+        pl.when(pl.col("has_leader") & (pl.col("v") > 0.1)).then(pl.col("gap") / pl.col("v"))
+        .otherwise(None).alias("time_headway"),
+    ).sort("veh_id", "t_s").with_columns(
+        (pl.col("a").diff().over("veh_id") / scn.step_s).fill_null(0.0).alias("jerk"),
+    ).drop("has_leader", "v_leader")
