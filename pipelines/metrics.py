@@ -39,8 +39,9 @@ def _stats(expr: pl.Expr, name: str) -> list[pl.Expr]:
 def vehicle_table(steps: pl.DataFrame) -> pl.DataFrame:
     """One row per vehicle: whether it reached the stop line, its travel time and its stops."""
     v = pl.col("v").sort_by("t_s")
-    return steps.group_by([*KEYS, "veh_id", "is_cav"]).agg(
-        (pl.col("d").min() < REACHED_D_M).alias("reached"),
+    end = pl.col("t_s").max().over("eval_id")  # still on the approach when the episode ends: not reached
+    return steps.with_columns(end.alias("_end")).group_by([*KEYS, "veh_id", "is_cav"]).agg(
+        ((pl.col("d").min() < REACHED_D_M) & (pl.col("t_s").max() < pl.col("_end").first())).alias("reached"),
         (pl.col("t_s").max() - pl.col("t_s").min()).alias("travel_time_s"),
         ((v < STOP_SPEED) & (v.shift(1) >= STOP_SPEED)).sum().alias("stops"),
     )

@@ -1,0 +1,95 @@
+"""SUMO evaluation runs for real on the site: the safety law, the baselines, determinism."""
+
+from __future__ import annotations
+
+import numpy as np
+import polars as pl
+import pytest
+
+from pipelines import features as F
+from pipelines.controllers import make_controller
+from pipelines.controllers.mpc import MpcController
+from pipelines.evaluation import EpisodeSpec, evaluate
+from pipelines.scenario import IDM_PARAMS, ScenarioConfig
+from pipelines.simulation import run_episode
+
+SCN = ScenarioConfig(volume="medium", mpr=1.0, seed=3, duration_s=240.0, warmup_s=30.0)
+
+
+@pytest.fixture(scope="module")
+def episodes(site, session_root):
+    return {m: run_episode(site, SCN, make_controller(m), root=session_root)
+            for m in ("idm", "glosa", "mpc", "constant:2.6")}
+
+
+def _crossed_on_red(steps: pl.DataFrame) -> int:
+    """CAVs whose last step on the approach, right before the stop line, was in red (not counting
+    those still waiting there when the episode ends)."""
+    end = steps["t_s"].max()
+    last = steps.filter("is_cav").sort("t_s").group_by("veh_id").agg(pl.all().last())
+    return last.filter((pl.col("d") < 7.5) & (pl.col("phase") == "R") & (pl.col("t_s") < end)).height
+
+
+def test_the_safety_law_keeps_speeds_and_accelerations_in_bounds(episodes):
+    for method in ("mpc", "constant:2.6"):
+        cav = episodes[method].steps.filter("is_cav")
+        assert cav.height > 100
+        assert cav["v"].min() >= 0 and cav["v"].max() <= IDM_PARAMS["maxSpeed"] + 1e-6
+        assert cav["a"].max() <= F.ACTION_HIGH + 1e-6
+
+
+def test_the_idm_shield_prevents_collisions_under_an_adversarial_controller(episodes):
+    ep = episodes["constant:2.6"]
+    assert ep.decisions > 0
+    assert ep.collisions == []
+    assert _crossed_on_red(ep.steps) == 0
+    # The adversary asks for +2.6 all the time; the shield makes the CAVs queue at red all the same.
+    stopped = ep.steps.filter(pl.col("is_cav") & (pl.col("v") < 0.1) & (pl.col("phase") == "R"))
+    assert stopped.height > 0
+
+
+def test_glosa_differs_from_idm(episodes):
+    a, b = episodes["idm"].steps, episodes["glosa"].steps
+    assert a.height > 0 and b.height > 0
+    joined = a.join(b, on=["veh_id", "t_s"], suffix="_g").filter("is_cav")
+    assert (joined["v"] - joined["v_g"]).abs().max() > 0.5
+
+
+def test_mpc_reaches_the_stop_line_at_or_after_green(episodes):
+    ep = episodes["mpc"]
+    assert ep.collisions == [] and _crossed_on_red(ep.steps) == 0
+    reached = ep.steps.filter(pl.col("is_cav") & (pl.col("d") < 7.5))
+    assert reached.height > 0
+    # The plan itself never crosses before green: at red with 10 s to green, 30 m from the line.
+    mpc = MpcController()
+    plan = mpc.plan(np.array([30.0, 8.0, 10.0, 10.0, 0.0, 1000.0, 0.0, 0.0]))
+    v = 8.0 + np.cumsum(plan) * 0.5
+    x = np.cumsum(np.concatenate([[8.0], v[:-1]]) * 0.5 + 0.5 * plan * 0.25)
+    t = np.arange(1, len(plan) + 1) * 0.5
+    assert (x[t < 10.0] <= 30.0 + 1e-6).all()
+    assert (plan >= F.ACTION_LOW - 1e-9).all() and (plan <= F.ACTION_HIGH + 1e-9).all()
+    assert mpc.solve_times == [] and ep.decision_time_s > 0
+
+
+def test_runs_are_deterministic_per_seed(site, session_root, episodes):
+    again = run_episode(site, SCN, make_controller("mpc"), root=session_root)
+    assert again.steps.equals(episodes["mpc"].steps)
+    other = run_episode(site, ScenarioConfig(**{**SCN.as_dict(), "seed": 4}), make_controller("mpc"), root=session_root)
+    assert not other.steps.equals(episodes["mpc"].steps)
+
+
+def test_parallel_evaluation_equals_serial_and_summaries_follow_their_definitions(session_root):
+    specs = [EpisodeSpec("idm", ScenarioConfig(**{**SCN.as_dict(), "seed": s, "duration_s": 150.0})) for s in (1, 2)]
+    serial = evaluate(specs, session_root, workers=1)
+    parallel = evaluate(specs, session_root, workers=2)
+    assert serial.steps.equals(parallel.steps)
+    summary = serial.summary()
+    cav = summary.filter("is_cav").row(0, named=True)
+    steps = serial.steps.filter("is_cav")
+    ttc = steps["ttc"].drop_nulls().clip(upper_bound=30.0)
+    assert cav["ttc_mean"] == pytest.approx(ttc.mean())
+    assert cav["ttc_cv"] == pytest.approx(ttc.std() / ttc.mean())
+    assert cav["near_miss_2s"] == pytest.approx((steps["ttc"] < 2).sum() / steps.height)
+    assert cav["jerk_mean"] == pytest.approx(steps["jerk"].abs().mean())
+    assert cav["vehicles"] == steps["veh_id"].n_unique()
+    assert set(serial.episodes["seed"]) == {1, 2}
