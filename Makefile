@@ -30,6 +30,7 @@ ui: install
 bench: install
 	$(BIN)/ilsg bench ingest --minutes 60 --json
 	$(BIN)/ilsg bench mdp --minutes 60 --json
+	$(BIN)/ilsg bench sim --duration 600 --json
 
 ## Remove everything produced under the data root (.ilsg/ unless ILSG_HOME is set).
 clean-data:

@@ -263,5 +263,16 @@ _bench_command("ingest", 60.0, "Reading and validating a drop, next to the floor
 _bench_command("mdp", 60.0, "The MDP build from a drop's CSV, next to the floor: reading that CSV and writing it as parquet.")
 
 
+@bench.command("sim")
+@click.option("--duration", type=float, default=600.0, show_default=True, help="Simulated seconds.")
+@click.option("--json", "as_json", is_flag=True, help="Print one JSON object.")
+def bench_sim(duration: float, as_json: bool) -> None:
+    """A controlled SUMO run (MPC) next to the plain sumo binary on the same scenario; per-decision times."""
+    from pipelines.benchmarks import bench_sim as run_bench
+
+    res = run_bench(DataRoot.resolve(), duration)
+    click.echo(json.dumps(res) if as_json else "\n".join(f"{k:>24}: {v}" for k, v in res.items()))
+
+
 if __name__ == "__main__":
     cli()

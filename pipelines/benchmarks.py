@@ -8,6 +8,7 @@ import tempfile
 import time
 from pathlib import Path
 
+import numpy as np
 import polars as pl
 
 from pipelines import citysim
@@ -72,3 +73,43 @@ def bench_mdp(root: DataRoot, minutes: float = 60.0) -> dict[str, float | int]:
             "rows": build.transitions.height, "raw_rows": parsed.trajectories.height,
             "episodes": build.transitions["episode_id"].n_unique(), "minutes": minutes,
             "peak_rss_mb": round(peak_rss_mb(), 1)}
+
+
+def bench_sim(root: DataRoot, duration_s: float = 600.0, seed: int = 1) -> dict[str, float | int | None]:
+    """A controlled SUMO run (every CAV observed, decided for and driven through the safety law,
+    every vehicle-step recorded; the controller a constant, so that the harness is what is
+    timed) next to the plain `sumo` binary on the same network, routes and seed; then the same
+    run with the MPC, for its per-decision times."""
+    import subprocess
+
+    from pipelines.controllers import ConstantController
+    from pipelines.controllers.mpc import MpcController
+    from pipelines.scenario import ScenarioConfig, write_routes
+    from pipelines.simulation import run_episode
+    from pipelines.sites import get_site
+    from pipelines.sumo_network import build_network, sumo_binary
+
+    site = get_site()
+    scn = ScenarioConfig(duration_s=duration_s, warmup_s=60.0, seed=seed, mpr=1.0)
+    net = build_network(site, root)
+    controlled = run_episode(site, scn, ConstantController(2.6), root=root)  # the shield makes it IDM-like
+    mpc = MpcController()
+    with_mpc = run_episode(site, scn, mpc, root=root)
+    with tempfile.TemporaryDirectory(dir=root.cache) as tmp:
+        routes = Path(tmp) / "routes.rou.xml"
+        write_routes(routes, site, scn, glosa=False)
+        cmd = [sumo_binary("sumo"), "--net-file", str(net), "--route-files", str(routes),
+               "--step-length", str(scn.step_s), "--seed", str(seed), "--end", str(duration_s),
+               "--time-to-teleport", "-1", "--no-step-log", "true", "--no-warnings", "true"]
+        t0 = time.perf_counter()
+        subprocess.run(cmd, check=True, capture_output=True)
+        bare_s = time.perf_counter() - t0
+    solves = np.asarray(mpc.solve_times)
+    return {"controlled_s": round(controlled.wall_s, 3), "bare_sumo_s": round(bare_s, 3),
+            "ratio": round(controlled.wall_s / bare_s, 3),
+            "mpc_ms_per_decision": round(1000 * float(np.median(solves)), 3) if solves.size else None,
+            "mpc_ms_per_decision_p95": round(1000 * float(np.quantile(solves, 0.95)), 3) if solves.size else None,
+            "decisions": int(controlled.decisions), "mpc_run_s": round(with_mpc.wall_s, 3),
+            # No learned policy exists until the registry lands (issue 5).
+            "policy_ms_per_decision": None,
+            "simulated_s": duration_s, "peak_rss_mb": round(peak_rss_mb(), 1)}

@@ -80,6 +80,15 @@ class SignalProgram:
         return float(t_cur[0]), float(t_next[0]), float(p_cur[0])
 
 
+_LANE_LENGTH: dict[str, float] = {}
+
+
+def _lane_length(traci, lane: str) -> float:
+    if lane not in _LANE_LENGTH:
+        _LANE_LENGTH[lane] = traci.lane.getLength(lane)
+    return _LANE_LENGTH[lane]
+
+
 def observe(traci, veh_ids: list[str], spat: tuple[float, float, float], min_gap: float):
     """State batch (n × 8, `features.STATE` order) of vehicles on the study approach, and the leaders' raw facts."""
     n = len(veh_ids)
@@ -92,9 +101,11 @@ def observe(traci, veh_ids: list[str], spat: tuple[float, float, float], min_gap
     v = np.zeros(n)
     a = np.zeros(n)
     d = np.zeros(n)
+    lanes = []
     for k, vid in enumerate(veh_ids):
         lane = traci.vehicle.getLaneID(vid)
-        d[k] = traci.lane.getLength(lane) - traci.vehicle.getLanePosition(vid)
+        lanes.append(int(lane.rsplit("_", 1)[1]))
+        d[k] = _lane_length(traci, lane) - traci.vehicle.getLanePosition(vid)
         v[k] = traci.vehicle.getSpeed(vid)
         a[k] = traci.vehicle.getAcceleration(vid)
         lead = traci.vehicle.getLeader(vid, LEADER_RANGE_M)
@@ -111,21 +122,25 @@ def observe(traci, veh_ids: list[str], spat: tuple[float, float, float], min_gap
     obs[:, idx["d"]], obs[:, idx["v"]] = d, v
     obs[:, idx["t_cur"]], obs[:, idx["t_next"]], obs[:, idx["p_cur"]] = spat
     obs[:, idx["dd"]], obs[:, idx["dv"]], obs[:, idx["da"]] = dd, dv, da
-    return obs, {"has_leader": has, "gap": gap, "v_leader": v_l, "a": a, "leader_id": leader_ids}
+    return obs, {"has_leader": has, "gap": gap, "v_leader": v_l, "a": a, "leader_id": leader_ids, "lane": lanes}
 
 
-def shield_speeds(traci, veh_ids, obs, accel, state_letter: str, step_s: float) -> tuple[np.ndarray, np.ndarray]:
-    """The safety law: the commanded speeds and the IDM accelerations they were bounded by."""
+def shield_speeds(traci, veh_ids, obs, facts, accel, state_letter: str, step_s: float) -> tuple[np.ndarray, np.ndarray]:
+    """The safety law: the commanded speeds and the IDM accelerations they were bounded by.
+
+    Uses the true observation (`obs`, `facts` from `observe`), never the faulted one: the shield
+    is the vehicle's own sensing, not V2X."""
     idx = {name: i for i, name in enumerate(F.STATE_NAMES)}
     v = obs[:, idx["v"]]
     d = obs[:, idx["d"]]
     a_idm = np.empty(len(veh_ids))
     for k, vid in enumerate(veh_ids):
-        v_safe = traci.vehicle.getMaxSpeed(vid)
-        lead = traci.vehicle.getLeader(vid, LEADER_RANGE_M)
-        if lead and lead[0]:
+        v_safe = IDM_PARAMS["maxSpeed"]
+        lead = facts["leader_id"][k]
+        if lead is not None:
+            sumo_gap = facts["gap"][k] - IDM_PARAMS["minGap"]
             v_safe = min(v_safe, traci.vehicle.getFollowSpeed(
-                vid, v[k], lead[1], traci.vehicle.getSpeed(lead[0]), traci.vehicle.getDecel(lead[0]), lead[0]))
+                vid, v[k], sumo_gap, facts["v_leader"][k], IDM_PARAMS["decel"], lead))
         must_stop = state_letter == "R" or (state_letter == "Y" and d[k] > v[k] ** 2 / (2 * IDM_PARAMS["decel"]))
         if must_stop:
             v_safe = min(v_safe, traci.vehicle.getStopSpeed(vid, v[k], max(d[k], 0.0)))
@@ -202,7 +217,8 @@ def _loop(traci, site, scn, controller, fault_model, kinds, method) -> EpisodeRe
                 accel = np.asarray(controller.act(seen, cav_ids), dtype=float)
                 decision_time += time.perf_counter() - t0
                 decisions += len(cav_ids)
-                v_cmd, _ = shield_speeds(traci, cav_ids, obs[cav_idx], accel, letter, scn.step_s)
+                cav_facts = {k: [facts[k][i] for i in cav_idx] for k in ("leader_id", "gap", "v_leader")}
+                v_cmd, _ = shield_speeds(traci, cav_ids, obs[cav_idx], cav_facts, accel, letter, scn.step_s)
                 for vid, vc in zip(cav_ids, v_cmd):
                     traci.vehicle.setSpeed(vid, float(vc))
                     controlled.add(vid)
@@ -210,7 +226,7 @@ def _loop(traci, site, scn, controller, fault_model, kinds, method) -> EpisodeRe
             continue
         rows["veh_id"] += on_approach
         rows["t_s"] += [t] * len(on_approach)
-        rows["lane"] += [traci.vehicle.getLaneIndex(v) for v in on_approach]
+        rows["lane"] += facts["lane"]
         rows["d"] += obs[:, 0].tolist()
         rows["v"] += obs[:, 1].tolist()
         rows["a"] += facts["a"].tolist()
