@@ -26,7 +26,7 @@ from pipelines.simulation import run_episode
 from pipelines.sites import get_site
 
 STEP_COLUMNS = ["eval_id", "method", "mpr", "volume", "seed", "variant", "fault", "veh_id", "is_cav", "t_s",
-                "lane", "d", "v", "a", "jerk", "gap", "ttc", "time_headway", "phase"]
+                "lane", "d", "v", "a", "jerk", "gap", "ttc", "time_headway", "phase", "leader_id"]
 
 
 @dataclass(frozen=True)

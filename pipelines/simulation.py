@@ -151,8 +151,12 @@ def shield_speeds(traci, veh_ids, obs, facts, accel, state_letter: str, step_s: 
 
 
 def run_episode(site: Site, scn: ScenarioConfig, controller: Controller, faults: FaultConfig = FaultConfig(),
-                root: DataRoot | None = None, method: str | None = None) -> EpisodeResult:
-    """Simulate one scenario with one controller; every vehicle-step on the study approach after the warm-up."""
+                root: DataRoot | None = None, method: str | None = None,
+                ssm_file: Path | None = None) -> EpisodeResult:
+    """Simulate one scenario with one controller; every vehicle-step on the study approach after the warm-up.
+
+    With `ssm_file`, SUMO's SSM device logs every vehicle's conflicts (TTC) there, the
+    reference our TTC is checked against."""
     root = root or DataRoot.resolve()
     traci = load_libsumo()
     net = build_network(site, root)
@@ -170,6 +174,11 @@ def run_episode(site: Site, scn: ScenarioConfig, controller: Controller, faults:
                "--duration-log.disable", "true"]
         if controller.glosa:
             cmd += list(GLOSA_OPTIONS)
+        if ssm_file is not None:
+            cmd += ["--device.ssm.probability", "1", "--device.ssm.measures", "TTC",
+                    "--device.ssm.range", str(LEADER_RANGE_M), "--device.ssm.file", str(ssm_file),
+                    "--device.ssm.thresholds", "1000",  # log every encounter, not only those under 3 s
+                    "--device.ssm.trajectories", "true"]
         traci.start(cmd)
         try:
             result = _loop(traci, site, scn, controller, fault_model, kinds, method)
@@ -183,7 +192,8 @@ def run_episode(site: Site, scn: ScenarioConfig, controller: Controller, faults:
 def _loop(traci, site, scn, controller, fault_model, kinds, method) -> EpisodeResult:
     group = site.group(site.study_signal_group)
     program = None
-    rows = {k: [] for k in ("veh_id", "t_s", "lane", "d", "v", "a", "gap", "v_leader", "has_leader", "phase")}
+    rows = {k: [] for k in ("veh_id", "t_s", "lane", "d", "v", "a", "gap", "v_leader", "has_leader", "leader_id",
+                            "phase")}
     controlled: set[str] = set()
     collisions: list[dict] = []
     decisions, decision_time = 0, 0.0
@@ -233,6 +243,7 @@ def _loop(traci, site, scn, controller, fault_model, kinds, method) -> EpisodeRe
         rows["gap"] += facts["gap"].tolist()
         rows["v_leader"] += facts["v_leader"].tolist()
         rows["has_leader"] += facts["has_leader"].tolist()
+        rows["leader_id"] += facts["leader_id"]
         rows["phase"] += [letter] * len(on_approach)
     steps_df = _steps_frame(rows, kinds, scn)
     return EpisodeResult(steps_df, collisions, decisions, decision_time, 0.0, scn.duration_s)
@@ -255,6 +266,7 @@ def _steps_frame(rows, kinds, scn: ScenarioConfig) -> pl.DataFrame:
         "gap": pl.Series(rows["gap"], dtype=pl.Float64),
         "v_leader": pl.Series(rows["v_leader"], dtype=pl.Float64),
         "has_leader": pl.Series(rows["has_leader"], dtype=pl.Boolean),
+        "leader_id": pl.Series(rows["leader_id"], dtype=pl.String),
         "phase": pl.Series(rows["phase"], dtype=pl.String),
     })
     ttc = time_to_collision(df["has_leader"].to_numpy(), df["gap"].to_numpy(), df["v"].to_numpy(),
