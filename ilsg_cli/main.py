@@ -150,6 +150,13 @@ def eval_cmd(method, mpr, volume, seeds, duration, warmup, workers, v2v_loss, v2
     from pipelines.faults import FaultConfig
     from pipelines.scenario import ScenarioConfig
 
+    from pipelines.controllers import make_controller
+
+    try:
+        make_controller(method)
+    except (ValueError, NotImplementedError) as e:
+        click.echo(f"cannot evaluate {method!r}: {e}", err=True)
+        sys.exit(2)
     prof = get_profile()
     base = ScenarioConfig(duration_s=duration or prof.eval_duration_s,
                           warmup_s=warmup if warmup is not None else prof.eval_warmup_s)

@@ -20,6 +20,7 @@ Solved with CasADi's qpOASES; every solve is timed.
 from __future__ import annotations
 
 import contextlib
+import io
 import math
 import os
 import sys
@@ -76,12 +77,14 @@ def terminal_time(d: float, v: float, t_cur: float, t_next: float, green: bool, 
 @contextlib.contextmanager
 def _quiet_stdout():
     """qpOASES prints its licence banner from C++ on first use; keep it off the user's terminal."""
+    # CasADi routes C++ output through Python's sys.stdout; a plain C library would write to fd 1.
     sys.stdout.flush()
     saved = os.dup(1)
     with open(os.devnull, "w") as null:
         os.dup2(null.fileno(), 1)
         try:
-            yield
+            with contextlib.redirect_stdout(io.StringIO()):
+                yield
         finally:
             os.dup2(saved, 1)
             os.close(saved)

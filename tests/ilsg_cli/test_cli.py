@@ -85,3 +85,29 @@ def test_bench_commands_report_their_figures_next_to_the_floor():
         # The ratio is taken before rounding the two times to milliseconds.
         assert abs(out["ratio"] - out[key] / out["floor_s"]) < 0.05 * out["ratio"]
         assert out["rows"] > 0
+
+
+def test_eval_writes_the_contract_tables_and_prints_the_summary(tmp_path):
+    out = tmp_path / "ev"
+    res = CliRunner().invoke(cli, ["eval", "--method", "glosa", "--mpr", "0.5", "--volume", "low",
+                                   "--seeds", "1", "--duration", "120", "--warmup", "20", "--workers", "1",
+                                   "--out", str(out)])
+    assert res.exit_code == 0, res.output
+    steps = pl.read_parquet(out / "steps.parquet")
+    assert steps.columns[:19] == ["eval_id", "method", "mpr", "volume", "seed", "variant", "fault", "veh_id",
+                                  "is_cav", "t_s", "lane", "d", "v", "a", "jerk", "gap", "ttc", "time_headway",
+                                  "phase"]
+    assert set(steps["method"]) == {"glosa"} and steps["is_cav"].any() and (~steps["is_cav"]).any()
+    summary = pl.read_parquet(out / "summary.parquet")
+    assert summary.height == 2 and "near_miss_2s" in summary.columns  # CAVs and HDVs
+    assert "glosa" in res.output
+    bad = CliRunner().invoke(cli, ["eval", "--method", "policy:champion", "--out", str(tmp_path / "x")])
+    assert bad.exit_code == 2 and "registry" in bad.output
+
+
+def test_bench_sim_reports_the_harness_next_to_plain_sumo():
+    res = CliRunner().invoke(cli, ["bench", "sim", "--duration", "60", "--json"])
+    assert res.exit_code == 0, res.output
+    out = json.loads(res.output)
+    assert {"controlled_s", "bare_sumo_s", "ratio", "mpc_ms_per_decision", "policy_ms_per_decision"} <= set(out)
+    assert out["mpc_ms_per_decision"] > 0 and out["decisions"] > 0
