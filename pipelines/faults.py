@@ -62,8 +62,10 @@ class FaultModel:
         self._held: dict[str, np.ndarray] = {}
 
     def apply(self, veh_ids: list[str], obs: np.ndarray) -> np.ndarray:
-        out = np.array(obs, dtype=float, copy=True)
         c = self.cfg
+        if c == FaultConfig():
+            return obs
+        out = np.array(obs, dtype=float, copy=True)
         for k, vid in enumerate(veh_ids):
             v2x = out[k, V2X].copy()
             if c.delay_steps:

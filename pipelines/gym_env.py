@@ -111,8 +111,7 @@ class SpeedGuidanceEnv(gym.Env):
         a = float(np.clip(np.asarray(action, dtype=float).reshape(-1)[0], F.ACTION_LOW, F.ACTION_HIGH))
         s = self._obs
         t = traci.simulation.getTime()
-        letter = "G" if s[_I["p_cur"]] == 1.0 else self._program.timeline.states[
-            int(np.searchsorted(self._program.timeline.starts, t, side="right") - 1)]
+        letter = self._program.state(t)
         facts = {k: self._facts[k] for k in ("leader_id", "gap", "v_leader")}
         v_cmd, _ = shield_speeds(traci, [EGO], s[None, :], facts, np.array([a]), str(letter), self.scenario.step_s)
         traci.vehicle.setSpeed(EGO, float(v_cmd[0]))

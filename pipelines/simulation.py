@@ -13,6 +13,7 @@ SUMO (`setSpeed(-1)`) once it leaves the study approach.
 
 from __future__ import annotations
 
+import bisect
 import tempfile
 import time
 from dataclasses import dataclass, field
@@ -74,10 +75,19 @@ class SignalProgram:
                 t += d
         self.timeline = SpatTimeline(np.array(starts), np.array(ends), np.array(letters),
                                      average_s={}, repaired_s=0.0, overlap_s=0.0, gaps=0, filled_s=0.0)
+        self._starts = starts
+        self._green_starts = [a for a, s in zip(starts, letters) if s == "G"]
 
-    def at(self, t: float):
-        t_cur, t_next, p_cur = self.timeline.at(np.array([t]))
-        return float(t_cur[0]), float(t_next[0]), float(p_cur[0])
+    def at(self, t: float) -> tuple[float, float, float]:
+        """(t_cur, t_next, p_cur) at time t: `features.spat_features`, on one instant without numpy overhead."""
+        tl = self.timeline
+        i = bisect.bisect_right(self._starts, t) - 1
+        j = bisect.bisect_right(self._green_starts, t)
+        t_cur, t_next, p_cur = F.spat_features(tl.states[i], tl.ends[i], self._green_starts[j], t)
+        return float(t_cur), float(t_next), float(p_cur)
+
+    def state(self, t: float) -> str:
+        return str(self.timeline.states[bisect.bisect_right(self._starts, t) - 1])
 
 
 _LANE_LENGTH: dict[str, float] = {}
@@ -89,35 +99,61 @@ def _lane_length(traci, lane: str) -> float:
     return _LANE_LENGTH[lane]
 
 
-def observe(traci, veh_ids: list[str], spat: tuple[float, float, float], min_gap: float):
-    """State batch (n × 8, `features.STATE` order) of vehicles on the study approach, and the leaders' raw facts."""
+def subscribe_vars(traci) -> list[int]:
+    tc = traci.constants
+    return [tc.VAR_LANE_ID, tc.VAR_LANEPOSITION, tc.VAR_SPEED, tc.VAR_ACCELERATION, tc.VAR_LEADER]
+
+
+def subscribe(traci, veh_id: str) -> None:
+    """One subscription per vehicle: its lane, position, speed, acceleration and leader, read in one call per step."""
+    traci.vehicle.subscribe(veh_id, subscribe_vars(traci), parameters={traci.constants.VAR_LEADER: LEADER_RANGE_M})
+
+
+def _query(traci, veh_ids: list[str]) -> dict[str, dict]:
+    """The subscription's values through single calls, for callers that do not subscribe."""
+    tc = traci.constants
+    out = {}
+    for vid in veh_ids:
+        out[vid] = {tc.VAR_LANE_ID: traci.vehicle.getLaneID(vid), tc.VAR_LANEPOSITION: traci.vehicle.getLanePosition(vid),
+                    tc.VAR_SPEED: traci.vehicle.getSpeed(vid), tc.VAR_ACCELERATION: traci.vehicle.getAcceleration(vid),
+                    tc.VAR_LEADER: traci.vehicle.getLeader(vid, LEADER_RANGE_M)}
+    return out
+
+
+def observe(traci, veh_ids: list[str], spat: tuple[float, float, float], min_gap: float,
+            subs: dict[str, dict] | None = None):
+    """State batch (n × 8, `features.STATE` order) of vehicles on the study approach, and the leaders' raw facts.
+
+    `subs` are this step's subscription results (`getAllSubscriptionResults`); without them
+    the values are queried one call at a time."""
+    tc = traci.constants
+    if subs is None:
+        subs = _query(traci, veh_ids)
     n = len(veh_ids)
-    obs = np.zeros((n, len(F.STATE_NAMES)))
-    leader_ids: list[str | None] = []
     has = np.zeros(n, dtype=bool)
-    gap = np.zeros(n)
-    v_l = np.zeros(n)
-    a_l = np.zeros(n)
-    v = np.zeros(n)
-    a = np.zeros(n)
-    d = np.zeros(n)
+    gap, v_l, a_l, v, a, d = (np.zeros(n) for _ in range(6))
+    leader_ids: list[str | None] = []
     lanes = []
     for k, vid in enumerate(veh_ids):
-        lane = traci.vehicle.getLaneID(vid)
+        r = subs[vid]
+        lane = r[tc.VAR_LANE_ID]
         lanes.append(int(lane.rsplit("_", 1)[1]))
-        d[k] = _lane_length(traci, lane) - traci.vehicle.getLanePosition(vid)
-        v[k] = traci.vehicle.getSpeed(vid)
-        a[k] = traci.vehicle.getAcceleration(vid)
-        lead = traci.vehicle.getLeader(vid, LEADER_RANGE_M)
+        d[k] = _lane_length(traci, lane) - r[tc.VAR_LANEPOSITION]
+        v[k] = r[tc.VAR_SPEED]
+        a[k] = r[tc.VAR_ACCELERATION]
+        lead = r[tc.VAR_LEADER]
         if lead and lead[0]:
             has[k] = True
             gap[k] = lead[1] + min_gap  # SUMO's gap leaves out minGap; ours is bumper to bumper
-            v_l[k] = traci.vehicle.getSpeed(lead[0])
-            a_l[k] = traci.vehicle.getAcceleration(lead[0])
+            lr = subs.get(lead[0])
+            if lr is None:
+                lr = _query(traci, [lead[0]])[lead[0]]
+            v_l[k], a_l[k] = lr[tc.VAR_SPEED], lr[tc.VAR_ACCELERATION]
             leader_ids.append(lead[0])
         else:
             leader_ids.append(None)
     dd, dv, da = F.leader_features(has, gap, v, v_l, a, a_l)
+    obs = np.zeros((n, len(F.STATE_NAMES)))
     idx = {name: i for i, name in enumerate(F.STATE_NAMES)}
     obs[:, idx["d"]], obs[:, idx["v"]] = d, v
     obs[:, idx["t_cur"]], obs[:, idx["t_next"]], obs[:, idx["p_cur"]] = spat
@@ -200,6 +236,10 @@ def _loop(traci, site, scn, controller, fault_model, kinds, method) -> EpisodeRe
     steps = int(round(scn.duration_s / scn.step_s))
     for _ in range(steps):
         traci.simulationStep()
+        # The study approach is a source edge: exactly the vehicles departing on it are observed.
+        for vid in traci.simulation.getDepartedIDList():
+            if traci.vehicle.getRoadID(vid) == site.study_edge:
+                subscribe(traci, vid)
         t = traci.simulation.getTime()
         if program is None:
             program = SignalProgram(traci, site.tls_id, group.link_indices[0], scn.duration_s + 600.0)
@@ -207,6 +247,10 @@ def _loop(traci, site, scn, controller, fault_model, kinds, method) -> EpisodeRe
             collisions.append({"t_s": t, "collider": c.collider, "victim": c.victim, "type": c.type,
                                "lane": c.lane})
         on_approach = list(traci.edge.getLastStepVehicleIDs(site.study_edge))
+        subs = traci.vehicle.getAllSubscriptionResults()
+        for vid in set(subs) - set(on_approach):  # past the stop line: no longer observed
+            if vid in traci.vehicle.getIDList():
+                traci.vehicle.unsubscribe(vid)
         for vid in list(controlled):
             if vid not in on_approach:
                 controlled.discard(vid)
@@ -216,8 +260,11 @@ def _loop(traci, site, scn, controller, fault_model, kinds, method) -> EpisodeRe
         if not on_approach:
             continue
         spat = program.at(t)
-        obs, facts = observe(traci, on_approach, spat, IDM_PARAMS["minGap"])
-        letter = "G" if spat[2] == 1.0 else ("Y" if _state_now(program, t) == "Y" else "R")
+        missing = [v for v in on_approach if v not in subs]  # e.g. inserted before the first step
+        if missing:
+            subs = {**subs, **_query(traci, missing)}
+        obs, facts = observe(traci, on_approach, spat, IDM_PARAMS["minGap"], subs)
+        letter = program.state(t)
         if controller.external:
             cav_idx = [k for k, vid in enumerate(on_approach) if kinds.get(vid, False)]
             if cav_idx:
@@ -247,12 +294,6 @@ def _loop(traci, site, scn, controller, fault_model, kinds, method) -> EpisodeRe
         rows["phase"] += [letter] * len(on_approach)
     steps_df = _steps_frame(rows, kinds, scn)
     return EpisodeResult(steps_df, collisions, decisions, decision_time, 0.0, scn.duration_s)
-
-
-def _state_now(program: SignalProgram, t: float) -> str:
-    tl = program.timeline
-    i = int(np.searchsorted(tl.starts, t, side="right") - 1)
-    return str(tl.states[i])
 
 
 def _steps_frame(rows, kinds, scn: ScenarioConfig) -> pl.DataFrame:
