@@ -75,6 +75,9 @@ def bench_mdp(root: DataRoot, minutes: float = 60.0) -> dict[str, float | int]:
             "peak_rss_mb": round(peak_rss_mb(), 1)}
 
 
+REPEATS = 5
+
+
 def bench_sim(root: DataRoot, duration_s: float = 600.0, seed: int = 1) -> dict[str, float | int | None]:
     """A controlled SUMO run (every CAV observed, decided for and driven through the safety law,
     every vehicle-step recorded; the controller a constant, so that the harness is what is
@@ -85,31 +88,36 @@ def bench_sim(root: DataRoot, duration_s: float = 600.0, seed: int = 1) -> dict[
     from pipelines.controllers import ConstantController
     from pipelines.controllers.mpc import MpcController
     from pipelines.scenario import ScenarioConfig, write_routes
-    from pipelines.simulation import run_episode
+    from pipelines.simulation import run_episode, sumo_command
     from pipelines.sites import get_site
-    from pipelines.sumo_network import build_network, sumo_binary
+    from pipelines.sumo_network import build_network
 
     site = get_site()
     scn = ScenarioConfig(duration_s=duration_s, warmup_s=60.0, seed=seed, mpr=1.0)
     net = build_network(site, root)
-    controlled = run_episode(site, scn, ConstantController(2.6), root=root)  # the shield makes it IDM-like
-    mpc = MpcController()
-    with_mpc = run_episode(site, scn, mpc, root=root)
+    # Interleaved, best of REPEATS for both timed sides: this machine's timings wander by a third
+    # between runs, and interleaving gives both sides the same weather.
+    controlled_s, bare_s, decisions = [], [], 0
     with tempfile.TemporaryDirectory(dir=root.cache) as tmp:
         routes = Path(tmp) / "routes.rou.xml"
         write_routes(routes, site, scn, glosa=False)
-        cmd = [sumo_binary("sumo"), "--net-file", str(net), "--route-files", str(routes),
-               "--step-length", str(scn.step_s), "--seed", str(seed), "--end", str(duration_s),
-               "--time-to-teleport", "-1", "--no-step-log", "true", "--no-warnings", "true"]
-        t0 = time.perf_counter()
-        subprocess.run(cmd, check=True, capture_output=True)
-        bare_s = time.perf_counter() - t0
+        cmd = sumo_command(net, routes, scn)
+        for _ in range(REPEATS):
+            t0 = time.perf_counter()
+            subprocess.run(cmd, check=True, capture_output=True)
+            bare_s.append(time.perf_counter() - t0)
+            run = run_episode(site, scn, ConstantController(2.6), root=root)  # +2.6 under the shield drives like IDM
+            controlled_s.append(run.wall_s)
+            decisions = run.decisions
+    controlled, bare = min(controlled_s), min(bare_s)
+    mpc = MpcController()
+    with_mpc = run_episode(site, scn, mpc, root=root)
     solves = np.asarray(mpc.solve_times)
-    return {"controlled_s": round(controlled.wall_s, 3), "bare_sumo_s": round(bare_s, 3),
-            "ratio": round(controlled.wall_s / bare_s, 3),
+    return {"controlled_s": round(controlled, 3), "bare_sumo_s": round(bare, 3),
+            "ratio": round(controlled / bare, 3),
             "mpc_ms_per_decision": round(1000 * float(np.median(solves)), 3) if solves.size else None,
             "mpc_ms_per_decision_p95": round(1000 * float(np.quantile(solves, 0.95)), 3) if solves.size else None,
-            "decisions": int(controlled.decisions), "mpc_run_s": round(with_mpc.wall_s, 3),
+            "decisions": int(decisions), "mpc_run_s": round(with_mpc.wall_s, 3),
             # No learned policy exists until the registry lands (issue 5).
             "policy_ms_per_decision": None,
             "simulated_s": duration_s, "peak_rss_mb": round(peak_rss_mb(), 1)}

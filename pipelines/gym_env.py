@@ -21,9 +21,9 @@ from pipelines import features as F
 from pipelines.paths import DataRoot
 from pipelines.rewards import RewardConfig, reward_parts, time_to_collision, total_reward
 from pipelines.scenario import CAV_TYPE, IDM_PARAMS, ScenarioConfig, write_routes
-from pipelines.simulation import SignalProgram, observe, shield_speeds
+from pipelines.simulation import SignalProgram, observe, shield_speeds, sumo_command
 from pipelines.sites import get_site
-from pipelines.sumo_network import build_network, load_libsumo, sumo_binary
+from pipelines.sumo_network import build_network, load_libsumo
 
 _I = {n: i for i, n in enumerate(F.STATE_NAMES)}
 #: Bounds that hold every state the scenario can produce.
@@ -60,11 +60,9 @@ class SpeedGuidanceEnv(gym.Env):
         net = build_network(self.site, self.root)
         self._tmp = tempfile.TemporaryDirectory(prefix="ilsg-env-")
         routes = Path(self._tmp.name) / "env.rou.xml"
-        write_routes(routes, self.site, replace(self.scenario, seed=seed), glosa=False)
-        traci.start([sumo_binary("sumo"), "--net-file", str(net), "--route-files", str(routes),
-                     "--step-length", str(self.scenario.step_s), "--seed", str(seed),
-                     "--time-to-teleport", "-1", "--no-step-log", "true", "--no-warnings", "true",
-                     "--collision.action", "warn"])
+        scn = replace(self.scenario, seed=seed)
+        write_routes(routes, self.site, scn, glosa=False)
+        traci.start(sumo_command(net, routes, scn))
         self._traci = traci
 
     def _close_sim(self) -> None:

@@ -32,6 +32,7 @@ from pipelines.sites import Site
 from pipelines.spat import SpatTimeline
 from pipelines.sumo_network import build_network, load_libsumo, sumo_binary
 
+_I = {name: i for i, name in enumerate(F.STATE_NAMES)}
 #: How far ahead a vehicle sees its leader (m): about the drone view's approach.
 LEADER_RANGE_M = 200.0
 _TO_STATE = {"G": "G", "g": "G", "y": "Y", "Y": "Y", "r": "R", "R": "R", "s": "R", "u": "Y", "o": "R", "O": "R"}
@@ -129,35 +130,40 @@ def observe(traci, veh_ids: list[str], spat: tuple[float, float, float], min_gap
     tc = traci.constants
     if subs is None:
         subs = _query(traci, veh_ids)
-    n = len(veh_ids)
-    has = np.zeros(n, dtype=bool)
-    gap, v_l, a_l, v, a, d = (np.zeros(n) for _ in range(6))
-    leader_ids: list[str | None] = []
-    lanes = []
-    for k, vid in enumerate(veh_ids):
+    k_lane, k_pos, k_speed, k_acc, k_lead = (tc.VAR_LANE_ID, tc.VAR_LANEPOSITION, tc.VAR_SPEED,
+                                             tc.VAR_ACCELERATION, tc.VAR_LEADER)
+    # Plain lists in the loop, arrays once at the end: element-wise numpy stores cost more than the maths.
+    lanes, d, v, a, has, gap, v_l, a_l, leader_ids = [], [], [], [], [], [], [], [], []
+    for vid in veh_ids:
         r = subs[vid]
-        lane = r[tc.VAR_LANE_ID]
-        lanes.append(int(lane.rsplit("_", 1)[1]))
-        d[k] = _lane_length(traci, lane) - r[tc.VAR_LANEPOSITION]
-        v[k] = r[tc.VAR_SPEED]
-        a[k] = r[tc.VAR_ACCELERATION]
-        lead = r[tc.VAR_LEADER]
+        lane = r[k_lane]
+        lanes.append(int(lane[lane.rindex("_") + 1:]))
+        length = _LANE_LENGTH.get(lane) or _lane_length(traci, lane)
+        d.append(length - r[k_pos])
+        v.append(r[k_speed])
+        a.append(r[k_acc])
+        lead = r[k_lead]
         if lead and lead[0]:
-            has[k] = True
-            gap[k] = lead[1] + min_gap  # SUMO's gap leaves out minGap; ours is bumper to bumper
-            lr = subs.get(lead[0])
-            if lr is None:
-                lr = _query(traci, [lead[0]])[lead[0]]
-            v_l[k], a_l[k] = lr[tc.VAR_SPEED], lr[tc.VAR_ACCELERATION]
-            leader_ids.append(lead[0])
+            lid = lead[0]
+            lr = subs.get(lid) or _query(traci, [lid])[lid]
+            has.append(True)
+            gap.append(lead[1] + min_gap)  # SUMO's gap leaves out minGap; ours is bumper to bumper
+            v_l.append(lr[k_speed])
+            a_l.append(lr[k_acc])
+            leader_ids.append(lid)
         else:
+            has.append(False)
+            gap.append(0.0)
+            v_l.append(0.0)
+            a_l.append(0.0)
             leader_ids.append(None)
+    n = len(veh_ids)
+    has, gap, v_l, a_l, v, a, d = (np.array(x, dtype=bool if x is has else float) for x in (has, gap, v_l, a_l, v, a, d))
     dd, dv, da = F.leader_features(has, gap, v, v_l, a, a_l)
-    obs = np.zeros((n, len(F.STATE_NAMES)))
-    idx = {name: i for i, name in enumerate(F.STATE_NAMES)}
-    obs[:, idx["d"]], obs[:, idx["v"]] = d, v
-    obs[:, idx["t_cur"]], obs[:, idx["t_next"]], obs[:, idx["p_cur"]] = spat
-    obs[:, idx["dd"]], obs[:, idx["dv"]], obs[:, idx["da"]] = dd, dv, da
+    obs = np.empty((n, len(F.STATE_NAMES)))
+    obs[:, _I["d"]], obs[:, _I["v"]] = d, v
+    obs[:, _I["t_cur"]], obs[:, _I["t_next"]], obs[:, _I["p_cur"]] = spat
+    obs[:, _I["dd"]], obs[:, _I["dv"]], obs[:, _I["da"]] = dd, dv, da
     return obs, {"has_leader": has, "gap": gap, "v_leader": v_l, "a": a, "leader_id": leader_ids, "lane": lanes}
 
 
@@ -166,24 +172,42 @@ def shield_speeds(traci, veh_ids, obs, facts, accel, state_letter: str, step_s: 
 
     Uses the true observation (`obs`, `facts` from `observe`), never the faulted one: the shield
     is the vehicle's own sensing, not V2X."""
-    idx = {name: i for i, name in enumerate(F.STATE_NAMES)}
-    v = obs[:, idx["v"]]
-    d = obs[:, idx["d"]]
-    a_idm = np.empty(len(veh_ids))
+    v = obs[:, _I["v"]].tolist()
+    d = obs[:, _I["d"]].tolist()
+    v_max, min_gap, decel = IDM_PARAMS["maxSpeed"], IDM_PARAMS["minGap"], IDM_PARAMS["decel"]
+    follow, stop = traci.vehicle.getFollowSpeed, traci.vehicle.getStopSpeed
+    a_idm = []
     for k, vid in enumerate(veh_ids):
-        v_safe = IDM_PARAMS["maxSpeed"]
+        v_safe = v_max
         lead = facts["leader_id"][k]
         if lead is not None:
-            sumo_gap = facts["gap"][k] - IDM_PARAMS["minGap"]
-            v_safe = min(v_safe, traci.vehicle.getFollowSpeed(
-                vid, v[k], sumo_gap, facts["v_leader"][k], IDM_PARAMS["decel"], lead))
-        must_stop = state_letter == "R" or (state_letter == "Y" and d[k] > v[k] ** 2 / (2 * IDM_PARAMS["decel"]))
-        if must_stop:
-            v_safe = min(v_safe, traci.vehicle.getStopSpeed(vid, v[k], max(d[k], 0.0)))
-        a_idm[k] = (v_safe - v[k]) / step_s
+            v_safe = min(v_safe, follow(vid, v[k], facts["gap"][k] - min_gap, facts["v_leader"][k], decel, lead))
+        if state_letter == "R" or (state_letter == "Y" and d[k] > v[k] ** 2 / (2 * decel)):
+            v_safe = min(v_safe, stop(vid, v[k], max(d[k], 0.0)))
+        a_idm.append((v_safe - v[k]) / step_s)
+    a_idm = np.array(a_idm)
+    v = obs[:, _I["v"]]
     a_cmd = np.minimum(F.clip_action(accel), a_idm)
     v_cmd = np.clip(v + a_cmd * step_s, 0.0, IDM_PARAMS["maxSpeed"])
     return v_cmd, a_idm
+
+
+def sumo_command(net: Path, routes: Path, scn: ScenarioConfig, glosa: bool = False,
+                 ssm_file: Path | None = None) -> list[str]:
+    """The SUMO command line of a scenario (also what the benchmark runs as plain `sumo`)."""
+    cmd = [sumo_binary("sumo"), "--net-file", str(net), "--route-files", str(routes),
+           "--step-length", str(scn.step_s), "--seed", str(scn.seed), "--end", str(scn.duration_s),
+           "--collision.action", "warn", "--collision.check-junctions", "true",
+           "--time-to-teleport", "-1", "--no-step-log", "true", "--no-warnings", "true",
+           "--duration-log.disable", "true"]
+    if glosa:
+        cmd += list(GLOSA_OPTIONS)
+    if ssm_file is not None:
+        cmd += ["--device.ssm.probability", "1", "--device.ssm.measures", "TTC",
+                "--device.ssm.range", str(LEADER_RANGE_M), "--device.ssm.file", str(ssm_file),
+                "--device.ssm.thresholds", "1000",  # log every encounter, not only those under 3 s
+                "--device.ssm.trajectories", "true"]
+    return cmd
 
 
 def run_episode(site: Site, scn: ScenarioConfig, controller: Controller, faults: FaultConfig = FaultConfig(),
@@ -203,19 +227,7 @@ def run_episode(site: Site, scn: ScenarioConfig, controller: Controller, faults:
     with tempfile.TemporaryDirectory(prefix="ilsg-episode-") as tmp:
         routes = Path(tmp) / "scenario.rou.xml"
         kinds = write_routes(routes, site, scn, glosa=controller.glosa)
-        cmd = [sumo_binary("sumo"), "--net-file", str(net), "--route-files", str(routes),
-               "--step-length", str(scn.step_s), "--seed", str(scn.seed), "--end", str(scn.duration_s),
-               "--collision.action", "warn", "--collision.check-junctions", "true",
-               "--time-to-teleport", "-1", "--no-step-log", "true", "--no-warnings", "true",
-               "--duration-log.disable", "true"]
-        if controller.glosa:
-            cmd += list(GLOSA_OPTIONS)
-        if ssm_file is not None:
-            cmd += ["--device.ssm.probability", "1", "--device.ssm.measures", "TTC",
-                    "--device.ssm.range", str(LEADER_RANGE_M), "--device.ssm.file", str(ssm_file),
-                    "--device.ssm.thresholds", "1000",  # log every encounter, not only those under 3 s
-                    "--device.ssm.trajectories", "true"]
-        traci.start(cmd)
+        traci.start(sumo_command(net, routes, scn, glosa=controller.glosa, ssm_file=ssm_file))
         try:
             result = _loop(traci, site, scn, controller, fault_model, kinds, method)
         finally:
