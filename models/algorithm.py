@@ -1,0 +1,140 @@
+"""What every algorithm shares: its config's common fields, the ensemble of seeds, the training
+loop over tensors on the device, acting, and a weights-only checkpoint."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from dataclasses import dataclass, fields
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+import torch
+
+from models.data import Sampler, TensorData
+
+#: Version of the checkpoint layout written by `save`; `load` refuses others.
+FORMAT_VERSION = 1
+
+
+@dataclass(frozen=True)
+class AlgorithmConfig:
+    """Fields every algorithm has."""
+
+    #: Seeds trained together, one ensemble member each (init, batches and noise all follow the seed).
+    seeds: tuple[int, ...] = (0,)
+    #: Transitions per gradient step and member (Table 3: 256).
+    batch_size: int = 256
+    #: Hidden layers of every network (paper §5.1: two of 256 units, ReLU).
+    hidden: tuple[int, ...] = (256, 256)
+    #: "cpu", "cuda" or "auto" (CUDA when present).
+    device: str = "cpu"
+
+    def __post_init__(self):
+        if not self.seeds:
+            raise ValueError("at least one seed is needed")
+        if self.batch_size < 1:
+            raise ValueError("batch_size must be positive")
+
+    def as_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, data: dict):
+        known = {f.name for f in fields(cls)}
+        unknown = sorted(set(data) - known)
+        if unknown:
+            raise ValueError(f"unknown {cls.__name__} field(s) {unknown}; known: {sorted(known)}")
+        data = {k: tuple(v) if isinstance(v, list) else v for k, v in data.items()}
+        return cls(**data)
+
+
+class Algorithm:
+    name = "algorithm"
+    config_class = AlgorithmConfig
+
+    def __init__(self, config: AlgorithmConfig, features: tuple[str, ...], mean, std):
+        self.config = config
+        self.features = tuple(features)
+        self.members = len(config.seeds)
+        self.state_dim = len(self.features)
+        self.steps = 0
+        dev = config.device
+        self.device = torch.device("cuda" if dev == "auto" and torch.cuda.is_available() else
+                                   ("cpu" if dev == "auto" else dev))
+        self.mean = torch.as_tensor(mean, dtype=torch.float32, device=self.device)
+        self.std = torch.as_tensor(std, dtype=torch.float32, device=self.device)
+        self._noise = [torch.Generator().manual_seed(50_000 + s) for s in config.seeds]
+        self.build()
+        for m in self.modules().values():
+            m.to(self.device)
+
+    # -- what each algorithm defines ----------------------------------------------------------
+    def build(self) -> None:
+        raise NotImplementedError
+
+    def modules(self) -> dict[str, torch.nn.Module]:
+        raise NotImplementedError
+
+    def update(self, s, a, r, s2, terminal) -> dict[str, float]:
+        raise NotImplementedError
+
+    def deterministic(self, s: torch.Tensor) -> torch.Tensor:
+        """(E, B, D) normalised states → (E, B, 1) actions in the bounds."""
+        raise NotImplementedError
+
+    # -- shared -------------------------------------------------------------------------------
+    def noise(self, shape: torch.Size) -> torch.Tensor:
+        """Standard normal noise of shape (E, …), each member from its own seeded stream."""
+        return torch.stack([torch.randn(shape[1:], generator=g) for g in self._noise]).to(self.device)
+
+    def fit(self, data: TensorData, steps: int, callback: Callable[[int, dict], None] | None = None,
+            log_every: int = 100) -> list[dict]:
+        """`steps` gradient steps for every member on batches drawn on the device."""
+        if data.features != self.features:
+            raise ValueError(f"dataset features {data.features} differ from the model's {self.features}")
+        sampler = Sampler(data.n, list(self.config.seeds), self.config.batch_size, self.device)
+        history = []
+        for _ in range(steps):
+            idx = sampler.indices()
+            self.steps += 1
+            logs = self.update(data.s[idx], data.a[idx], data.r[idx], data.s2[idx], data.terminal[idx])
+            if self.steps % log_every == 0 or self.steps == 1:
+                history.append({"step": self.steps, **logs})
+                if callback:
+                    callback(self.steps, logs)
+        return history
+
+    @torch.no_grad()
+    def act(self, states: np.ndarray, member: int | None = None) -> np.ndarray:
+        """Deterministic actions (m/s²) for raw states (n, D); all members (E, n) or one (n,)."""
+        x = torch.as_tensor(np.asarray(states, dtype=np.float32), device=self.device)
+        x = ((x - self.mean) / self.std).unsqueeze(0).expand(self.members, -1, -1)
+        out = self.deterministic(x).squeeze(-1).cpu().numpy()
+        return out if member is None else out[member]
+
+    def save(self, path: Path) -> Path:
+        """Weights only, with the config, features and normalisation: loadable with weights_only=True."""
+        state = {name: m.state_dict() for name, m in self.modules().items()}
+        payload = {"format_version": FORMAT_VERSION, "algorithm": self.name,
+                   "config": json.dumps(self.config.as_dict(), sort_keys=True), "features": list(self.features),
+                   "mean": self.mean.cpu(), "std": self.std.cpu(), "steps": self.steps, "state": state}
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        torch.save(payload, path)
+        return path
+
+    @classmethod
+    def load(cls, path: Path, device: str = "cpu") -> "Algorithm":
+        payload = torch.load(path, map_location=device, weights_only=True)  # never an arbitrary pickle
+        if payload.get("format_version") != FORMAT_VERSION:
+            raise ValueError(f"{path}: checkpoint format {payload.get('format_version')} is not {FORMAT_VERSION}")
+        if payload["algorithm"] != cls.name:
+            raise ValueError(f"{path} holds a {payload['algorithm']} model, not {cls.name}")
+        config = cls.config_class.from_dict({**json.loads(payload["config"]), "device": device})
+        algo = cls(config, tuple(payload["features"]), payload["mean"], payload["std"])
+        for name, m in algo.modules().items():
+            m.load_state_dict(payload["state"][name])
+        algo.steps = int(payload["steps"])
+        return algo

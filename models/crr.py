@@ -1,0 +1,136 @@
+"""Critic Regularized Regression (Wang et al., NeurIPS 2020), with the paper's Table 3 settings.
+
+Losses, per seed (E seeds trained as one ensemble; shapes (E, B, ·)):
+- critics (twin, j = 1, 2): L_Q = E[(Q_j(s, a) − y)²], y = r + γ (1 − terminal) min_j Q'_j(s', a'),
+  a' ~ π(·|s'), Q' the target critics;
+- actor: L_π = −E[ f(A(s, a)) · log π(a|s) ], with the advantage estimated from m sampled policy
+  actions A(s, a) = Q(s, a) − (1/m) Σ_k Q(s, a_k), a_k ~ π(·|s), Q = min over the twins, and
+  f = min(exp(A / β), weight_cap) ("exp") or 1[A > 0] ("binary"); the weights carry no gradient.
+The actor is a Gaussian squashed into the action bounds (`models.policy`); acting deterministically
+uses the squashed mean. Terminal transitions do not bootstrap; truncated ones do (d3rlpy keeps
+terminals and timeouts apart for the same reason).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+
+from models.algorithm import Algorithm, AlgorithmConfig
+from models.ensemble import EnsembleMLP
+from models.policy import LOG_STD_MAX, LOG_STD_MIN, log_prob, squash
+
+
+@dataclass(frozen=True)
+class CRRConfig(AlgorithmConfig):
+    """CRR's hyperparameters; defaults are the paper's Table 3 (and d3rlpy's for what it leaves out)."""
+
+    #: Actor learning rate (Adam).
+    actor_lr: float = 1e-4
+    #: Critic learning rate (Adam).
+    critic_lr: float = 1e-4
+    #: Discount factor γ.
+    gamma: float = 0.99
+    #: Temperature β of the exponential advantage weights.
+    beta: float = 0.5
+    #: Cap on exp(A / β), keeping the regression stable (CRR paper: 20).
+    weight_cap: float = 20.0
+    #: "exp" or "binary" advantage weights.
+    advantage_type: str = "exp"
+    #: Policy actions sampled to estimate the value V(s) in the advantage.
+    n_action_samples: int = 4
+    #: "hard": copy the critics into their targets every `target_update_interval` steps;
+    #: "soft": Polyak averaging with `tau` every step.
+    target_update_type: str = "hard"
+    #: Steps between hard target updates (Table 3: 300).
+    target_update_interval: int = 300
+    #: Target network synchronisation coefficient for soft updates (Table 3: 0.001).
+    tau: float = 0.001
+
+    def __post_init__(self):
+        super().__post_init__()
+        if self.advantage_type not in ("exp", "binary"):
+            raise ValueError(f"advantage_type must be 'exp' or 'binary', got {self.advantage_type!r}")
+        if self.target_update_type not in ("hard", "soft"):
+            raise ValueError(f"target_update_type must be 'hard' or 'soft', got {self.target_update_type!r}")
+
+
+class CRR(Algorithm):
+    name = "crr"
+    config_class = CRRConfig
+
+    def build(self) -> None:
+        c, E, D = self.config, self.members, self.state_dim
+        self.actor = EnsembleMLP(E, D, 2, c.hidden)
+        self.critic = EnsembleMLP(2 * E, D + 1, 1, c.hidden)  # member 2e + j: twin j of seed e
+        self.critic_target = EnsembleMLP(2 * E, D + 1, 1, c.hidden)
+        for e, seed in enumerate(c.seeds):
+            self.actor.reset_member(e, torch.Generator().manual_seed(seed))
+            for j in range(2):
+                self.critic.reset_member(2 * e + j, torch.Generator().manual_seed(1_000 * (j + 1) + seed))
+        self.critic_target.load_state_dict(self.critic.state_dict())
+        self.critic_target.requires_grad_(False)
+        self.actor_opt = torch.optim.Adam(self.actor.parameters(), lr=c.actor_lr)
+        self.critic_opt = torch.optim.Adam(self.critic.parameters(), lr=c.critic_lr)
+
+    def modules(self) -> dict[str, torch.nn.Module]:
+        return {"actor": self.actor, "critic": self.critic, "critic_target": self.critic_target}
+
+    def _dist(self, s: torch.Tensor):
+        out = self.actor(s)  # (E, B, 2)
+        return out[..., :1], out[..., 1:].clamp(LOG_STD_MIN, LOG_STD_MAX)
+
+    def _q(self, net: EnsembleMLP, s: torch.Tensor, a: torch.Tensor) -> torch.Tensor:
+        """Both twins' Q(s, a), (E, B, ·) → (E, 2, B)."""
+        x = torch.cat([s, a], dim=-1).repeat_interleave(2, dim=0)  # (2E, B, D+1)
+        return net(x).squeeze(-1).view(self.members, 2, -1)
+
+    def _sample(self, mu: torch.Tensor, log_std: torch.Tensor) -> torch.Tensor:
+        return squash(mu + log_std.exp() * self.noise(mu.shape))
+
+    def deterministic(self, s: torch.Tensor) -> torch.Tensor:
+        mu, _ = self._dist(s)
+        return squash(mu)
+
+    def update(self, s, a, r, s2, terminal) -> dict[str, float]:
+        c = self.config
+        # Critics: TD(0) towards the twin-minimum of the targets at a policy action.
+        with torch.no_grad():
+            a2 = self._sample(*self._dist(s2))
+            q_next = self._q(self.critic_target, s2, a2).min(dim=1).values  # (E, B)
+            y = r + c.gamma * (1.0 - terminal) * q_next
+        q = self._q(self.critic, s, a)  # (E, 2, B)
+        critic_loss = ((q - y.unsqueeze(1)) ** 2).mean(dim=2).sum()
+        self.critic_opt.zero_grad(set_to_none=True)
+        critic_loss.backward()
+        self.critic_opt.step()
+        # Actor: advantage-weighted regression onto the dataset's actions.
+        mu, log_std = self._dist(s)
+        with torch.no_grad():
+            q_sa = self._q(self.critic, s, a).min(dim=1).values  # (E, B)
+            values = []
+            for _ in range(c.n_action_samples):
+                a_k = self._sample(mu.detach(), log_std.detach())
+                values.append(self._q(self.critic, s, a_k).min(dim=1).values)
+            adv = q_sa - torch.stack(values).mean(dim=0)
+            if c.advantage_type == "exp":
+                weight = torch.exp(adv / c.beta).clamp(max=c.weight_cap)
+            else:
+                weight = (adv > 0).float()
+        actor_loss = -(log_prob(mu, log_std, a) * weight).mean(dim=1).sum()
+        self.actor_opt.zero_grad(set_to_none=True)
+        actor_loss.backward()
+        self.actor_opt.step()
+        self._sync_targets()
+        return {"critic_loss": critic_loss.item() / self.members, "actor_loss": actor_loss.item() / self.members,
+                "weight_mean": weight.mean().item()}
+
+    def _sync_targets(self) -> None:
+        c = self.config
+        if c.target_update_type == "soft":
+            with torch.no_grad():
+                for t, p in zip(self.critic_target.parameters(), self.critic.parameters()):
+                    t.lerp_(p, c.tau)
+        elif self.steps % c.target_update_interval == 0:
+            self.critic_target.load_state_dict(self.critic.state_dict())

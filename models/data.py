@@ -1,0 +1,62 @@
+"""The MDP dataset as tensors on the training device, sampled there: no per-step Python work."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import polars as pl
+import torch
+
+from pipelines import features as F
+
+
+@dataclass
+class TensorData:
+    """Normalised states, raw actions (m/s²), rewards and terminal flags of N transitions."""
+
+    s: torch.Tensor  # (N, D)
+    a: torch.Tensor  # (N, 1)
+    r: torch.Tensor  # (N,)
+    s2: torch.Tensor  # (N, D)
+    terminal: torch.Tensor  # (N,) 1.0 where s' is terminal (no bootstrap); truncation bootstraps
+    features: tuple[str, ...]
+    mean: torch.Tensor  # (D,)
+    std: torch.Tensor  # (D,)
+
+    @property
+    def n(self) -> int:
+        return self.s.shape[0]
+
+    def normalise(self, states: torch.Tensor) -> torch.Tensor:
+        return (states - self.mean) / self.std
+
+
+def from_transitions(df: pl.DataFrame, features: tuple[str, ...], stats: dict[str, dict[str, float]],
+                     device: str | torch.device = "cpu", reward: str = "r") -> TensorData:
+    """Tensors from an MdpTransitions table; states normalised with the dataset's statistics."""
+    mean = torch.tensor([stats[f]["mean"] for f in features], dtype=torch.float32)
+    std = torch.tensor([stats[f]["std"] for f in features], dtype=torch.float32)
+
+    def block(cols: list[str]) -> torch.Tensor:
+        return torch.from_numpy(df.select(cols).to_numpy().astype(np.float32))
+
+    s = (block(list(features)) - mean) / std
+    s2 = (block([f + F.NEXT_SUFFIX for f in features]) - mean) / std
+    return TensorData(
+        s=s.to(device), a=block(["a"]).to(device), r=block([reward])[:, 0].to(device), s2=s2.to(device),
+        terminal=block(["terminal"])[:, 0].to(device), features=tuple(features),
+        mean=mean.to(device), std=std.to(device),
+    )
+
+
+class Sampler:
+    """Batches of indices, one independent stream per ensemble member (seeded like a lone run)."""
+
+    def __init__(self, n: int, seeds: list[int], batch_size: int, device: str | torch.device = "cpu"):
+        self.n, self.batch_size, self.device = n, batch_size, device
+        self.generators = [torch.Generator(device="cpu").manual_seed(10_000 + s) for s in seeds]
+
+    def indices(self) -> torch.Tensor:  # (E, B)
+        idx = torch.stack([torch.randint(self.n, (self.batch_size,), generator=g) for g in self.generators])
+        return idx.to(self.device)
