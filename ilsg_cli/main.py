@@ -179,6 +179,48 @@ def eval_cmd(method, mpr, volume, seeds, duration, warmup, workers, v2v_loss, v2
 
 
 @cli.command()
+@click.option("--algo", type=click.Choice(["crr", "bc"]), required=True)
+@click.option("--steps", type=int, default=None, help="Gradient steps (default: the profile's).")
+@click.option("--seeds", default=None, help="Comma-separated seeds trained together (default: the profile's count).")
+@click.option("--batch-size", type=int, default=256, show_default=True)
+@click.option("--out", "out", type=click.Path(dir_okay=False, path_type=Path), required=True,
+              help="Checkpoint file to write (.pt, weights only).")
+def train(algo: str, steps: int | None, seeds: str | None, batch_size: int, out: Path) -> None:
+    """Train an offline algorithm on the MDP dataset in the lake (the training split)."""
+    import polars as pl
+
+    from models import algorithm_class
+    from models.data import from_transitions
+    from pipelines.dataset import read_dataset
+
+    prof = get_profile()
+    root = DataRoot.resolve()
+    try:
+        ds = read_dataset(root)
+    except FileNotFoundError as e:
+        click.echo(str(e), err=True)
+        sys.exit(1)
+    features = tuple(ds.manifest["state_features"])
+    train_rows = ds.transitions.filter(pl.col("split") == "train")
+    data = from_transitions(train_rows, features, ds.stats)
+    seed_list = tuple(int(x) for x in seeds.split(",")) if seeds else tuple(range(prof.train_seeds))
+    cls = algorithm_class(algo)
+    config = cls.config_class(seeds=seed_list, batch_size=batch_size)
+    model = cls(config, features, data.mean, data.std)
+    n = steps or prof.train_steps
+    bar, update = _progress_bar(f"train {algo}")
+    bar.unit = "step"
+    try:
+        history = model.fit(data, n, callback=lambda k, logs: update(k, n), log_every=max(1, n // 100))
+    finally:
+        bar.close()
+    model.save(out)
+    click.echo(json.dumps({"out": str(out), "algorithm": algo, "steps": n, "seeds": list(seed_list),
+                           "dataset_id": ds.dataset_id, "train_rows": data.n, "features": list(features),
+                           "last": history[-1] if history else {}}, indent=2))
+
+
+@cli.command()
 def run() -> None:
     """The main job: materialize the whole asset graph for every drop in landing/ (synthetic drop if empty)."""
     from ilsg_assets.definitions import defs

@@ -112,12 +112,21 @@ def bench_sim(root: DataRoot, duration_s: float = 600.0, seed: int = 1) -> dict[
     controlled, bare = min(controlled_s), min(bare_s)
     mpc = MpcController()
     with_mpc = run_episode(site, scn, mpc, root=root)
+    # The paper-sized CRR actor (2 x 256); its weights are untrained, its inference cost is the point.
+    from models.crr import CRR, CRRConfig
+    from pipelines import features as F
+    from pipelines.controllers.policy import PolicyController
+
+    with tempfile.TemporaryDirectory(dir=root.cache) as tmp:
+        ckpt = CRR(CRRConfig(), F.STATE_NAMES, np.zeros(len(F.STATE_NAMES)), np.ones(len(F.STATE_NAMES))).save(
+            Path(tmp) / "crr.pt")
+        with_policy = run_episode(site, scn, PolicyController(ckpt), root=root)
     solves = np.asarray(mpc.solve_times)
     return {"controlled_s": round(controlled, 3), "bare_sumo_s": round(bare, 3),
             "ratio": round(controlled / bare, 3),
             "mpc_ms_per_decision": round(1000 * float(np.median(solves)), 3) if solves.size else None,
             "mpc_ms_per_decision_p95": round(1000 * float(np.quantile(solves, 0.95)), 3) if solves.size else None,
             "decisions": int(decisions), "mpc_run_s": round(with_mpc.wall_s, 3),
-            # No learned policy exists until the registry lands (issue 5).
-            "policy_ms_per_decision": None,
+            "policy_ms_per_decision": round(1000 * with_policy.decision_time_s / max(with_policy.decisions, 1), 4),
+            "policy_run_s": round(with_policy.wall_s, 3),
             "simulated_s": duration_s, "peak_rss_mb": round(peak_rss_mb(), 1)}

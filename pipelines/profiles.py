@@ -29,6 +29,9 @@ class Profile:
     eval_seeds: int
     #: Worker processes for SUMO episodes (libsumo holds one simulation per process).
     eval_workers: int
+    #: Gradient steps of one training run (paper: 250 epochs x 200 steps), and seeds trained together.
+    train_steps: int
+    train_seeds: int
 
     def as_dict(self) -> dict[str, object]:
         return dataclasses.asdict(self)
@@ -36,11 +39,14 @@ class Profile:
 
 PROFILES: dict[str, Profile] = {
     "smoke": Profile(name="smoke", synth_minutes=2.0, synth_seed=7,
-                     eval_duration_s=240.0, eval_warmup_s=60.0, eval_seeds=1, eval_workers=1),
+                     eval_duration_s=240.0, eval_warmup_s=60.0, eval_seeds=1, eval_workers=1,
+                     train_steps=50, train_seeds=1),
     "quick": Profile(name="quick", synth_minutes=10.0, synth_seed=7,
-                     eval_duration_s=600.0, eval_warmup_s=120.0, eval_seeds=2, eval_workers=2),
+                     eval_duration_s=600.0, eval_warmup_s=120.0, eval_seeds=2, eval_workers=2,
+                     train_steps=2000, train_seeds=2),
     "paper": Profile(name="paper", synth_minutes=60.0, synth_seed=7,
-                     eval_duration_s=3600.0, eval_warmup_s=300.0, eval_seeds=5, eval_workers=2),
+                     eval_duration_s=3600.0, eval_warmup_s=300.0, eval_seeds=5, eval_workers=2,
+                     train_steps=50_000, train_seeds=5),
 }
 
 

@@ -8,7 +8,7 @@ __all__ = ["Controller", "IdmController", "GlosaController", "ConstantController
 
 
 def make_controller(method: str) -> Controller:
-    """A controller by method name: idm, glosa, mpc, constant:A (tests), policy:REF (the registry)."""
+    """A controller by method name: idm, glosa, mpc, constant:A (tests), policy:PATH.pt (a checkpoint)."""
     if method == "idm":
         return IdmController()
     if method == "glosa":
@@ -20,5 +20,11 @@ def make_controller(method: str) -> Controller:
     if method.startswith("constant:"):
         return ConstantController(float(method.split(":", 1)[1]))
     if method.startswith("policy:"):
-        raise NotImplementedError("policy:REF needs the model registry (issue 5), which is not built yet")
-    raise ValueError(f"unknown method {method!r}; known: idm, glosa, mpc, policy:REF")
+        ref = method.split(":", 1)[1]
+        if not ref.endswith(".pt"):
+            raise NotImplementedError(f"policy:{ref}: model versions and aliases need the model registry "
+                                      "(issue 5), which is not built yet; give a checkpoint file, policy:PATH.pt")
+        from pipelines.controllers.policy import PolicyController
+
+        return PolicyController(ref)
+    raise ValueError(f"unknown method {method!r}; known: idm, glosa, mpc, policy:PATH.pt")

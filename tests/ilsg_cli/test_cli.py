@@ -110,4 +110,27 @@ def test_bench_sim_reports_the_harness_next_to_plain_sumo():
     assert res.exit_code == 0, res.output
     out = json.loads(res.output)
     assert {"controlled_s", "bare_sumo_s", "ratio", "mpc_ms_per_decision", "policy_ms_per_decision"} <= set(out)
-    assert out["mpc_ms_per_decision"] > 0 and out["decisions"] > 0
+    assert out["mpc_ms_per_decision"] > 0 and out["decisions"] > 0 and out["policy_ms_per_decision"] > 0
+
+
+def test_train_on_the_lake_dataset_then_evaluate_the_policy_in_sumo(small_drop, tmp_path):
+    from pipelines.dataset import build_dataset, write_dataset
+    from pipelines.ingest import read_drop
+    from pipelines.mdp import MdpConfig, build_transitions
+
+    home = tmp_path / "home"
+    drop = read_drop(small_drop)
+    t = build_transitions(drop.trajectories, drop.signal_timing, drop.meta).transitions
+    write_dataset(DataRoot(home), build_dataset({"small": t}, {"small": drop.sha256}, MdpConfig(), "smoke"))
+    ckpt = tmp_path / "bc.pt"
+    res = CliRunner().invoke(cli, ["--home", str(home), "train", "--algo", "bc", "--steps", "30", "--seeds", "0,1",
+                                   "--batch-size", "64", "--out", str(ckpt)])
+    assert res.exit_code == 0, res.output
+    assert json.loads(res.output[res.output.index("{"):])["steps"] == 30 and ckpt.exists()
+    out = tmp_path / "ev"
+    res = CliRunner().invoke(cli, ["--home", str(home), "eval", "--method", f"policy:{ckpt}", "--duration", "120",
+                                   "--warmup", "20", "--seeds", "1", "--workers", "1", "--out", str(out)])
+    assert res.exit_code == 0, res.output
+    decisions = pl.read_parquet(out / "decisions.parquet")
+    assert decisions["decisions"][0] > 0
+    assert pl.read_parquet(out / "collisions.parquet").height == 0  # the shield holds for a barely trained policy
