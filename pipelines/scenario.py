@@ -15,11 +15,11 @@ from pathlib import Path
 
 import numpy as np
 
+from pipelines.demand import approach_lanes, poisson_arrivals
 from pipelines.sites import Site
 
 #: Vehicles per hour per lane on every approach.
 VOLUME_LEVELS = {"low": 100.0, "medium": 200.0, "high": 300.0}
-APPROACH_LANES = 5
 
 #: IDM, paper Table 2 (SUMO's defaults): s0, a, b_max, b, v0, startup delay, delta, internal step.
 IDM_PARAMS = {
@@ -74,25 +74,18 @@ def _vtype(type_id: str, color: str, glosa: bool) -> str:
 def write_routes(path: Path, site: Site, cfg: ScenarioConfig, glosa: bool) -> dict[str, bool]:
     """The routes file of the scenario; returns {vehicle id: is_cav}."""
     rng = np.random.default_rng(cfg.seed)
-    rate = cfg.veh_per_h_per_lane * APPROACH_LANES / 3600.0
     lines = ['<?xml version="1.0" encoding="UTF-8"?>', "<routes>",
              _vtype(HDV_TYPE, "1,1,0", False), _vtype(CAV_TYPE, "0,0.6,1", glosa)]
     for i, m in enumerate(site.movements):
         lines.append(f'    <route id="r{i}" edges="{m.approach} {m.exit}"/>')
+    rates = {a: cfg.veh_per_h_per_lane * len(approach_lanes(site, a)) for a in site.approach_edges}
+    departs, moves, lanes = poisson_arrivals(site, rates, cfg.duration_s, rng)
+    cav = rng.random(len(departs)) < cfg.mpr
     vehicles = []
-    for approach in site.approach_edges:
-        n = rng.poisson(rate * cfg.duration_s)
-        times = np.sort(rng.uniform(0.0, cfg.duration_s, n))
-        idx = [i for i, m in enumerate(site.movements) if m.approach == approach]
-        shares = np.array([site.movements[i].share for i in idx])
-        moves = rng.choice(idx, size=n, p=shares / shares.sum())
-        lanes = rng.integers(1, 4, n)
-        cav = rng.random(n) < cfg.mpr
-        for t, mi, lane, c in zip(times, moves, lanes, cav):
-            turn = site.movements[mi].turn
-            is_cav = bool(c) and approach == site.study_edge and turn == "through"
-            lane = 0 if turn == "right" else 4 if turn == "left" else int(lane)
-            vehicles.append((round(float(t), 1), approach, int(mi), lane, is_cav))
+    for t, mi, lane, c in zip(departs, moves, lanes, cav):
+        m = site.movements[mi]
+        is_cav = bool(c) and m.approach == site.study_edge and m.turn == "through"
+        vehicles.append((round(float(t), 1), m.approach, int(mi), int(lane), is_cav))
     vehicles.sort()
     kinds = {}
     for k, (t, approach, mi, lane, is_cav) in enumerate(vehicles):

@@ -33,6 +33,7 @@ import polars as pl
 
 from pipelines import citysim
 from pipelines.atomic import atomic_dir
+from pipelines.demand import poisson_arrivals
 from pipelines.paths import DataRoot
 from pipelines.sites import Site, get_site
 from pipelines.sumo_network import build_network, load_libsumo, sumo_binary, sumo_version
@@ -106,24 +107,9 @@ def draw_drivers(n: int, rng: np.random.Generator, heavy_share: float) -> dict[s
 
 
 def draw_demand(site: Site, cfg: SynthConfig, rng: np.random.Generator):
-    """Poisson departures per approach over warm-up plus recording: (depart_s, movement index, lane)."""
-    horizon = cfg.warmup_s + cfg.minutes * 60.0
-    departs, moves, lanes = [], [], []
-    for approach in site.approach_edges:
-        rate = site.demand_veh_per_h[approach] * cfg.demand_scale / 3600.0
-        n = rng.poisson(rate * horizon)
-        t = np.sort(rng.uniform(0.0, horizon, n))
-        idx = [i for i, m in enumerate(site.movements) if m.approach == approach]
-        shares = np.array([site.movements[i].share for i in idx])
-        chosen = rng.choice(idx, size=n, p=shares / shares.sum())
-        for ti, mi in zip(t, chosen):
-            turn = site.movements[mi].turn
-            lane = 0 if turn == "right" else 4 if turn == "left" else int(rng.integers(1, 4))
-            departs.append(ti)
-            moves.append(int(mi))
-            lanes.append(lane)
-    order = np.lexsort((np.array(moves), np.array(departs)))
-    return np.array(departs)[order], np.array(moves)[order], np.array(lanes)[order]
+    """Poisson departures on every approach over warm-up plus recording: (depart_s, movement index, lane)."""
+    rates = {a: site.demand_veh_per_h[a] * cfg.demand_scale for a in site.approach_edges}
+    return poisson_arrivals(site, rates, cfg.warmup_s + cfg.minutes * 60.0, rng)
 
 
 def write_routes(path: Path, site: Site, departs, moves, lanes, drivers) -> None:
