@@ -75,7 +75,8 @@ class SpeedGuidanceEnv(gym.Env):
 
     def _observe(self) -> tuple[np.ndarray, dict]:
         t = self._traci.simulation.getTime()
-        obs, facts = observe(self._traci, [EGO], self._program.at(t), IDM_PARAMS["minGap"])
+        approach = set(self._traci.edge.getLastStepVehicleIDs(self.site.study_edge))
+        obs, facts = observe(self._traci, [EGO], self._program.at(t), IDM_PARAMS["minGap"], approach_ids=approach)
         return obs[0], facts
 
     def _on_approach(self) -> bool:

@@ -12,7 +12,8 @@ Choices made here, each documented in the README:
   the stop line, moving along the travel direction; its last transition is `terminal` when
   it reaches the stop line and `truncated` otherwise (left the view or the study lanes);
 - the leader is the nearest vehicle in the same lane and frame that is nearer the stop line,
-  whether or not it makes an episode itself;
+  whether or not it makes an episode itself; inside the intersection box (laneId 0) there is
+  no lane, hence no leader;
 - r_slow looks at v of the state s, TTC at t+1 (DESIGN.md).
 """
 
@@ -35,6 +36,8 @@ from pipelines.sites import get_site
 from pipelines.spat import SpatTimeline, repair_timeline
 
 DROP_REASONS = ("not_on_study_lanes", "wrong_direction", "no_transition", "path_too_short")
+#: CitySim laneId of the intersection box (the site's lane map; SUMO's internal lanes).
+INTERSECTION_LANE_ID = 0
 
 
 @dataclass(frozen=True)
@@ -180,13 +183,14 @@ def build_transitions(raw: pl.DataFrame, signal: pl.DataFrame, meta: DropMeta,
         .when(pl.col("has_next")).then(-pl.col("v").diff(-1).over("car_id") / cfg.step_s)
         .otherwise(0.0).alias("acc"),
     )
-    # The leader: nearest vehicle nearer the stop line in the same lane and frame.
-    grid = grid.sort("frame", "lane_id", "d").with_columns(
-        pl.col("car_id").shift(1).over("frame", "lane_id").alias("leader_id"),
-        pl.col("d_tail").shift(1).over("frame", "lane_id").alias("lead_d_tail"),
-        pl.col("v").shift(1).over("frame", "lane_id").alias("lead_v"),
-        pl.col("acc").shift(1).over("frame", "lane_id").alias("lead_acc"),
-    ).collect()
+    # The leader: nearest vehicle nearer the stop line in the same lane and frame. Lane 0 is the
+    # intersection box, not a lane: vehicles there (crossing and turning traffic of every
+    # direction) neither have nor are leaders.
+    in_lane = pl.col("lane_id") != INTERSECTION_LANE_ID
+    lead = {name: pl.when(in_lane).then(pl.col(src).shift(1).over("frame", "lane_id")).alias(name)
+            for name, src in (("leader_id", "car_id"), ("lead_d_tail", "d_tail"), ("lead_v", "v"),
+                              ("lead_acc", "acc"))}
+    grid = grid.sort("frame", "lane_id", "d").with_columns(*lead.values()).collect()
 
     has = grid["leader_id"].is_not_null().to_numpy()
     gap = (grid["d"] - grid["lead_d_tail"]).fill_null(0.0).to_numpy()

@@ -10,8 +10,9 @@ per episode and per (method, scenario) summaries out, for CAVs and HDVs separate
 - collisions: SUMO's collision events involving a vehicle of the group.
 - emergency braking: vehicle-steps decelerating harder than the IDM's 4.5 m/s².
 - travel time (s): from the first step on the study approach to the stop line, for vehicles
-  that reach it; stops: times a vehicle comes to v < 0.1 m/s after moving.
-- throughput (veh/h): vehicles reaching the stop line per hour of evaluated time.
+  that enter the approach after recording starts and reach the line before it ends; stops:
+  times a vehicle comes to v < 0.1 m/s after moving.
+- throughput (veh/h): vehicles reaching the stop line per hour of evaluated time, per episode.
 - decisions per second: controller decisions per second of controller time.
 Mean, standard deviation and coefficient of variation (CV = std / mean) as in Table 4.
 """
@@ -39,10 +40,13 @@ def _stats(expr: pl.Expr, name: str) -> list[pl.Expr]:
 def vehicle_table(steps: pl.DataFrame) -> pl.DataFrame:
     """One row per vehicle: whether it reached the stop line, its travel time and its stops."""
     v = pl.col("v").sort_by("t_s")
-    end = pl.col("t_s").max().over("eval_id")  # still on the approach when the episode ends: not reached
-    return steps.with_columns(end.alias("_end")).group_by([*KEYS, "veh_id", "is_cav"]).agg(
+    # Still on the approach when the episode ends: not reached. Already on it when recording
+    # began: its travel time is unknown (the part before the warm-up's end was not recorded).
+    bounds = [pl.col("t_s").min().over("eval_id").alias("_start"), pl.col("t_s").max().over("eval_id").alias("_end")]
+    return steps.with_columns(*bounds).group_by([*KEYS, "veh_id", "is_cav"]).agg(
         ((pl.col("d").min() < REACHED_D_M) & (pl.col("t_s").max() < pl.col("_end").first())).alias("reached"),
-        (pl.col("t_s").max() - pl.col("t_s").min()).alias("travel_time_s"),
+        pl.when(pl.col("t_s").min() > pl.col("_start").first())
+        .then(pl.col("t_s").max() - pl.col("t_s").min()).otherwise(None).alias("travel_time_s"),
         ((v < STOP_SPEED) & (v.shift(1) >= STOP_SPEED)).sum().alias("stops"),
     )
 
@@ -52,7 +56,7 @@ def summarize(steps: pl.DataFrame, collisions: pl.DataFrame, by: list[str], eval
     """Metrics per group `by` (e.g. KEYS + is_cav for episodes, method + scenario for a table)."""
     ttc = pl.col("ttc").clip(upper_bound=TTC_CAP_S)
     thw = pl.col("time_headway").clip(upper_bound=HEADWAY_CAP_S)
-    jerk = pl.col("jerk").abs()
+    jerk = pl.col("jerk").abs().drop_nulls()  # a vehicle's first step has no previous acceleration
     per = steps.group_by(by).agg(
         pl.len().alias("vehicle_steps"),
         pl.col("veh_id").n_unique().alias("vehicles"),
@@ -68,10 +72,10 @@ def summarize(steps: pl.DataFrame, collisions: pl.DataFrame, by: list[str], eval
         pl.col("stops").mean().alias("stops_mean"),
         pl.col("reached").sum().alias("reached"),
     )
-    episodes = steps.select([k for k in KEYS if k in steps.columns]).unique().height or 1
-    out = per.join(veh, on=by, how="left").with_columns(
-        (pl.col("reached") / (evaluated_s * episodes / 3600.0)).alias("throughput_veh_per_h"),
-    )
+    episodes = steps.group_by(by).agg(pl.struct(KEYS).n_unique().alias("_episodes"))
+    out = per.join(veh, on=by, how="left").join(episodes, on=by, how="left").with_columns(
+        (pl.col("reached") / (evaluated_s * pl.col("_episodes") / 3600.0)).alias("throughput_veh_per_h"),
+    ).drop("_episodes")
     coll = _collisions(steps, collisions, by)
     out = out.join(coll, on=by, how="left").with_columns(pl.col("collisions").fill_null(0))
     if decisions is not None and decisions.height:

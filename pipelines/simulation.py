@@ -122,11 +122,15 @@ def _query(traci, veh_ids: list[str]) -> dict[str, dict]:
 
 
 def observe(traci, veh_ids: list[str], spat: tuple[float, float, float], min_gap: float,
-            subs: dict[str, dict] | None = None):
+            subs: dict[str, dict] | None = None, approach_ids: set[str] | None = None):
     """State batch (n × 8, `features.STATE` order) of vehicles on the study approach, and the leaders' raw facts.
 
-    `subs` are this step's subscription results (`getAllSubscriptionResults`); without them
-    the values are queried one call at a time."""
+    The state's leader follows the MDP's definition — the vehicle ahead in the same lane before
+    the stop line, i.e. one of `approach_ids` (default: `veh_ids`) — so that training and
+    deployment agree; the facts
+    keep the physical leader (`getLeader`, which also sees past the stop line) for the safety
+    law and the safety metrics. `subs` are this step's subscription results
+    (`getAllSubscriptionResults`); without them the values are queried one call at a time."""
     tc = traci.constants
     if subs is None:
         subs = _query(traci, veh_ids)
@@ -158,8 +162,10 @@ def observe(traci, veh_ids: list[str], spat: tuple[float, float, float], min_gap
             a_l.append(0.0)
             leader_ids.append(None)
     n = len(veh_ids)
+    on_approach = approach_ids if approach_ids is not None else set(veh_ids)
+    same_lane = np.array([lid is not None and lid in on_approach for lid in leader_ids], dtype=bool)
     has, gap, v_l, a_l, v, a, d = (np.array(x, dtype=bool if x is has else float) for x in (has, gap, v_l, a_l, v, a, d))
-    dd, dv, da = F.leader_features(has, gap, v, v_l, a, a_l)
+    dd, dv, da = F.leader_features(same_lane, gap, v, v_l, a, a_l)
     obs = np.empty((n, len(F.STATE_NAMES)))
     obs[:, _I["d"]], obs[:, _I["v"]] = d, v
     obs[:, _I["t_cur"]], obs[:, _I["t_next"]], obs[:, _I["p_cur"]] = spat
@@ -288,6 +294,7 @@ def _loop(traci, site, scn, controller, fault_model, kinds, method) -> EpisodeRe
                 decisions += len(cav_ids)
                 cav_facts = {k: [facts[k][i] for i in cav_idx] for k in ("leader_id", "gap", "v_leader")}
                 v_cmd, _ = shield_speeds(traci, cav_ids, obs[cav_idx], cav_facts, accel, letter, scn.step_s)
+                controller.applied(cav_ids, (v_cmd - obs[cav_idx, _I["v"]]) / scn.step_s)
                 for vid, vc in zip(cav_ids, v_cmd):
                     traci.vehicle.setSpeed(vid, float(vc))
                     controlled.add(vid)
@@ -331,5 +338,5 @@ def _steps_frame(rows, kinds, scn: ScenarioConfig) -> pl.DataFrame:
         pl.when(pl.col("has_leader") & (pl.col("v") > 0.1)).then(pl.col("gap") / pl.col("v"))
         .otherwise(None).alias("time_headway"),
     ).sort("veh_id", "t_s").with_columns(
-        (pl.col("a").diff().over("veh_id") / scn.step_s).fill_null(0.0).alias("jerk"),
+        (pl.col("a").diff().over("veh_id") / scn.step_s).alias("jerk"),  # null on a vehicle's first step
     ).drop("has_leader", "v_leader")

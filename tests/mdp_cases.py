@@ -16,6 +16,7 @@ Cars:
 8 on lane 2 but northbound
 9 lane 4, t 44–45, y_head = 85 + 10τ: a 10 m fragment (dropped), still the leader of 6
 10 frames 3–10 only: no grid sample
+11 crossing traffic inside the intersection box (laneId 0) at t 47–48, nearer than 6's s′: no leader
 """
 
 from __future__ import annotations
@@ -95,5 +96,6 @@ def raw_table() -> pl.DataFrame:
         _car(8, 20, 25, lambda s: 90 - 10 * s, lambda s: 10.0, lambda s: 2, northbound=True),
         _car(9, 44, 45, lambda s: 85 + 10 * s, lambda s: 10.0, lambda s: 4),
         _car(10, 0, 0, lambda s: 30 + 10 * s, lambda s: 10.0, lambda s: 3, frames=range(3, 11)),
+        _car(11, 47, 48, lambda s: 103 + 0 * s, lambda s: 8.0, lambda s: 0),
     ]
     return RawTrajectories.validate(pl.concat(cars).sort("car_id", "frame"))

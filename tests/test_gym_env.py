@@ -16,12 +16,14 @@ def test_env_passes_the_checker_and_reaches_the_stop_line(session_root):
         again, _ = env.reset(seed=5)
         np.testing.assert_array_equal(obs, again)  # deterministic per seed
         assert obs.shape == (len(F.STATE_NAMES),) and obs[1] < 1.0  # departs at 0 m/s
-        total, done, steps, info = 0.0, False, 0, {}
+        total, done, steps, info, led = 0.0, False, 0, {}, 0
         while not done:
             obs, r, term, trunc, info = env.step(np.array([F.ACTION_HIGH], dtype=np.float32))
             total += r
             steps += 1
+            led += int(obs[F.STATE_NAMES.index("dd")] < 1000)
             done = term or trunc
+        assert led > 0, "in medium traffic the ego follows someone on the approach at some point"
         assert term, "full throttle under the shield reaches the stop line within 60 s"
         # The reward is the MDP's: its parts add up with the default weights.
         cfg = RewardConfig()

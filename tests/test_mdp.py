@@ -29,14 +29,15 @@ def _ep(build, car):
 
 def test_every_vehicle_is_accounted_for(build):
     acc = {r["car_id"]: r for r in build.accounting.iter_rows(named=True)}
-    assert set(acc) == set(range(1, 11))
+    assert set(acc) == set(range(1, 12))
     kept = {c for c, r in acc.items() if r["kept"]}
     assert kept == {1, 2, 3, 4, 5, 6}
     assert acc[7]["reason"] == "not_on_study_lanes"
     assert acc[8]["reason"] == "wrong_direction"
     assert acc[9]["reason"] == "path_too_short" and acc[9]["path_m"] == pytest.approx(10.0)
     assert acc[10]["reason"] == "no_transition"
-    assert build.drop_counts == {"not_on_study_lanes": 1, "wrong_direction": 1, "no_transition": 1,
+    assert acc[11]["reason"] == "not_on_study_lanes"
+    assert build.drop_counts == {"not_on_study_lanes": 2, "wrong_direction": 1, "no_transition": 1,
                                  "path_too_short": 1}
     assert set(build.transitions["car_id"]) == kept
 
@@ -117,6 +118,8 @@ def test_crossing_the_stop_line_is_terminal_and_a_fragment_still_leads(build):
     assert ego["terminal"].to_list() == [False] * 5 + [True]
     assert not ego["truncated"].any()
     np.testing.assert_allclose(ego["d_next"][-1], 0.0)
+    # Past the line ego is in the intersection box, where car 11 crosses nearer: still no leader.
+    assert ego["leader_id_next"][-1] is None and ego["dd_next"][-1] == 1000.0 and ego["r_s"][-1] == 0.0
     # Car 9 (a dropped 10 m fragment) leads car 6 while both are in view.
     assert ego["leader_id"].to_list() == [9, 9, 9, None, None, None]
     np.testing.assert_allclose(ego["dd"][:3], 10.0)

@@ -24,6 +24,9 @@ class Controller:
     def act(self, obs: np.ndarray, veh_ids: list[str]) -> np.ndarray:
         raise NotImplementedError
 
+    def applied(self, veh_ids: list[str], accel: np.ndarray) -> None:
+        """The accelerations the safety law let through this step (a controller with memory uses them)."""
+
 
 class IdmController(Controller):
     """No guidance: CAVs drive with SUMO's IDM (paper Table 2), like the human drivers."""

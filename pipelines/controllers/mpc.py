@@ -198,5 +198,10 @@ class MpcController(Controller):
             a = float(self.plan(obs[k], self._last_a.get(vid, 0.0))[0])
             self.solve_times.append(time.perf_counter() - t0)
             out[k] = float(np.clip(a, F.ACTION_LOW, F.ACTION_HIGH))
-            self._last_a[vid] = out[k]
+            self._last_a[vid] = out[k]  # until the simulation reports what was applied
         return out
+
+    def applied(self, veh_ids: list[str], accel: np.ndarray) -> None:
+        """The jerk term's a_{−1} is the acceleration the vehicle got, not the one proposed."""
+        for vid, a in zip(veh_ids, accel):
+            self._last_a[vid] = float(a)
