@@ -108,12 +108,12 @@ class CRR(Algorithm):
         # Actor: advantage-weighted regression onto the dataset's actions.
         mu, log_std = self._dist(s)
         with torch.no_grad():
-            # Q(s, a) and Q(s, a_k) for the m sampled actions in one critic pass: (E, (1 + m)·B).
-            m, B = c.n_action_samples, s.shape[1]
-            a_all = torch.cat([a] + [self._sample(mu.detach(), log_std.detach()) for _ in range(m)], dim=1)
-            q_all = self._q(self.critic, s.repeat(1, 1 + m, 1), a_all).min(dim=1).values
-            q_sa = q_all[:, :B]
-            adv = q_sa - q_all[:, B:].view(self.members, m, B).mean(dim=1)
+            q_sa = self._q(self.critic, s, a).min(dim=1).values  # (E, B)
+            values = []
+            for _ in range(c.n_action_samples):
+                a_k = self._sample(mu.detach(), log_std.detach())
+                values.append(self._q(self.critic, s, a_k).min(dim=1).values)
+            adv = q_sa - torch.stack(values).mean(dim=0)
             if c.advantage_type == "exp":
                 weight = torch.exp(adv / c.beta).clamp(max=c.weight_cap)
             else:
