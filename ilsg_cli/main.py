@@ -152,9 +152,11 @@ def eval_cmd(method, mpr, volume, seeds, duration, warmup, workers, v2v_loss, v2
 
     from pipelines.controllers import make_controller
 
+    from models.registry import RegistryError
+
     try:
         make_controller(method)
-    except (ValueError, NotImplementedError) as e:
+    except (ValueError, NotImplementedError, RegistryError) as e:
         click.echo(f"cannot evaluate {method!r}: {e}", err=True)
         sys.exit(2)
     prof = get_profile()
@@ -183,9 +185,10 @@ def eval_cmd(method, mpr, volume, seeds, duration, warmup, workers, v2v_loss, v2
 @click.option("--steps", type=int, default=None, help="Gradient steps (default: the profile's).")
 @click.option("--seeds", default=None, help="Comma-separated seeds trained together (default: the profile's count).")
 @click.option("--batch-size", type=int, default=256, show_default=True)
-@click.option("--out", "out", type=click.Path(dir_okay=False, path_type=Path), required=True,
+@click.option("--out", "out", type=click.Path(dir_okay=False, path_type=Path), default=None,
               help="Checkpoint file to write (.pt, weights only).")
-def train(algo: str, steps: int | None, seeds: str | None, batch_size: int, out: Path) -> None:
+@click.option("--register", is_flag=True, help="Register the trained model as a new version in the registry.")
+def train(algo: str, steps: int | None, seeds: str | None, batch_size: int, out: Path | None, register: bool) -> None:
     """Train an offline algorithm on the MDP dataset in the lake (the training split)."""
     import polars as pl
 
@@ -214,10 +217,91 @@ def train(algo: str, steps: int | None, seeds: str | None, batch_size: int, out:
         history = model.fit(data, n, callback=lambda k, logs: update(k, n), log_every=max(1, n // 100))
     finally:
         bar.close()
-    model.save(out)
-    click.echo(json.dumps({"out": str(out), "algorithm": algo, "steps": n, "seeds": list(seed_list),
-                           "dataset_id": ds.dataset_id, "train_rows": data.n, "features": list(features),
-                           "last": history[-1] if history else {}}, indent=2))
+    if out is None and not register:
+        click.echo("nothing to keep the model in: give --out FILE.pt and/or --register", err=True)
+        sys.exit(2)
+    summary = {"algorithm": algo, "steps": n, "seeds": list(seed_list), "dataset_id": ds.dataset_id,
+               "train_rows": data.n, "features": list(features), "last": history[-1] if history else {}}
+    if out is not None:
+        summary["out"] = str(model.save(out))
+    if register:
+        from models.registry import Registry
+
+        card = Registry(root).register(model, dataset_manifest=ds.manifest, history=history, profile=prof.name)
+        summary["version"] = card["version"]
+        summary["sha256"] = card["sha256"]
+    click.echo(json.dumps(summary, indent=2))
+
+
+@cli.group()
+def models() -> None:
+    """The model registry: versions, their cards, and the champion/challenger aliases."""
+
+
+@models.command("list")
+@click.option("--json", "as_json", is_flag=True)
+def models_list(as_json: bool) -> None:
+    """Every registered version with its algorithm, dataset, steps and aliases."""
+    from models.registry import Registry
+
+    cards = Registry(DataRoot.resolve()).list()
+    rows = [{k: c.get(k) for k in ("version", "algorithm", "dataset_id", "steps", "seeds", "created_utc",
+                                   "aliases", "sha256")} for c in cards]
+    if as_json:
+        click.echo(json.dumps(rows))
+        return
+    if not rows:
+        click.echo("no model registered yet (ilsg train --register)")
+    for r in rows:
+        click.echo(f"{r['version']:>10}  {r['algorithm']:>4}  dataset {r['dataset_id']}  steps {r['steps']:>6}  "
+                   f"seeds {r['seeds']}  {r['created_utc']}  {','.join(r['aliases'])}")
+
+
+@models.command("show")
+@click.argument("ref")
+def models_show(ref: str) -> None:
+    """A version's or alias's card (lineage, hyperparameters, training curve)."""
+    from models.registry import Registry, RegistryError
+
+    try:
+        click.echo(json.dumps(Registry(DataRoot.resolve()).card(ref), indent=2))
+    except RegistryError as e:
+        click.echo(str(e), err=True)
+        sys.exit(1)
+
+
+@models.command("promote")
+@click.argument("version")
+@click.option("--alias", type=click.Choice(["champion", "challenger"]), default="champion", show_default=True)
+@click.option("--seeds", type=int, default=None, help="Evaluation seeds (default: the profile's).")
+def models_promote(version: str, alias: str, seeds: int | None) -> None:
+    """Evaluate VERSION and the alias's holder in the same SUMO runs; move the alias only if VERSION
+    is not worse on near-miss rates and collisions."""
+    import polars as pl
+
+    from models.registry import Registry, RegistryError
+    from pipelines.evaluation import evaluate, scenario_grid
+    from pipelines.scenario import ScenarioConfig
+
+    root, prof = DataRoot.resolve(), get_profile()
+    reg = Registry(root)
+    try:
+        reg.card(version)
+        current = reg.aliases().get(alias)
+        methods = [f"policy:{version}"] + ([f"policy:{current}"] if current and current != version else [])
+        base = ScenarioConfig(duration_s=prof.eval_duration_s, warmup_s=prof.eval_warmup_s)
+        result = evaluate(scenario_grid(methods, [1.0], ["medium"], seeds or prof.eval_seeds, base), root,
+                          workers=prof.eval_workers)
+        summary = result.summary(["method", "is_cav"]).filter(pl.col("is_cav"))
+        rows = {r["method"]: r for r in summary.iter_rows(named=True)}
+        ok, why = reg.promote(version, alias, rows[methods[0]], rows.get(methods[1]) if len(methods) > 1 else None)
+    except RegistryError as e:
+        click.echo(str(e), err=True)
+        sys.exit(1)
+    click.echo(summary.select("method", "near_miss_2s", "near_miss_05s", "collisions", "ttc_mean", "jerk_mean"))
+    click.echo(("promoted: " if ok else "not promoted: ") + why)
+    if not ok:
+        sys.exit(3)
 
 
 @cli.command()

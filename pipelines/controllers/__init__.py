@@ -8,7 +8,8 @@ __all__ = ["Controller", "IdmController", "GlosaController", "ConstantController
 
 
 def make_controller(method: str) -> Controller:
-    """A controller by method name: idm, glosa, mpc, constant:A (tests), policy:PATH.pt (a checkpoint)."""
+    """A controller by method name: idm, glosa, mpc, constant:A (tests), policy:REF — a registered
+    version ('crr-v2'), an alias ('champion') or a checkpoint file ('model.pt')."""
     if method == "idm":
         return IdmController()
     if method == "glosa":
@@ -20,11 +21,13 @@ def make_controller(method: str) -> Controller:
     if method.startswith("constant:"):
         return ConstantController(float(method.split(":", 1)[1]))
     if method.startswith("policy:"):
-        ref = method.split(":", 1)[1]
-        if not ref.endswith(".pt"):
-            raise NotImplementedError(f"policy:{ref}: model versions and aliases need the model registry "
-                                      "(issue 5), which is not built yet; give a checkpoint file, policy:PATH.pt")
         from pipelines.controllers.policy import PolicyController
 
-        return PolicyController(ref)
-    raise ValueError(f"unknown method {method!r}; known: idm, glosa, mpc, policy:PATH.pt")
+        ref = method.split(":", 1)[1]
+        if ref.endswith(".pt"):
+            return PolicyController(ref)
+        from models.registry import Registry
+        from pipelines.paths import DataRoot
+
+        return PolicyController(Registry(DataRoot.resolve()).checkpoint(ref))  # verified against its card
+    raise ValueError(f"unknown method {method!r}; known: idm, glosa, mpc, policy:VERSION|ALIAS|PATH.pt")

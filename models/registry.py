@@ -1,0 +1,151 @@
+"""The model registry: every trained policy as a version — a checkpoint named by its sha256 and a
+card with its lineage — plus aliases (`champion`, `challenger`) that move only through the gate.
+
+Layout under `$ILSG_HOME/registry/`: `checkpoints/<sha256>.pt` (weights only), `cards/<version>.json`
+(the index: DuckDB reads them with `read_json('registry/cards/*.json')`), `aliases.json`.
+Loading verifies the checkpoint's sha256 against its card before torch sees a byte.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import re
+import shutil
+import subprocess
+import tempfile
+from dataclasses import dataclass
+from datetime import datetime, timezone
+from pathlib import Path
+
+from pipelines.atomic import write_atomic, write_text_atomic
+from pipelines.paths import REPO_ROOT, DataRoot
+
+CARD_FORMAT_VERSION = 1
+ALIASES = ("champion", "challenger")
+_VERSION = re.compile(r"^(?P<algo>[a-z0-9]+)-v(?P<n>\d+)$")
+
+
+class RegistryError(ValueError):
+    pass
+
+
+def code_version() -> str:
+    """The checkout's commit (with '+dirty' for uncommitted changes), else 'unknown'."""
+    try:
+        sha = subprocess.run(["git", "rev-parse", "HEAD"], cwd=REPO_ROOT, capture_output=True, text=True,
+                             check=True).stdout.strip()
+        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=REPO_ROOT,
+                               capture_output=True, text=True, check=True).stdout.strip()
+        return sha + ("+dirty" if dirty else "")
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"
+
+
+def _sha256(path: Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for chunk in iter(lambda: f.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+@dataclass(frozen=True)
+class Registry:
+    root: DataRoot
+
+    @property
+    def base(self) -> Path:
+        return self.root.registry
+
+    def _cards(self) -> Path:
+        return self.base / "cards"
+
+    def _aliases_path(self) -> Path:
+        return self.base / "aliases.json"
+
+    def aliases(self) -> dict[str, str]:
+        p = self._aliases_path()
+        return json.loads(p.read_text()) if p.exists() else {}
+
+    def list(self) -> list[dict]:
+        cards = [json.loads(p.read_text()) for p in sorted(self._cards().glob("*.json"))] if self._cards().exists() else []
+        aliases = self.aliases()
+        for c in cards:
+            c["aliases"] = sorted(a for a, v in aliases.items() if v == c["version"])
+        return sorted(cards, key=lambda c: (c["algorithm"], int(_VERSION.match(c["version"])["n"])))
+
+    def register(self, model, *, dataset_manifest: dict, history: list[dict], profile: str,
+                 evaluation: dict | None = None, optuna: dict | None = None) -> dict:
+        """Write the model's checkpoint (named by the sha256 of the bytes written) and its card."""
+        with tempfile.TemporaryDirectory(prefix="ilsg-register-") as tmp:
+            written = model.save(Path(tmp) / "model.pt")
+            digest = _sha256(written)
+            target = self.base / "checkpoints" / f"{digest}.pt"
+            if not target.exists():
+                write_atomic(target, lambda p: shutil.copyfile(written, p))
+        n = 1 + max((int(_VERSION.match(c["version"])["n"]) for c in self.list() if c["algorithm"] == model.name),
+                    default=0)
+        version = f"{model.name}-v{n}"
+        card = {
+            "format_version": CARD_FORMAT_VERSION, "version": version, "algorithm": model.name,
+            "sha256": digest, "checkpoint": f"checkpoints/{digest}.pt",
+            "created_utc": datetime.now(timezone.utc).isoformat(timespec="seconds"),
+            "hyperparameters": model.config.as_dict(), "seeds": list(model.config.seeds),
+            "state_features": list(model.features),
+            "normalisation": {"mean": model.mean.tolist(), "std": model.std.tolist()},
+            "reward": dataset_manifest.get("mdp_config", {}).get("reward", {}),
+            "dataset_id": dataset_manifest.get("dataset_id"), "drops": dataset_manifest.get("drops", {}),
+            "mdp_config_hash": dataset_manifest.get("mdp_config_hash"), "profile": profile,
+            "optuna": optuna, "code_version": code_version(), "steps": model.steps,
+            "training_curve": history, "evaluation": evaluation,
+        }
+        write_text_atomic(self._cards() / f"{version}.json", json.dumps(card, indent=2, sort_keys=True))
+        return card
+
+    def card(self, ref: str) -> dict:
+        """A version ('crr-v3') or an alias ('champion')."""
+        version = self.aliases().get(ref, ref)
+        path = self._cards() / f"{version}.json"
+        if not path.exists():
+            known = [c["version"] for c in self.list()] + sorted(self.aliases())
+            raise RegistryError(f"no model version or alias {ref!r} in {self.base}; known: {known}")
+        card = json.loads(path.read_text())
+        if card.get("format_version") != CARD_FORMAT_VERSION:
+            raise RegistryError(f"{path}: card format {card.get('format_version')} is not {CARD_FORMAT_VERSION}")
+        return card
+
+    def checkpoint(self, ref: str) -> Path:
+        """The verified checkpoint file of a version or alias: refused if its bytes are not the card's."""
+        card = self.card(ref)
+        path = self.base / card["checkpoint"]
+        if not path.exists():
+            raise RegistryError(f"{card['version']}: checkpoint {path} is missing")
+        digest = _sha256(path)
+        if digest != card["sha256"]:
+            raise RegistryError(f"{card['version']}: checkpoint {path} is corrupt or was changed "
+                                f"(sha256 {digest[:12]}… is not the card's {card['sha256'][:12]}…); refusing to load it")
+        return path
+
+    def load(self, ref: str, device: str = "cpu"):
+        from models import load_checkpoint
+
+        return load_checkpoint(self.checkpoint(ref), device=device)
+
+    def promote(self, version: str, alias: str, candidate: dict, incumbent: dict | None) -> tuple[bool, str]:
+        """Move `alias` to `version` if it is not worse than the alias's current holder on the E1
+        safety metrics (near-miss rates, collisions) measured in the same evaluation."""
+        if alias not in ALIASES:
+            raise RegistryError(f"unknown alias {alias!r}; known: {list(ALIASES)}")
+        self.card(version)
+        current = self.aliases().get(alias)
+        if current is not None and current != version:
+            if incumbent is None:
+                return False, f"{alias} is {current}: an evaluation of both in the same run is needed"
+            worse = [m for m in ("near_miss_2s", "near_miss_05s", "collisions")
+                     if float(candidate[m]) > float(incumbent[m]) + 1e-12]
+            if worse:
+                return False, f"{version} is worse than {current} on {', '.join(worse)}"
+        aliases = {**self.aliases(), alias: version}
+        write_text_atomic(self._aliases_path(), json.dumps(aliases, indent=2, sort_keys=True))
+        return True, f"{alias} -> {version}"

@@ -1,0 +1,94 @@
+"""The model registry: versions with lineage, integrity on load, aliases behind the gate."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import torch
+from click.testing import CliRunner
+
+from ilsg_cli.main import cli
+from models.bc import BC, BCConfig
+from models.registry import Registry, RegistryError
+from pipelines import features as F
+from pipelines.paths import DataRoot
+from tests.models.test_algorithms import FEATURES, bandit
+
+MANIFEST = {"dataset_id": "ds123", "drops": {"d1": {"trajectories_csv": "ab" * 32}}, "mdp_config_hash": "h",
+            "mdp_config": {"reward": {"w1": 1.0, "w2": 1.0, "w3": 1.0}}}
+
+
+def _model(seed=0, steps=5):
+    m = BC(BCConfig(seeds=(seed,), hidden=(16,), batch_size=32), FEATURES, torch.zeros(len(FEATURES)),
+           torch.ones(len(FEATURES)))
+    return m, m.fit(bandit(n=500), steps=steps, log_every=1)
+
+
+def test_register_list_load_and_lineage(tmp_path):
+    reg = Registry(DataRoot(tmp_path))
+    m, history = _model()
+    card = reg.register(m, dataset_manifest=MANIFEST, history=history, profile="smoke")
+    card2 = reg.register(_model(seed=1)[0], dataset_manifest=MANIFEST, history=[], profile="smoke")
+    assert (card["version"], card2["version"]) == ("bc-v1", "bc-v2")
+    assert [c["version"] for c in reg.list()] == ["bc-v1", "bc-v2"]
+    assert card["dataset_id"] == "ds123" and card["drops"]["d1"]["trajectories_csv"] == "ab" * 32
+    assert card["state_features"] == list(FEATURES) and card["seeds"] == [0] and len(card["training_curve"]) == 5
+    assert card["reward"]["w1"] == 1.0 and card["code_version"] and card["format_version"] == 1
+    path = reg.checkpoint("bc-v1")
+    assert path.name == f"{card['sha256']}.pt"
+    states = np.random.default_rng(0).normal(size=(10, len(FEATURES)))
+    np.testing.assert_array_equal(reg.load("bc-v1").act(states), m.act(states))
+    with pytest.raises(RegistryError, match="known: \\['bc-v1', 'bc-v2'\\]"):
+        reg.card("bc-v9")
+
+
+def test_a_tampered_or_truncated_checkpoint_is_refused(tmp_path):
+    reg = Registry(DataRoot(tmp_path))
+    reg.register(_model()[0], dataset_manifest=MANIFEST, history=[], profile="smoke")
+    path = reg.checkpoint("bc-v1")
+    data = bytearray(path.read_bytes())
+    data[len(data) // 2] ^= 0xFF
+    path.write_bytes(bytes(data))
+    with pytest.raises(RegistryError, match="corrupt or was changed"):
+        reg.load("bc-v1")
+    path.write_bytes(bytes(data[: len(data) // 3]))
+    with pytest.raises(RegistryError, match="corrupt or was changed"):
+        reg.checkpoint("bc-v1")
+
+
+def test_the_gate_moves_the_champion_only_when_not_worse(tmp_path):
+    reg = Registry(DataRoot(tmp_path))
+    for seed in range(3):
+        reg.register(_model(seed)[0], dataset_manifest=MANIFEST, history=[], profile="smoke")
+    safe = {"near_miss_2s": 0.01, "near_miss_05s": 0.0, "collisions": 0}
+    assert reg.promote("bc-v1", "champion", safe, None) == (True, "champion -> bc-v1")
+    ok, why = reg.promote("bc-v2", "champion", {**safe, "collisions": 1}, safe)
+    assert not ok and "collisions" in why and reg.aliases()["champion"] == "bc-v1"
+    ok, why = reg.promote("bc-v2", "champion", safe, None)
+    assert not ok and "same run" in why
+    assert reg.promote("bc-v3", "champion", {**safe, "near_miss_2s": 0.005}, safe)[0]
+    assert reg.aliases()["champion"] == "bc-v3" and reg.card("champion")["version"] == "bc-v3"
+    assert [c["aliases"] for c in reg.list()] == [[], [], ["champion"]]
+
+
+def test_models_cli_and_policy_by_version(tmp_path, monkeypatch, session_root):
+    home = tmp_path / "home"
+    monkeypatch.setenv("ILSG_HOME", str(home))
+    reg = Registry(DataRoot(home))
+    reg.register(_model()[0], dataset_manifest=MANIFEST, history=[], profile="smoke")
+    listed = json.loads(CliRunner().invoke(cli, ["models", "list", "--json"]).output)
+    assert [r["version"] for r in listed] == ["bc-v1"]
+    shown = CliRunner().invoke(cli, ["models", "show", "bc-v1"])
+    assert shown.exit_code == 0 and json.loads(shown.output)["dataset_id"] == "ds123"
+    assert CliRunner().invoke(cli, ["models", "show", "nope"]).exit_code == 1
+    # The champion is chosen through an evaluation in SUMO (smoke sizes).
+    res = CliRunner().invoke(cli, ["--profile", "smoke", "models", "promote", "bc-v1", "--seeds", "1"])
+    assert res.exit_code == 0, res.output
+    assert "promoted: champion -> bc-v1" in res.output
+    from pipelines.controllers import make_controller
+
+    ctrl = make_controller("policy:champion")
+    acts = ctrl.act(np.zeros((3, len(F.STATE_NAMES))), ["a", "b", "c"])
+    assert acts.shape == (3,) and (acts >= F.ACTION_LOW).all() and (acts <= F.ACTION_HIGH).all()
