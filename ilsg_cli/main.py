@@ -233,6 +233,34 @@ def train(algo: str, steps: int | None, seeds: str | None, batch_size: int, out:
     click.echo(json.dumps(summary, indent=2))
 
 
+@cli.command()
+@click.option("--trials", type=int, default=None, help="Finished trials the study should hold (default: the profile's).")
+@click.option("--study", "study_name", default="crr", show_default=True, help="Study name (its journal file too).")
+def tune(trials: int | None, study_name: str) -> None:
+    """Tune CRR with Optuna on the lake's MDP dataset; the study resumes from $ILSG_HOME/optuna/NAME.journal."""
+    import polars as pl
+
+    from models.data import from_transitions
+    from models.tuning import TuningConfig, tune as run_tuning
+    from pipelines.dataset import read_dataset
+
+    prof, root = get_profile(), DataRoot.resolve()
+    try:
+        ds = read_dataset(root)
+    except FileNotFoundError as e:
+        click.echo(str(e), err=True)
+        sys.exit(1)
+    features = tuple(ds.manifest["state_features"])
+    data = from_transitions(ds.transitions.filter(pl.col("split") == "train"), features, ds.stats)
+    cfg = TuningConfig(trials=trials or prof.tune_trials, seeds=prof.train_seeds, epochs=prof.tune_epochs,
+                       steps_per_epoch=prof.tune_steps_per_epoch, eval_episodes=prof.tune_eval_episodes)
+    path = root.optuna / f"{study_name}.journal"
+    study = run_tuning(data, cfg, path, study_name, home=str(root.home))
+    click.echo(json.dumps({"study": study_name, "storage": str(path), "trials": len(study.trials),
+                           "best_value": study.best_value, "best_params": study.best_params,
+                           "best_trial": study.best_trial.number}, indent=2))
+
+
 @cli.group()
 def models() -> None:
     """The model registry: versions, their cards, and the champion/challenger aliases."""

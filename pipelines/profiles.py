@@ -32,6 +32,12 @@ class Profile:
     #: Gradient steps of one training run (paper: 250 epochs x 200 steps), and seeds trained together.
     train_steps: int
     train_seeds: int
+    #: Optuna: trials, epochs × steps per epoch of each trial, SUMO episodes per evaluation
+    #: (paper: 100 trials of 5 seeds; seeds per trial are `train_seeds`).
+    tune_trials: int
+    tune_epochs: int
+    tune_steps_per_epoch: int
+    tune_eval_episodes: int
 
     def as_dict(self) -> dict[str, object]:
         return dataclasses.asdict(self)
@@ -40,13 +46,16 @@ class Profile:
 PROFILES: dict[str, Profile] = {
     "smoke": Profile(name="smoke", synth_minutes=2.0, synth_seed=7,
                      eval_duration_s=240.0, eval_warmup_s=60.0, eval_seeds=1, eval_workers=1,
-                     train_steps=50, train_seeds=1),
+                     train_steps=50, train_seeds=1,
+                     tune_trials=2, tune_epochs=1, tune_steps_per_epoch=10, tune_eval_episodes=1),
     "quick": Profile(name="quick", synth_minutes=10.0, synth_seed=7,
                      eval_duration_s=600.0, eval_warmup_s=120.0, eval_seeds=2, eval_workers=2,
-                     train_steps=2000, train_seeds=2),
+                     train_steps=2000, train_seeds=2,
+                     tune_trials=4, tune_epochs=2, tune_steps_per_epoch=200, tune_eval_episodes=1),
     "paper": Profile(name="paper", synth_minutes=60.0, synth_seed=7,
                      eval_duration_s=3600.0, eval_warmup_s=300.0, eval_seeds=5, eval_workers=2,
-                     train_steps=50_000, train_seeds=5),
+                     train_steps=50_000, train_seeds=5,
+                     tune_trials=100, tune_epochs=250, tune_steps_per_epoch=200, tune_eval_episodes=3),
 }
 
 

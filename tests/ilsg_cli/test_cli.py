@@ -134,3 +134,20 @@ def test_train_on_the_lake_dataset_then_evaluate_the_policy_in_sumo(small_drop, 
     decisions = pl.read_parquet(out / "decisions.parquet")
     assert decisions["decisions"][0] > 0
     assert pl.read_parquet(out / "collisions.parquet").height == 0  # the shield holds for a barely trained policy
+
+
+def test_tune_runs_and_resumes_the_study_on_the_lake_dataset(small_drop, tmp_path):
+    from pipelines.dataset import build_dataset, write_dataset
+    from pipelines.ingest import read_drop
+    from pipelines.mdp import MdpConfig, build_transitions
+
+    home = tmp_path / "home"
+    drop = read_drop(small_drop)
+    t = build_transitions(drop.trajectories, drop.signal_timing, drop.meta).transitions
+    write_dataset(DataRoot(home), build_dataset({"small": t}, {"small": drop.sha256}, MdpConfig(), "smoke"))
+    res = CliRunner().invoke(cli, ["--home", str(home), "--profile", "smoke", "tune", "--trials", "1"])
+    assert res.exit_code == 0, res.output
+    out = json.loads(res.output[res.output.index("{"):])
+    assert out["trials"] == 1 and (home / "optuna" / "crr.journal").exists()
+    res = CliRunner().invoke(cli, ["--home", str(home), "--profile", "smoke", "tune", "--trials", "2"])
+    assert json.loads(res.output[res.output.index("{"):])["trials"] == 2

@@ -1,0 +1,76 @@
+"""Optuna tuning of CRR over the paper's search space (§5.1): actor and critic learning rates,
+batch size, γ and β. The objective is the mean over seeds of the SUMO evaluation return after
+training; intermediate values (after each epoch) feed the pruner. The study lives in a journal
+file under the data root, so running again continues it; `optuna-dashboard <file>` shows it.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import optuna
+from optuna.storages.journal import JournalFileBackend, JournalFileOpenLock, JournalStorage
+
+from models.crr import CRR, CRRConfig
+from models.data import TensorData
+from models.evaluate import policy_returns
+
+
+@dataclass(frozen=True)
+class TuningConfig:
+    """Sizes of a tuning run (from the profile)."""
+
+    trials: int
+    seeds: int
+    epochs: int
+    steps_per_epoch: int
+    eval_episodes: int
+    eval_seed: int = 123
+
+
+def search_space(trial: optuna.Trial) -> dict:
+    """The paper's hyperparameter group."""
+    return {
+        "actor_lr": trial.suggest_float("actor_lr", 1e-5, 1e-3, log=True),
+        "critic_lr": trial.suggest_float("critic_lr", 1e-5, 1e-3, log=True),
+        "batch_size": trial.suggest_categorical("batch_size", [64, 128, 256, 512]),
+        "gamma": trial.suggest_float("gamma", 0.9, 0.999),
+        "beta": trial.suggest_float("beta", 0.1, 2.0, log=True),
+    }
+
+
+def journal(path: Path) -> JournalStorage:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    return JournalStorage(JournalFileBackend(str(path), lock_obj=JournalFileOpenLock(str(path))))
+
+
+def tune(data: TensorData, cfg: TuningConfig, storage_path: Path, study_name: str, home: str | None = None,
+         base: CRRConfig = CRRConfig()) -> optuna.Study:
+    """Run trials until the study holds `cfg.trials` finished ones (a re-run resumes)."""
+    # The sampler and pruner are not stored with the study (STACK-NOTES): pass them every time.
+    study = optuna.create_study(study_name=study_name, storage=journal(storage_path), direction="maximize",
+                                load_if_exists=True, sampler=optuna.samplers.TPESampler(seed=0),
+                                pruner=optuna.pruners.MedianPruner(n_startup_trials=2, n_warmup_steps=0))
+
+    def objective(trial: optuna.Trial) -> float:
+        params = search_space(trial)
+        config = dataclasses.replace(base, seeds=tuple(range(cfg.seeds)), **params)
+        model = CRR(config, data.features, data.mean, data.std)
+        score = float("nan")
+        for epoch in range(cfg.epochs):
+            model.fit(data, cfg.steps_per_epoch)
+            evals = policy_returns(model, cfg.eval_episodes, cfg.eval_seed, home=home)
+            score = float(np.mean([e["return"] for e in evals]))
+            trial.report(score, epoch)
+            trial.set_user_attr(f"epoch{epoch}", evals)
+            if trial.should_prune():
+                raise optuna.TrialPruned()
+        return score
+
+    done = sum(t.state in (optuna.trial.TrialState.COMPLETE, optuna.trial.TrialState.PRUNED) for t in study.trials)
+    if done < cfg.trials:
+        study.optimize(objective, n_trials=cfg.trials - done)
+    return study
