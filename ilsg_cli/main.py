@@ -188,7 +188,10 @@ def eval_cmd(method, mpr, volume, seeds, duration, warmup, workers, v2v_loss, v2
 @click.option("--out", "out", type=click.Path(dir_okay=False, path_type=Path), default=None,
               help="Checkpoint file to write (.pt, weights only).")
 @click.option("--register", is_flag=True, help="Register the trained model as a new version in the registry.")
-def train(algo: str, steps: int | None, seeds: str | None, batch_size: int, out: Path | None, register: bool) -> None:
+@click.option("--from-study", "study_name", default=None,
+              help="Take the hyperparameters of this Optuna study's best trial (crr only); recorded in the card.")
+def train(algo: str, steps: int | None, seeds: str | None, batch_size: int, out: Path | None, register: bool,
+          study_name: str | None) -> None:
     """Train an offline algorithm on the MDP dataset in the lake (the training split)."""
     import polars as pl
 
@@ -209,6 +212,25 @@ def train(algo: str, steps: int | None, seeds: str | None, batch_size: int, out:
     seed_list = tuple(int(x) for x in seeds.split(",")) if seeds else tuple(range(prof.train_seeds))
     cls = algorithm_class(algo)
     config = cls.config_class(seeds=seed_list, batch_size=batch_size)
+    optuna_lineage = None
+    if study_name:
+        import dataclasses
+
+        import optuna
+
+        from models.tuning import journal
+
+        if algo != "crr":
+            click.echo("--from-study tunes CRR only", err=True)
+            sys.exit(2)
+        storage_path = root.optuna / f"{study_name}.journal"
+        if not storage_path.exists():
+            click.echo(f"no study {study_name!r} at {storage_path} (ilsg tune first)", err=True)
+            sys.exit(1)
+        study = optuna.load_study(study_name=study_name, storage=journal(storage_path))
+        config = dataclasses.replace(config, **study.best_params)
+        optuna_lineage = {"study": study_name, "storage": str(storage_path), "trial": study.best_trial.number,
+                          "value": study.best_value, "params": study.best_params}
     model = cls(config, features, data.mean, data.std)
     n = steps or prof.train_steps
     bar, update = _progress_bar(f"train {algo}")
@@ -227,7 +249,8 @@ def train(algo: str, steps: int | None, seeds: str | None, batch_size: int, out:
     if register:
         from models.registry import Registry
 
-        card = Registry(root).register(model, dataset_manifest=ds.manifest, history=history, profile=prof.name)
+        card = Registry(root).register(model, dataset_manifest=ds.manifest, history=history, profile=prof.name,
+                                       optuna=optuna_lineage)
         summary["version"] = card["version"]
         summary["sha256"] = card["sha256"]
     click.echo(json.dumps(summary, indent=2))

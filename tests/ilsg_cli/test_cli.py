@@ -13,6 +13,11 @@ from pipelines.paths import DataRoot
 from tests.conftest import copy_drop
 
 
+def _json(output: str) -> dict:
+    """The command's indented JSON object, after whatever progress and library logs came first."""
+    return json.loads(output[output.index('{\n  "'):])
+
+
 def test_validate_prints_a_summary_or_the_problem(tiny_drop):
     ok = CliRunner().invoke(cli, ["validate", str(tiny_drop)])
     assert ok.exit_code == 0, ok.output
@@ -126,7 +131,7 @@ def test_train_on_the_lake_dataset_then_evaluate_the_policy_in_sumo(small_drop, 
     res = CliRunner().invoke(cli, ["--home", str(home), "train", "--algo", "bc", "--steps", "30", "--seeds", "0,1",
                                    "--batch-size", "64", "--out", str(ckpt)])
     assert res.exit_code == 0, res.output
-    assert json.loads(res.output[res.output.index("{"):])["steps"] == 30 and ckpt.exists()
+    assert _json(res.output)["steps"] == 30 and ckpt.exists()
     out = tmp_path / "ev"
     res = CliRunner().invoke(cli, ["--home", str(home), "eval", "--method", f"policy:{ckpt}", "--duration", "120",
                                    "--warmup", "20", "--seeds", "1", "--workers", "1", "--out", str(out)])
@@ -147,7 +152,17 @@ def test_tune_runs_and_resumes_the_study_on_the_lake_dataset(small_drop, tmp_pat
     write_dataset(DataRoot(home), build_dataset({"small": t}, {"small": drop.sha256}, MdpConfig(), "smoke"))
     res = CliRunner().invoke(cli, ["--home", str(home), "--profile", "smoke", "tune", "--trials", "1"])
     assert res.exit_code == 0, res.output
-    out = json.loads(res.output[res.output.index("{"):])
+    out = _json(res.output)
     assert out["trials"] == 1 and (home / "optuna" / "crr.journal").exists()
     res = CliRunner().invoke(cli, ["--home", str(home), "--profile", "smoke", "tune", "--trials", "2"])
-    assert json.loads(res.output[res.output.index("{"):])["trials"] == 2
+    best = _json(res.output)
+    assert best["trials"] == 2
+    # The best trial retrained and registered: its card names the study and the trial.
+    res = CliRunner().invoke(cli, ["--home", str(home), "--profile", "smoke", "train", "--algo", "crr",
+                                   "--from-study", "crr", "--steps", "5", "--register"])
+    assert res.exit_code == 0, res.output
+    version = _json(res.output)["version"]
+    card = json.loads(CliRunner().invoke(cli, ["--home", str(home), "models", "show", version]).output)
+    assert card["optuna"]["trial"] == best["best_trial"] and card["optuna"]["study"] == "crr"
+    assert card["hyperparameters"]["actor_lr"] == best["best_params"]["actor_lr"]
+    assert card["dataset_id"] and card["drops"]["small"]["trajectories.csv"]
