@@ -180,6 +180,17 @@ def eval_cmd(method, mpr, volume, seeds, duration, warmup, workers, v2v_loss, v2
     click.echo(f"wrote {', '.join(str(p) for p in paths.values())}")
 
 
+def _dataset_or_exit(root: DataRoot):
+    """The lake's MDP dataset, or a clear message and exit 1 when there is none yet."""
+    from pipelines.dataset import read_dataset
+
+    try:
+        return read_dataset(root)
+    except FileNotFoundError as e:
+        click.echo(str(e), err=True)
+        sys.exit(1)
+
+
 @cli.command()
 @click.option("--algo", type=click.Choice(["crr", "bc"]), required=True)
 @click.option("--steps", type=int, default=None, help="Gradient steps (default: the profile's).")
@@ -193,22 +204,14 @@ def eval_cmd(method, mpr, volume, seeds, duration, warmup, workers, v2v_loss, v2
 def train(algo: str, steps: int | None, seeds: str | None, batch_size: int, out: Path | None, register: bool,
           study_name: str | None) -> None:
     """Train an offline algorithm on the MDP dataset in the lake (the training split)."""
-    import polars as pl
-
     from models import algorithm_class
-    from models.data import from_transitions
-    from pipelines.dataset import read_dataset
+    from models.data import training_split
 
     prof = get_profile()
     root = DataRoot.resolve()
-    try:
-        ds = read_dataset(root)
-    except FileNotFoundError as e:
-        click.echo(str(e), err=True)
-        sys.exit(1)
-    features = tuple(ds.manifest["state_features"])
-    train_rows = ds.transitions.filter(pl.col("split") == "train")
-    data = from_transitions(train_rows, features, ds.stats)
+    ds = _dataset_or_exit(root)
+    data = training_split(ds)
+    features = data.features
     seed_list = tuple(int(x) for x in seeds.split(",")) if seeds else tuple(range(prof.train_seeds))
     cls = algorithm_class(algo)
     config = cls.config_class(seeds=seed_list, batch_size=batch_size)
@@ -261,20 +264,11 @@ def train(algo: str, steps: int | None, seeds: str | None, batch_size: int, out:
 @click.option("--study", "study_name", default="crr", show_default=True, help="Study name (its journal file too).")
 def tune(trials: int | None, study_name: str) -> None:
     """Tune CRR with Optuna on the lake's MDP dataset; the study resumes from $ILSG_HOME/optuna/NAME.journal."""
-    import polars as pl
-
-    from models.data import from_transitions
+    from models.data import training_split
     from models.tuning import TuningConfig, tune as run_tuning
-    from pipelines.dataset import read_dataset
 
     prof, root = get_profile(), DataRoot.resolve()
-    try:
-        ds = read_dataset(root)
-    except FileNotFoundError as e:
-        click.echo(str(e), err=True)
-        sys.exit(1)
-    features = tuple(ds.manifest["state_features"])
-    data = from_transitions(ds.transitions.filter(pl.col("split") == "train"), features, ds.stats)
+    data = training_split(_dataset_or_exit(root))
     cfg = TuningConfig(trials=trials or prof.tune_trials, seeds=prof.train_seeds, epochs=prof.tune_epochs,
                        steps_per_epoch=prof.tune_steps_per_epoch, eval_episodes=prof.tune_eval_episodes)
     path = root.optuna / f"{study_name}.journal"

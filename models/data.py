@@ -60,3 +60,9 @@ class Sampler:
     def indices(self) -> torch.Tensor:  # (E, B)
         idx = torch.stack([torch.randint(self.n, (self.batch_size,), generator=g) for g in self.generators])
         return idx.to(self.device)
+
+
+def training_split(ds, device: str | torch.device = "cpu") -> TensorData:
+    """The dataset's training split as tensors, with its state features and normalisation."""
+    rows = ds.transitions.filter(pl.col("split") == "train")
+    return from_transitions(rows, tuple(ds.manifest["state_features"]), ds.stats, device=device)

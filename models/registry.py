@@ -8,7 +8,6 @@ Loading verifies the checkpoint's sha256 against its card before torch sees a by
 
 from __future__ import annotations
 
-import hashlib
 import json
 import re
 import shutil
@@ -19,6 +18,7 @@ from datetime import datetime, timezone
 from pathlib import Path
 
 from pipelines.atomic import write_atomic, write_text_atomic
+from pipelines.ingest import file_sha256
 from pipelines.paths import REPO_ROOT, DataRoot
 
 CARD_FORMAT_VERSION = 1
@@ -40,14 +40,6 @@ def code_version() -> str:
         return sha + ("+dirty" if dirty else "")
     except (OSError, subprocess.CalledProcessError):
         return "unknown"
-
-
-def _sha256(path: Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for chunk in iter(lambda: f.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()
 
 
 @dataclass(frozen=True)
@@ -80,7 +72,7 @@ class Registry:
         """Write the model's checkpoint (named by the sha256 of the bytes written) and its card."""
         with tempfile.TemporaryDirectory(prefix="ilsg-register-") as tmp:
             written = model.save(Path(tmp) / "model.pt")
-            digest = _sha256(written)
+            digest = file_sha256(written)
             target = self.base / "checkpoints" / f"{digest}.pt"
             if not target.exists():
                 write_atomic(target, lambda p: shutil.copyfile(written, p))
@@ -121,7 +113,7 @@ class Registry:
         path = self.base / card["checkpoint"]
         if not path.exists():
             raise RegistryError(f"{card['version']}: checkpoint {path} is missing")
-        digest = _sha256(path)
+        digest = file_sha256(path)
         if digest != card["sha256"]:
             raise RegistryError(f"{card['version']}: checkpoint {path} is corrupt or was changed "
                                 f"(sha256 {digest[:12]}… is not the card's {card['sha256'][:12]}…); refusing to load it")
