@@ -113,6 +113,3 @@ def scenario_grid(methods: list[str], mprs: list[float], volumes: list[str], see
     return [EpisodeSpec(m, replace(base, mpr=p, volume=v, seed=s), fault)
             for m in methods for p in mprs for v in volumes for s in range(seeds)]
 
-
-def spec_dict(spec: EpisodeSpec) -> dict:
-    return {"method": spec.method, "scenario": spec.scenario.as_dict(), "fault": asdict(spec.fault)}

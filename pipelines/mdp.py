@@ -233,8 +233,7 @@ def build_transitions(raw: pl.DataFrame, signal: pl.DataFrame, meta: DropMeta,
         pl.Series("ttc", ttc).fill_nan(None),
         *[pl.Series(k, v) for k, v in parts.items()], pl.Series("r", r),
         pl.int_range(pl.len()).over("car_id").alias("step"),
-        (pl.col("car_id").cast(pl.String).map_elements(lambda c: f"{meta.drop_id}/{c}", return_dtype=pl.String)
-         ).alias("episode_id"),
+        pl.concat_str(pl.lit(f"{meta.drop_id}/"), pl.col("car_id").cast(pl.String)).alias("episode_id"),
     ).with_columns(
         (pl.col("step") == pl.col("step").max().over("car_id")).alias("_last"),
     ).with_columns(
@@ -291,4 +290,5 @@ def assign_split(episode_ids: pl.Series, validation_share: float, seed: int) -> 
     def bucket(eid: str) -> str:
         h = int.from_bytes(hashlib.sha256(f"{seed}:{eid}".encode()).digest()[:8], "big") / 2**64
         return "validation" if h < validation_share else "train"
-    return episode_ids.map_elements(bucket, return_dtype=pl.String)
+    split = {eid: bucket(eid) for eid in episode_ids.unique().to_list()}  # once per episode, not per row
+    return episode_ids.replace_strict(split, return_dtype=pl.String)

@@ -142,8 +142,7 @@ def observe(traci, veh_ids: list[str], spat: tuple[float, float, float], min_gap
         r = subs[vid]
         lane = r[k_lane]
         lanes.append(int(lane[lane.rindex("_") + 1:]))
-        length = _LANE_LENGTH.get(lane) or _lane_length(traci, lane)
-        d.append(length - r[k_pos])
+        d.append(_lane_length(traci, lane) - r[k_pos])
         v.append(r[k_speed])
         a.append(r[k_acc])
         lead = r[k_lead]

@@ -146,7 +146,7 @@ def _simulate(site: Site, cfg: SynthConfig, net: Path, routes: Path,
     margin = 15.0  # m: the recorded point is the front bumper; the exact test uses the centre
     x_lo, x_hi = fr.origin_m[0] - margin, fr.origin_m[0] + fr.width_px * fr.ft_per_px * citysim.FT_TO_M + margin
     y_hi, y_lo = fr.origin_m[1] + margin, fr.origin_m[1] - fr.height_px * fr.ft_per_px * citysim.FT_TO_M - margin
-    lane_code = {lane.sumo_lane: lane.citysim_lane_id for lane in site.lanes}
+    lane_code = site.lane_map
 
     warm_steps = int(round(cfg.warmup_s / cfg.step_s))
     rec_steps = int(round(cfg.minutes * 60.0 / cfg.step_s))

@@ -22,5 +22,14 @@ def test_unknown_profile_names_the_known_ones():
 def test_profiles_grow_in_scale_and_paper_matches_the_paper():
     assert PROFILES["smoke"].synth_minutes < PROFILES["quick"].synth_minutes < PROFILES["paper"].synth_minutes
     assert PROFILES["paper"].synth_minutes == 60  # the paper's 60 minutes of recording
+    # The paper's sizes: 100 trials x 5 seeds, 250 epochs x 200 steps.
+    paper = PROFILES["paper"]
+    assert (paper.tune_trials, paper.train_seeds, paper.tune_epochs, paper.tune_steps_per_epoch) == (100, 5, 250, 200)
+    assert paper.train_steps == paper.tune_epochs * paper.tune_steps_per_epoch
+    # Every size is positive and never shrinks from smoke to quick to paper.
+    sizes = [f.name for f in dataclasses.fields(paper) if f.name not in ("name", "synth_seed")]
+    for name in sizes:
+        values = [getattr(PROFILES[p], name) for p in ("smoke", "quick", "paper")]
+        assert values[0] > 0 and values == sorted(values), name
     for p in PROFILES.values():
         assert set(p.as_dict()) == {f.name for f in dataclasses.fields(p)}

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import numpy as np
 
-from pipelines import features as F
 
 
 class Controller:
@@ -33,9 +32,6 @@ class IdmController(Controller):
 
     name = "idm"
     external = False
-
-    def act(self, obs, veh_ids):
-        return np.full(len(veh_ids), F.ACTION_HIGH)
 
 
 class GlosaController(IdmController):
