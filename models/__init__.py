@@ -1,13 +1,13 @@
-"""Learned policies: ensemble networks, CRR and BC, the training loop, checkpoints.
-
-BCQ, TD3, Optuna tuning and the model registry come next (issue 5).
+"""Learned policies: ensemble networks, the algorithms — CRR (the paper's), BC, BCQ and TD3
+(its baselines, Table 3) — the offline training loop, online training in SUMO for TD3
+(`models.online`), checkpoints, Optuna tuning and the model registry.
 """
 
 from __future__ import annotations
 
 from pathlib import Path
 
-ALGORITHM_NAMES = ("crr", "bc")
+ALGORITHM_NAMES = ("crr", "bc", "bcq", "td3")
 
 
 def algorithm_class(name: str):
@@ -19,6 +19,14 @@ def algorithm_class(name: str):
         from models.bc import BC
 
         return BC
+    if name == "bcq":
+        from models.bcq import BCQ
+
+        return BCQ
+    if name == "td3":
+        from models.td3 import TD3
+
+        return TD3
     raise ValueError(f"unknown algorithm {name!r}; known: {', '.join(ALGORITHM_NAMES)}")
 
 

@@ -9,14 +9,17 @@ import pytest
 import torch
 
 from models.bc import BC, BCConfig
+from models.bcq import BCQ, BCQConfig
 from models.crr import CRR, CRRConfig
 from models.data import TensorData
+from models.td3 import TD3, TD3Config
 from pipelines import features as F
 
 FEATURES = tuple(F.STATE_NAMES)
 D = len(FEATURES)
 SMALL = {"hidden": (32, 32), "batch_size": 64}
-ALGORITHMS = [(CRR, CRRConfig(**SMALL)), (BC, BCConfig(**SMALL))]
+ALGORITHMS = [(CRR, CRRConfig(**SMALL)), (BC, BCConfig(**SMALL)), (BCQ, BCQConfig(**SMALL)),
+              (TD3, TD3Config(**SMALL))]
 
 
 def bandit(n: int = 4000, seed: int = 0, best: float = 1.0, terminal_share: float = 1.0) -> TensorData:
