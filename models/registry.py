@@ -2,13 +2,14 @@
 card with its lineage — plus aliases (`champion`, `challenger`) that move only through the gate.
 
 Layout under `$ILSG_HOME/registry/`: `checkpoints/<sha256>.pt` (weights only), `cards/<version>.json`
-(the index: DuckDB reads them with `read_json('registry/cards/*.json')`), `aliases.json`.
-Loading verifies the checkpoint's sha256 against its card before torch sees a byte.
+(the index: the warehouse loads them into DuckDB), `aliases.json`, and `promotions.json` — every
+move of an alias with the metrics it was decided on. Loading verifies the checkpoint's sha256 against its card before torch sees a byte.
 """
 
 from __future__ import annotations
 
 import json
+import math
 import re
 import shutil
 import subprocess
@@ -28,6 +29,11 @@ _VERSION = re.compile(r"^(?P<algo>[a-z0-9]+)-v(?P<n>\d+)$")
 
 class RegistryError(ValueError):
     pass
+
+
+def is_version(ref: str) -> bool:
+    """Whether `ref` names a version ('crr-v3') rather than an alias or a file."""
+    return _VERSION.match(ref) is not None
 
 
 def code_version() -> str:
@@ -56,9 +62,18 @@ class Registry:
     def _aliases_path(self) -> Path:
         return self.base / "aliases.json"
 
+    def _promotions_path(self) -> Path:
+        return self.base / "promotions.json"
+
     def aliases(self) -> dict[str, str]:
         p = self._aliases_path()
         return json.loads(p.read_text()) if p.exists() else {}
+
+    def promotions(self) -> list[dict]:
+        """Every successful promotion, oldest first: alias, version, previous holder, time, reason and
+        the candidate's and incumbent's metrics from the evaluation that decided it."""
+        p = self._promotions_path()
+        return json.loads(p.read_text()) if p.exists() else []
 
     def list(self) -> list[dict]:
         cards = [json.loads(p.read_text()) for p in sorted(self._cards().glob("*.json"))] if self._cards().exists() else []
@@ -68,8 +83,13 @@ class Registry:
         return sorted(cards, key=lambda c: (c["algorithm"], int(_VERSION.match(c["version"])["n"])))
 
     def register(self, model, *, dataset_manifest: dict, history: list[dict], profile: str,
-                 evaluation: dict | None = None, optuna: dict | None = None) -> dict:
-        """Write the model's checkpoint (named by the sha256 of the bytes written) and its card."""
+                 evaluation: dict | None = None, optuna: dict | None = None,
+                 evaluation_curve: list[dict] | None = None) -> dict:
+        """Write the model's checkpoint (named by the sha256 of the bytes written) and its card.
+
+        `history` is the training curve (losses per logged step); `evaluation_curve` the SUMO
+        evaluations made during training (rows of epoch, step, member, seed, return, ttc_mean, jerk_mean).
+        """
         with tempfile.TemporaryDirectory(prefix="ilsg-register-") as tmp:
             written = model.save(Path(tmp) / "model.pt")
             digest = file_sha256(written)
@@ -90,7 +110,7 @@ class Registry:
             "dataset_id": dataset_manifest.get("dataset_id"), "drops": dataset_manifest.get("drops", {}),
             "mdp_config_hash": dataset_manifest.get("mdp_config_hash"), "profile": profile,
             "optuna": optuna, "code_version": code_version(), "steps": model.steps,
-            "training_curve": history, "evaluation": evaluation,
+            "training_curve": history, "evaluation_curve": evaluation_curve, "evaluation": evaluation,
         }
         write_text_atomic(self._cards() / f"{version}.json", json.dumps(card, indent=2, sort_keys=True))
         return card
@@ -138,6 +158,33 @@ class Registry:
                      if float(candidate[m]) > float(incumbent[m]) + 1e-12]
             if worse:
                 return False, f"{version} is worse than {current} on {', '.join(worse)}"
+        if current is None:
+            reason = "no previous holder"
+        elif current == version:
+            reason = f"{version} already holds {alias}"
+        else:
+            reason = f"not worse than {current} on near_miss_2s, near_miss_05s, collisions"
         aliases = {**self.aliases(), alias: version}
         write_text_atomic(self._aliases_path(), json.dumps(aliases, indent=2, sort_keys=True))
+        # The alias first, then its history: a crash in between loses one history entry, never
+        # records a move that did not happen.
+        entry = {"alias": alias, "version": version, "previous": current,
+                 "utc": datetime.now(timezone.utc).isoformat(timespec="seconds"), "reason": reason,
+                 "candidate": _plain(candidate), "incumbent": _plain(incumbent) if incumbent is not None else None}
+        history = [*self.promotions(), entry]
+        write_text_atomic(self._promotions_path(), json.dumps(history, indent=2, sort_keys=True))
         return True, f"{alias} -> {version}"
+
+
+def _plain(metrics: dict) -> dict:
+    """A metrics row as strict JSON: numbers, strings, booleans; NaN and infinities as null."""
+    out = {}
+    for k, v in metrics.items():
+        if hasattr(v, "item"):  # numpy scalars
+            v = v.item()
+        if isinstance(v, float) and not math.isfinite(v):
+            v = None
+        elif not isinstance(v, (str, int, float, bool, type(None))):
+            v = str(v)
+        out[str(k)] = v
+    return out

@@ -92,3 +92,33 @@ def test_models_cli_and_policy_by_version(tmp_path, monkeypatch, session_root):
     ctrl = make_controller("policy:champion")
     acts = ctrl.act(np.zeros((3, len(F.STATE_NAMES))), ["a", "b", "c"])
     assert acts.shape == (3,) and (acts >= F.ACTION_LOW).all() and (acts <= F.ACTION_HIGH).all()
+
+
+def test_every_promotion_is_kept_in_the_history_with_its_metrics(tmp_path):
+    reg = Registry(DataRoot(tmp_path))
+    for seed in range(3):
+        reg.register(_model(seed)[0], dataset_manifest=MANIFEST, history=[], profile="smoke")
+    assert reg.promotions() == []
+    safe = {"method": "bc-v1", "near_miss_2s": 0.01, "near_miss_05s": 0.0, "collisions": 0, "ttc_cv": float("nan")}
+    reg.promote("bc-v1", "champion", safe, None)
+    reg.promote("bc-v2", "champion", {**safe, "collisions": 2}, safe)  # refused: not in the history
+    reg.promote("bc-v3", "champion", {**safe, "near_miss_2s": 0.005}, safe)
+    reg.promote("bc-v2", "challenger", safe, None)
+    hist = reg.promotions()
+    assert [(h["alias"], h["version"], h["previous"]) for h in hist] == [
+        ("champion", "bc-v1", None), ("champion", "bc-v3", "bc-v1"), ("challenger", "bc-v2", None)]
+    assert hist[0]["reason"] == "no previous holder" and hist[0]["incumbent"] is None
+    assert hist[1]["candidate"]["near_miss_2s"] == 0.005 and hist[1]["incumbent"]["near_miss_2s"] == 0.01
+    assert "bc-v1" in hist[1]["reason"] and hist[1]["utc"].endswith("+00:00")
+    # Strict JSON on disk: a NaN metric is written as null.
+    raw = (tmp_path / "registry" / "promotions.json").read_text()
+    assert "NaN" not in raw and json.loads(raw)[0]["candidate"]["ttc_cv"] is None
+
+
+def test_the_evaluation_curve_is_kept_in_the_card(tmp_path):
+    reg = Registry(DataRoot(tmp_path))
+    curve = [{"epoch": 0, "step": 5, "member": 0, "seed": 0, "return": -3.5, "ttc_mean": 12.0, "jerk_mean": 0.4}]
+    card = reg.register(_model()[0], dataset_manifest=MANIFEST, history=[], profile="smoke", evaluation_curve=curve)
+    assert reg.card(card["version"])["evaluation_curve"] == curve
+    other = reg.register(_model(1)[0], dataset_manifest=MANIFEST, history=[], profile="smoke")
+    assert reg.card(other["version"])["evaluation_curve"] is None

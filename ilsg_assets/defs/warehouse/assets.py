@@ -1,0 +1,48 @@
+"""The DuckDB warehouse: every table of the lake, the registry, the Optuna studies and the
+experiments in one file, with a lineage view from each result back to the drops' hashes."""
+
+import dagster as dg
+from dagster_duckdb import DuckDBResource
+
+from ilsg_assets.defs.automation import CHAIN
+from ilsg_assets.defs.metadata import preview
+from ilsg_assets.defs.resources import IlsgResource
+from warehouse.load import load_warehouse
+from warehouse.query import canned, run_query
+
+#: What the warehouse reads. Listed as keys, not imported definitions: the warehouse depends on
+#: their outputs in the data root, and an upstream asset not defined (yet) is still a valid dependency.
+UPSTREAM = ("mdp_dataset", "crr_tuning", "crr_policy", "bc_policy", "bcq_policy", "td3_policy",
+            "e1_methods", "e2_mixed_traffic", "e3_ablations", "e4_reward_weights", "e5_robustness",
+            "e6_decision_time")
+PREVIEW_COLUMNS = ("method", "seeds", "ttc_mean", "ttc_mean_lo", "ttc_mean_hi", "jerk_mean", "time_headway_mean",
+                   "near_miss_2s", "near_miss_05s", "collisions", "travel_time_mean")
+
+
+@dg.asset(deps=[dg.AssetKey(k) for k in UPSTREAM], group_name="warehouse", kinds={"duckdb"},
+          automation_condition=CHAIN)
+def warehouse(context: dg.AssetExecutionContext, ilsg: IlsgResource) -> dg.MaterializeResult:
+    """Rebuild the warehouse from the data root in one transaction; `ilsg sql` queries it."""
+    root = ilsg.root()
+    root.warehouse.parent.mkdir(parents=True, exist_ok=True)
+    # dagster-duckdb's resource for its connection, which retries while a reader (`ilsg sql`) holds
+    # the file; built here rather than declared in Definitions because the file's path follows the
+    # data root that IlsgResource resolves at run time.
+    db = DuckDBResource(database=str(root.warehouse))
+    notes: list[str] = []
+    counts = load_warehouse(root, ilsg.get_profile().name, connect=db.get_connection, notes=notes)
+    for note in notes:
+        context.log.warning(note)
+    comparison = run_query(canned("method_comparison"), root)
+    table = ["| table or view | rows |", "|---|---|"] + [f"| {t} | {n:,} |" for t, n in counts.items()]
+    context.log.info(f"warehouse {root.warehouse}: " + ", ".join(f"{t} {n}" for t, n in counts.items() if n))
+    return dg.MaterializeResult(metadata={
+        "path": dg.MetadataValue.path(str(root.warehouse)),
+        "tables": dg.MetadataValue.md("\n".join(table)),
+        "row_counts": dg.MetadataValue.json(counts),
+        "evaluation_summaries": counts["evaluation_summaries"],
+        "model_versions": counts["model_versions"],
+        "lineage_rows": counts["lineage"],
+        "method_comparison": preview(comparison.select([c for c in PREVIEW_COLUMNS if c in comparison.columns])),
+        "left_out": "\n".join(notes),
+    })

@@ -1,0 +1,161 @@
+"""A small real data root for the warehouse: one ingested drop, its MDP dataset (and a variant's
+manifest), a real Optuna journal, CRR and BC trained a few steps and registered, promotions, and
+tiny real SUMO experiments E1, E2, E3, E5 and E6 written as the experiment contract says."""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import replace
+from datetime import datetime, timezone
+
+import numpy as np
+import optuna
+import polars as pl
+import pytest
+import torch
+
+from models.bc import BC, BCConfig
+from models.crr import CRR, CRRConfig
+from models.data import training_split
+from models.registry import Registry, code_version
+from models.tuning import journal, search_space
+from pipelines.atomic import write_atomic, write_text_atomic
+from pipelines.controllers import make_controller
+from pipelines.dataset import build_dataset, write_dataset
+from pipelines.evaluation import EpisodeSpec, evaluate, scenario_grid, write_evaluation
+from pipelines.faults import FaultConfig
+from pipelines.ingest import read_drop
+from pipelines.lake import write_partition
+from pipelines.mdp import MdpConfig, build_transitions
+from pipelines.paths import DataRoot
+from pipelines.scenario import ScenarioConfig
+
+BASE = ScenarioConfig(duration_s=150.0, warmup_s=30.0)
+SEEDS = 2
+
+
+def _ingest(root: DataRoot, drop_dir) -> tuple[str, dict]:
+    drop = read_drop(drop_dir)
+    drop_id = drop.meta.drop_id
+    write_partition(root, "raw_trajectories", drop_id, drop.trajectories)
+    write_partition(root, "raw_signal_timing", drop_id, drop.signal_timing)
+    duration = float(drop.trajectories["t_s"].max() - drop.trajectories["t_s"].min())
+    manifest = drop.meta.manifest_row(drop.sha256, duration, drop.trajectories.height,
+                                      drop.trajectories["car_id"].n_unique())
+    write_partition(root, "drop_manifest", drop_id, manifest)
+    return drop_id, drop.sha256
+
+
+def _study(root: DataRoot) -> optuna.Study:
+    """A real journal study over the CRR search space: two complete trials and one pruned."""
+    study = optuna.create_study(study_name="crr", storage=journal(root.optuna / "crr.journal"),
+                                direction="maximize", sampler=optuna.samplers.RandomSampler(seed=0))
+
+    def objective(trial: optuna.Trial) -> float:
+        params = search_space(trial)
+        score = -abs(np.log10(params["actor_lr"]) + 4)
+        for epoch in range(2):
+            trial.report(score - 1 + epoch, epoch)
+            trial.set_user_attr(f"epoch{epoch}", [{"return": score, "ttc_mean": float("nan")}])
+        if trial.number == 2:
+            raise optuna.TrialPruned()
+        return score
+
+    study.optimize(objective, n_trials=3)
+    return study
+
+
+def _write_experiment(root: DataRoot, name: str, specs: list[EpisodeSpec], run: dict,
+                      extra: dict[str, pl.DataFrame] | None = None) -> None:
+    out = root.lake / "experiments" / name
+    if specs:
+        write_evaluation(out, evaluate(specs, root))
+    for table, df in (extra or {}).items():
+        write_atomic(out / f"{table}.parquet", lambda tmp, df=df: df.write_parquet(tmp))
+    meta = {"experiment": name, "profile": "smoke", "code_version": code_version(),
+            "created_utc": datetime.now(timezone.utc).isoformat(timespec="seconds"),
+            "scenario": BASE.as_dict(), "seeds": SEEDS, **run}
+    write_text_atomic(out / "run.json", json.dumps(meta, indent=2, sort_keys=True))
+
+
+def _decision_times(controllers: dict[str, str], states: np.ndarray) -> pl.DataFrame:
+    rows = []
+    for label, method in controllers.items():
+        ctl = make_controller(method)
+        ctl.reset(0)
+        ctl.act(states[:1], ["veh0"])
+        for k, s in enumerate(states):
+            t0 = time.perf_counter()
+            ctl.act(s[None, :], ["veh0"])
+            rows.append({"method": label, "decision": k, "time_ms": (time.perf_counter() - t0) * 1e3})
+    return pl.DataFrame(rows)
+
+
+@pytest.fixture(scope="session")
+def wh_root(tmp_path_factory, small_drop) -> dict:
+    """The data root and the facts the tests check against."""
+    root = DataRoot(tmp_path_factory.mktemp("warehouse_home"))
+    drop_id, sha256 = _ingest(root, small_drop)
+    cfg = MdpConfig()
+    drop = read_drop(small_drop)
+    build = build_transitions(drop.trajectories, drop.signal_timing, drop.meta, cfg)
+    write_partition(root, "mdp_transitions", drop_id, build.transitions)
+    hashes = {drop_id: {name.replace(".", "_"): digest for name, digest in sha256.items()}}
+    ds = build_dataset({drop_id: build.transitions}, hashes, cfg, "smoke")
+    write_dataset(root, ds)
+    variant = build_dataset({drop_id: build.transitions}, hashes, cfg.variant("jerk_minus"), "smoke")
+    write_text_atomic(root.lake / "mdp_dataset_variants" / "jerk_minus" / "manifest.json",
+                      json.dumps(variant.manifest, sort_keys=True))
+
+    study = _study(root)
+    data = training_split(ds)
+    torch.manual_seed(0)
+    crr = CRR(CRRConfig(seeds=(0,), hidden=(16, 16), batch_size=32), data.features, data.mean, data.std)
+    crr_history = crr.fit(data, 4, log_every=1)
+    reg = Registry(root)
+    optuna_lineage = {"study": "crr", "storage": str(root.optuna / "crr.journal"), "trial": study.best_trial.number,
+                      "value": study.best_value, "params": study.best_params}
+    curve = [{"epoch": 0, "step": 4, "member": 0, "seed": 0, "return": -12.5, "ttc_mean": 9.0, "jerk_mean": 0.7}]
+    crr_card = reg.register(crr, dataset_manifest=ds.manifest, history=crr_history, profile="smoke",
+                            optuna=optuna_lineage, evaluation_curve=curve)
+    bc = BC(BCConfig(seeds=(0,), hidden=(16,), batch_size=32), data.features, data.mean, data.std)
+    bc_card = reg.register(bc, dataset_manifest=ds.manifest, history=bc.fit(data, 3, log_every=1), profile="smoke")
+    gate_row = {"method": crr_card["version"], "is_cav": True, "near_miss_2s": 0.0, "near_miss_05s": 0.0,
+                "collisions": 0, "ttc_mean": 15.0, "jerk_mean": 0.5}
+    assert reg.promote(crr_card["version"], "champion", gate_row, None)[0]
+    assert reg.promote(bc_card["version"], "challenger", {**gate_row, "method": bc_card["version"]}, None)[0]
+
+    crr_v, bc_v = crr_card["version"], bc_card["version"]
+    methods = {"crr": f"policy:{crr_v}", "bc": f"policy:{bc_v}", "glosa": "glosa", "idm": "idm"}
+    # Workers resolve policy:VERSION in $ILSG_HOME's registry: point it at this root while evaluating.
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setenv("ILSG_HOME", str(root.home))
+        _write_experiment(root, "e1_methods", scenario_grid(methods, [1.0], ["medium"], SEEDS, BASE), {
+            "methods": {label: {"controller": c, "model_version": c.removeprefix("policy:") if c.startswith("policy:")
+                                else None} for label, c in methods.items()}})
+        _write_experiment(root, "e2_mixed_traffic",
+                          scenario_grid({"crr": f"policy:{crr_v}"}, [0.5, 1.0], ["medium"], SEEDS, BASE),
+                          {"methods": {"crr": {"controller": f"policy:{crr_v}", "model_version": crr_v}}})
+        _write_experiment(root, "e3_ablations",
+                          [EpisodeSpec(f"policy:{crr_v}", replace(BASE, seed=s, variant="full"), label="crr")
+                           for s in range(SEEDS)],
+                          {"variants": {"full": {"mdp_variant": "full", "w1": 1.0, "w2": 1.0, "w3": 1.0,
+                                                 "model_version": crr_v}}})
+        fault_cfgs = {f.name: f for f in (FaultConfig(), FaultConfig(v2v_loss=True))}
+        _write_experiment(root, "e5_robustness",
+                          [EpisodeSpec(f"policy:{crr_v}", BASE, f, label="crr") for f in fault_cfgs.values()],
+                          {"methods": {"crr": {"controller": f"policy:{crr_v}", "model_version": crr_v}},
+                           "faults": {n: f.as_dict() for n, f in fault_cfgs.items()}})
+        states = ds.transitions.select(list(data.features)).head(20).to_numpy()
+        _write_experiment(root, "e6_decision_time", [], {
+            "methods": {"crr": {"controller": f"policy:{crr_v}", "model_version": crr_v},
+                        "mpc": {"controller": "mpc", "model_version": None}}},
+            extra={"decision_times": _decision_times({"crr": f"policy:{crr_v}", "mpc": "mpc"}, states)})
+    # An experiment still being written (no run.json yet) is not loaded.
+    partial = root.lake / "experiments" / "e4_reward_weights"
+    partial.mkdir(parents=True)
+    write_atomic(partial / "summary.parquet",
+                 lambda tmp: pl.read_parquet(root.lake / "experiments/e1_methods/summary.parquet").write_parquet(tmp))
+    return {"root": root, "drop_id": drop_id, "sha256": sha256, "crr": crr_card, "bc": bc_card, "study": study,
+            "dataset": ds}

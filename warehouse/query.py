@@ -1,0 +1,130 @@
+"""Querying the warehouse: canned queries in `warehouse/queries/*.sql` and free SQL, always over a
+read-only connection (a query can never write, and never holds the file for long)."""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass
+from datetime import date, datetime, time, timedelta
+from decimal import Decimal
+from pathlib import Path
+
+import duckdb
+import polars as pl
+
+from pipelines.paths import DataRoot
+
+QUERIES_DIR = Path(__file__).resolve().parent / "queries"
+
+
+class WarehouseError(RuntimeError):
+    pass
+
+
+def canned_queries() -> dict[str, str]:
+    """Name → what it answers (the file's header comment, without its leading `name:`)."""
+    out = {}
+    for path in sorted(QUERIES_DIR.glob("*.sql")):
+        header = []
+        for line in path.read_text().splitlines():
+            if not line.startswith("--"):
+                break
+            header.append(line.removeprefix("--").strip())
+        out[path.stem] = " ".join(header).removeprefix(f"{path.stem}:").strip()
+    return out
+
+
+def canned(name: str) -> Path:
+    path = QUERIES_DIR / f"{name}.sql"
+    if not path.exists():
+        raise WarehouseError(f"no canned query {name!r}; known: {', '.join(canned_queries())}")
+    return path
+
+
+def connect_read_only(db: Path | DataRoot) -> duckdb.DuckDBPyConnection:
+    path = db.warehouse if isinstance(db, DataRoot) else Path(db)
+    if not path.exists():
+        raise WarehouseError(f"no warehouse at {path} yet: materialize the `warehouse` asset first "
+                             "(Dagster UI, or `ilsg run`)")
+    try:
+        return duckdb.connect(str(path), read_only=True)
+    except duckdb.IOException as e:
+        # DuckDB: while the warehouse asset writes, no other process can open the file.
+        raise WarehouseError(f"cannot open {path} (is the warehouse being loaded right now? try again): {e}") from e
+
+
+@dataclass(frozen=True)
+class Result:
+    frame: pl.DataFrame
+    #: Columns DuckDB typed JSON (they arrive as text); `records` parses them.
+    json_columns: tuple[str, ...] = ()
+
+    def records(self) -> list[dict]:
+        """The rows as JSON-ready objects: JSON columns parsed, NaN as null, times as ISO text."""
+        rows = self.frame.to_dicts()
+        for row in rows:
+            for k, v in row.items():
+                row[k] = json.loads(v) if k in self.json_columns and isinstance(v, str) else _plain(v)
+        return rows
+
+    def csv(self) -> str:
+        nested = [c for c, t in self.frame.schema.items() if t.is_nested()]
+        df = self.frame.with_columns(
+            pl.col(c).map_elements(lambda v: json.dumps(_plain(v)), return_dtype=pl.String) for c in nested)
+        return df.write_csv()
+
+    def table(self) -> str:
+        with pl.Config(tbl_rows=-1, tbl_cols=-1, tbl_width_chars=10_000, fmt_str_lengths=80,
+                       tbl_hide_dataframe_shape=True, tbl_hide_column_data_types=True,
+                       float_precision=4):
+            return str(self.frame)
+
+
+def _plain(v):
+    if isinstance(v, float) and not math.isfinite(v):
+        return None
+    if isinstance(v, (datetime, date, time)):
+        return v.isoformat()
+    if isinstance(v, timedelta):
+        return v.total_seconds()
+    if isinstance(v, Decimal):
+        return float(v)
+    if isinstance(v, dict):
+        return {k: _plain(x) for k, x in v.items()}
+    if isinstance(v, (list, tuple)):
+        return [_plain(x) for x in v]
+    if isinstance(v, pl.Series):
+        return [_plain(x) for x in v.to_list()]
+    return v
+
+
+def _sql_of(query: str | Path) -> tuple[str, str]:
+    """(label for errors, SQL text): a .sql file, or the query itself."""
+    if isinstance(query, Path) or (query.strip().endswith(".sql") and "\n" not in query.strip()):
+        path = Path(query)
+        if not path.exists():
+            raise WarehouseError(f"no query file {path}")
+        return path.stem, path.read_text()
+    return "query", query
+
+
+def execute(query: str | Path, db: Path | DataRoot) -> Result:
+    """Run a query (SQL text or a .sql file) read-only; the rows as polars, with the JSON columns named."""
+    label, sql = _sql_of(query)
+    con = connect_read_only(db)
+    try:
+        rel = con.sql(sql)
+        if rel is None:  # a statement without rows (SET, PRAGMA ...)
+            return Result(pl.DataFrame())
+        json_cols = tuple(c for c, t in zip(rel.columns, rel.types) if str(t) == "JSON")
+        return Result(rel.pl(), json_cols)
+    except duckdb.Error as e:
+        raise WarehouseError(f"{label} failed: {e}") from e
+    finally:
+        con.close()
+
+
+def run_query(path_or_sql: str | Path, db: Path | DataRoot) -> pl.DataFrame:
+    """The rows of a query (SQL text or a .sql file) over the warehouse, read-only."""
+    return execute(path_or_sql, db).frame
