@@ -1,8 +1,8 @@
 """The main job: bring every asset up to date for every complete drop in `landing/`.
 
 What `make run` and `ilsg run` do: make a synthetic drop first when `landing/` has none, add
-a partition per drop, run each drop's partitioned assets (`drop_job`), then the assets over
-all drops (`dataset_job`). Runs go through the persistent instance, so they show in the
+a partition per drop, run each drop's partitioned assets (`drop_job`), then everything over
+all drops (`chain_job`: dataset, tuning, training, experiments, report, warehouse). Runs go through the persistent instance, so they show in the
 Dagster UI afterwards.
 """
 
@@ -54,7 +54,8 @@ def _execute(job, instance, result: MainJobResult, key: str, profile: Profile, s
 
 
 def run_main_job(root: DataRoot, profile: Profile, defs: dg.Definitions,
-                 synthesize: Callable[[str], None], say: Callable[[str], None] = print) -> MainJobResult:
+                 synthesize: Callable[[str], None], say: Callable[[str], None] = print,
+                 force: bool = False) -> MainJobResult:
     synthesized = None
     if not complete_drops(root):
         synthesized = f"synthetic_s{profile.synth_seed}"
@@ -68,10 +69,19 @@ def run_main_job(root: DataRoot, profile: Profile, defs: dg.Definitions,
         instance.add_dynamic_partitions(drops_partitions.name, missing)
     result = MainJobResult(drops=drops, synthesized=synthesized)
     drop_job = defs.resolve_job_def("drop_job")
-    for i, drop in enumerate(drops, 1):
-        say(f"[{i}/{len(drops)}] drop {drop}: materializing {drop_job.name} ...")
+    # A drop whose partitions are all there is not recomputed: a new drop costs only its own work.
+    done = instance.get_materialized_partitions(dg.AssetKey("mdp_transitions"))
+    todo = [d for d in drops if d not in done]
+    for drop in drops:
+        if drop in done:
+            say(f"drop {drop}: up to date")
+    for i, drop in enumerate(todo, 1):
+        say(f"[{i}/{len(todo)}] drop {drop}: materializing {drop_job.name} ...")
         _execute(drop_job, instance, result, drop, profile, say, partition_key=drop)
-    if len(result.failed) < len(drops):
-        say("over all drops: materializing dataset_job ...")
-        _execute(defs.resolve_job_def("dataset_job"), instance, result, ALL_DROPS, profile, say)
+    chain_done = instance.get_latest_materialization_event(dg.AssetKey("warehouse")) is not None
+    if not todo and chain_done and not force:
+        say("no new drop and the chain is up to date: nothing to run (--force re-runs it)")
+    elif len(result.failed) < len(drops):
+        say("over all drops: materializing chain_job (dataset, tuning, training, experiments, report, warehouse) ...")
+        _execute(defs.resolve_job_def("chain_job"), instance, result, ALL_DROPS, profile, say)
     return result

@@ -192,8 +192,12 @@ def _dataset_or_exit(root: DataRoot):
 
 
 @cli.command()
-@click.option("--algo", type=click.Choice(["crr", "bc"]), required=True)
-@click.option("--steps", type=int, default=None, help="Gradient steps (default: the profile's).")
+@click.option("--algo", type=click.Choice(["crr", "bc", "bcq", "td3"]), required=True)
+@click.option("--steps", type=int, default=None,
+              help="Gradient steps (td3: SUMO steps per seed, online); default: the profile's.")
+@click.option("--epochs", type=int, default=None,
+              help="Epochs, each followed by SUMO evaluation episodes (default: the profile's; 0 episodes with --no-eval).")
+@click.option("--no-eval", is_flag=True, help="Skip the per-epoch SUMO evaluation.")
 @click.option("--seeds", default=None, help="Comma-separated seeds trained together (default: the profile's count).")
 @click.option("--batch-size", type=int, default=256, show_default=True)
 @click.option("--out", "out", type=click.Path(dir_okay=False, path_type=Path), default=None,
@@ -201,8 +205,8 @@ def _dataset_or_exit(root: DataRoot):
 @click.option("--register", is_flag=True, help="Register the trained model as a new version in the registry.")
 @click.option("--from-study", "study_name", default=None,
               help="Take the hyperparameters of this Optuna study's best trial (crr only); recorded in the card.")
-def train(algo: str, steps: int | None, seeds: str | None, batch_size: int, out: Path | None, register: bool,
-          study_name: str | None) -> None:
+def train(algo: str, steps: int | None, epochs: int | None, no_eval: bool, seeds: str | None, batch_size: int,
+          out: Path | None, register: bool, study_name: str | None) -> None:
     """Train an offline algorithm on the MDP dataset in the lake (the training split)."""
     from models import algorithm_class
     from models.data import training_split
@@ -215,6 +219,9 @@ def train(algo: str, steps: int | None, seeds: str | None, batch_size: int, out:
     seed_list = tuple(int(x) for x in seeds.split(",")) if seeds else tuple(range(prof.train_seeds))
     cls = algorithm_class(algo)
     config = cls.config_class(seeds=seed_list, batch_size=batch_size)
+    if out is None and not register:
+        click.echo("nothing to keep the model in: give --out FILE.pt and/or --register", err=True)
+        sys.exit(2)
     optuna_lineage = None
     if study_name:
         import dataclasses
@@ -234,26 +241,41 @@ def train(algo: str, steps: int | None, seeds: str | None, batch_size: int, out:
         config = dataclasses.replace(config, **study.best_params)
         optuna_lineage = {"study": study_name, "storage": str(storage_path), "trial": study.best_trial.number,
                           "value": study.best_value, "params": study.best_params}
-    model = cls(config, features, data.mean, data.std)
-    n = steps or prof.train_steps
-    bar, update = _progress_bar(f"train {algo}")
-    bar.unit = "step"
-    try:
-        history = model.fit(data, n, callback=lambda k, logs: update(k, n), log_every=max(1, n // 100))
-    finally:
-        bar.close()
-    if out is None and not register:
-        click.echo("nothing to keep the model in: give --out FILE.pt and/or --register", err=True)
-        sys.exit(2)
+    if algo == "td3":
+        import dataclasses
+
+        from models.training import train_td3_online
+
+        tprof = dataclasses.replace(prof, td3_env_steps=steps or prof.td3_env_steps,
+                                    train_eval_episodes=0 if no_eval else prof.train_eval_episodes)
+        n = tprof.td3_env_steps
+        click.echo(f"td3 online: {n} SUMO steps per seed ...", err=True)
+        run = train_td3_online(ds, tprof, home=str(root.home), seeds=seed_list)
+    else:
+        from models.training import train_offline
+
+        model = cls(config, features, data.mean, data.std)
+        n = steps or prof.train_steps
+        n_epochs = epochs or prof.train_epochs
+        bar, update = _progress_bar(f"train {algo}")
+        bar.unit = "epoch"
+        try:
+            run = train_offline(model, data, n, n_epochs, 0 if no_eval else prof.train_eval_episodes,
+                                home=str(root.home), progress=lambda k, total, rows: update(k, total))
+        finally:
+            bar.close()
+    model, history = run.model, run.history
     summary = {"algorithm": algo, "steps": n, "seeds": list(seed_list), "dataset_id": ds.dataset_id,
-               "train_rows": data.n, "features": list(features), "last": history[-1] if history else {}}
+               "train_rows": data.n, "features": list(features), "last": history[-1] if history else {},
+               "evaluation": run.evaluation_curve[-len(seed_list):] if run.evaluation_curve else []}
     if out is not None:
         summary["out"] = str(model.save(out))
     if register:
         from models.registry import Registry
 
         card = Registry(root).register(model, dataset_manifest=ds.manifest, history=history, profile=prof.name,
-                                       optuna=optuna_lineage)
+                                       optuna=optuna_lineage, evaluation_curve=run.evaluation_curve,
+                                       evaluation={"online_episodes": run.online_episodes} if algo == "td3" else None)
         summary["version"] = card["version"]
         summary["sha256"] = card["sha256"]
     click.echo(json.dumps(summary, indent=2))
@@ -322,35 +344,44 @@ def models_show(ref: str) -> None:
 def models_promote(version: str, alias: str, seeds: int | None) -> None:
     """Evaluate VERSION and the alias's holder in the same SUMO runs; move the alias only if VERSION
     is not worse on near-miss rates and collisions."""
-    import polars as pl
-
-    from models.registry import Registry, RegistryError
-    from pipelines.evaluation import evaluate, scenario_grid
-    from pipelines.scenario import ScenarioConfig
+    from models.gate import run_gate
+    from models.registry import RegistryError
 
     root, prof = DataRoot.resolve(), get_profile()
-    reg = Registry(root)
     try:
-        reg.card(version)
-        current = reg.aliases().get(alias)
-        methods = [f"policy:{version}"] + ([f"policy:{current}"] if current and current != version else [])
-        base = ScenarioConfig(duration_s=prof.eval_duration_s, warmup_s=prof.eval_warmup_s)
-        result = evaluate(scenario_grid(methods, [1.0], ["medium"], seeds or prof.eval_seeds, base), root,
-                          workers=prof.eval_workers)
-        summary = result.summary(["method", "is_cav"]).filter(pl.col("is_cav"))
-        rows = {r["method"]: r for r in summary.iter_rows(named=True)}
-        ok, why = reg.promote(version, alias, rows[methods[0]], rows.get(methods[1]) if len(methods) > 1 else None)
+        gate = run_gate(root, prof, version, alias, seeds)
     except RegistryError as e:
         click.echo(str(e), err=True)
         sys.exit(1)
-    click.echo(summary.select("method", "near_miss_2s", "near_miss_05s", "collisions", "ttc_mean", "jerk_mean"))
+    ok, why = gate.promoted, gate.reason
+    click.echo(gate.summary.select("method", "near_miss_2s", "near_miss_05s", "collisions", "ttc_mean", "jerk_mean"))
     click.echo(("promoted: " if ok else "not promoted: ") + why)
     if not ok:
         sys.exit(3)
 
 
+def _print_e1(root: DataRoot) -> None:
+    """E1's method table (Table 4's columns) from the warehouse, if it was built."""
+    from warehouse.query import WarehouseError, canned, run_query
+
+    try:
+        table = run_query(canned("method_comparison"), root)
+    except (WarehouseError, FileNotFoundError) as e:
+        click.echo(f"no E1 table yet: {e}")
+        return
+    cols = ["method", "seeds", "ttc_mean", "ttc_mean_lo", "ttc_mean_hi", "jerk_mean", "time_headway_mean",
+            "near_miss_2s", "near_miss_05s", "collisions", "travel_time_mean"]
+    import polars as pl
+
+    with pl.Config(tbl_rows=20, tbl_cols=len(cols), tbl_width_chars=200, float_precision=3,
+                   tbl_hide_dataframe_shape=True, tbl_hide_column_data_types=True):
+        click.echo("E1 — method comparison (CAVs, MPR 1, medium volume; 95 % CI over seeds):")
+        click.echo(table.select([c for c in cols if c in table.columns]))
+
+
 @cli.command()
-def run() -> None:
+@click.option("--force", is_flag=True, help="Re-run the chain over all drops even when nothing is new.")
+def run(force: bool) -> None:
     """The main job: materialize the whole asset graph for every drop in landing/ (synthetic drop if empty)."""
     from ilsg_assets.definitions import defs
     from ilsg_assets.main_job import ALL_DROPS, run_main_job
@@ -367,15 +398,16 @@ def run() -> None:
         finally:
             bar.close()
 
-    result = run_main_job(root, prof, defs(), synthesize, say=click.echo)
+    result = run_main_job(root, prof, defs(), synthesize, say=click.echo, force=force)
     for drop in result.drops:
         state = "FAILED" if drop in result.failed else "ok"
         click.echo(f"  {drop}: {state}  raw: {root.lake_partition('raw_trajectories', drop)}")
-        click.echo(f"  {' ' * len(drop)}        mdp: {root.lake_partition('mdp_transitions', drop)}")
-    if ALL_DROPS in result.run_ids:
-        state = "FAILED" if ALL_DROPS in result.failed else "ok"
-        click.echo(f"  MDP dataset: {state}  {root.lake_table('mdp_dataset')}/ (part-0.parquet, stats.json, manifest.json)")
-    click.echo(f"Figures are in {root.reports}; Dagster runs in {root.dagster} (see them with `make ui`).")
+    if ALL_DROPS in result.failed:
+        click.echo(f"  chain: FAILED ({result.failed[ALL_DROPS]})")
+    _print_e1(root)
+    click.echo(f"Report:    {root.reports / 'report.md'} (figures beside it)")
+    click.echo(f"Warehouse: {root.warehouse}  (ilsg sql --query method_comparison; ilsg sql --list)")
+    click.echo(f"Registry:  {root.registry}  (ilsg models list); Dagster runs in {root.dagster} (make ui)")
     if not result.success:
         sys.exit(1)
 
@@ -451,6 +483,10 @@ def bench_sim(duration: float, as_json: bool) -> None:
     res = run_bench(DataRoot.resolve(), duration)
     click.echo(json.dumps(res) if as_json else "\n".join(f"{k:>24}: {v}" for k, v in res.items()))
 
+
+from ilsg_cli.sql import sql  # noqa: E402  (the warehouse's query command lives in its own module)
+
+cli.add_command(sql)
 
 if __name__ == "__main__":
     cli()

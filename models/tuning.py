@@ -48,7 +48,7 @@ def journal(path: Path) -> JournalStorage:
 
 
 def tune(data: TensorData, cfg: TuningConfig, storage_path: Path, study_name: str, home: str | None = None,
-         base: CRRConfig = CRRConfig()) -> optuna.Study:
+         base: CRRConfig = CRRConfig(), callbacks: list | None = None) -> optuna.Study:
     """Run trials until the study holds `cfg.trials` finished ones (a re-run resumes)."""
     # The sampler and pruner are not stored with the study (STACK-NOTES): pass them every time.
     study = optuna.create_study(study_name=study_name, storage=journal(storage_path), direction="maximize",
@@ -72,5 +72,5 @@ def tune(data: TensorData, cfg: TuningConfig, storage_path: Path, study_name: st
 
     done = sum(t.state in (optuna.trial.TrialState.COMPLETE, optuna.trial.TrialState.PRUNED) for t in study.trials)
     if done < cfg.trials:
-        study.optimize(objective, n_trials=cfg.trials - done)
+        study.optimize(objective, n_trials=cfg.trials - done, callbacks=callbacks)
     return study

@@ -70,9 +70,14 @@ def build_dataset(parts: dict[str, pl.DataFrame], drop_hashes: dict[str, dict[st
     return Dataset(df, normalisation_stats(train), manifest)
 
 
-def write_dataset(root: DataRoot, ds: Dataset) -> Path:
+def variant_table(name: str) -> str:
+    """Where the dataset of an ablated or re-weighted MDP (experiments E3, E4) lives in the lake."""
+    return f"{DATASET_TABLE}_variants/{name}"
+
+
+def write_dataset(root: DataRoot, ds: Dataset, table: str = DATASET_TABLE) -> Path:
     """Replace the dataset: its parquet, then stats.json and manifest.json beside it."""
-    base = root.lake_table(DATASET_TABLE)
+    base = root.lake_table(table)
     path = base / "part-0.parquet"
     write_atomic(path, lambda tmp: ds.transitions.write_parquet(tmp, compression="zstd"))
     write_text_atomic(base / "stats.json", json.dumps(ds.stats, indent=2, sort_keys=True))
@@ -80,8 +85,8 @@ def write_dataset(root: DataRoot, ds: Dataset) -> Path:
     return path
 
 
-def read_dataset(root: DataRoot) -> Dataset:
-    base = root.lake_table(DATASET_TABLE)
+def read_dataset(root: DataRoot, table: str = DATASET_TABLE) -> Dataset:
+    base = root.lake_table(table)
     if not (base / "manifest.json").exists():
         raise FileNotFoundError(f"no MDP dataset at {base}: materialize mdp_dataset first")
     return Dataset(pl.read_parquet(base / "part-0.parquet"), json.loads((base / "stats.json").read_text()),

@@ -31,14 +31,21 @@ STEP_COLUMNS = ["eval_id", "method", "mpr", "volume", "seed", "variant", "fault"
 
 @dataclass(frozen=True)
 class EpisodeSpec:
+    #: What `make_controller` builds: idm, glosa, mpc, policy:VERSION …
     method: str
     scenario: ScenarioConfig
     fault: FaultConfig = FaultConfig()
     site: str = "university_alafaya"
+    #: The name results carry in their `method` column ("crr" for "policy:crr-v3"); default `method`.
+    label: str = ""
+
+    @property
+    def method_name(self) -> str:
+        return self.label or self.method
 
     @property
     def eval_id(self) -> str:
-        key = json.dumps({"method": self.method, "scenario": self.scenario.as_dict(),
+        key = json.dumps({"method": self.method, "label": self.method_name, "scenario": self.scenario.as_dict(),
                           "fault": self.fault.as_dict(), "site": self.site}, sort_keys=True)
         return hashlib.sha256(key.encode()).hexdigest()[:12]
 
@@ -58,16 +65,17 @@ class EvaluationResult:
 
 def _run(spec: EpisodeSpec, home: str) -> dict:
     """Worker: one episode, returned as plain tables (picklable)."""
-    res = run_episode(get_site(spec.site), spec.scenario, make_controller(spec.method), spec.fault,
-                      DataRoot.resolve(home), method=spec.method)
-    keys = {"eval_id": spec.eval_id, "method": spec.method, "mpr": spec.scenario.mpr,
+    root = DataRoot.resolve(home)
+    res = run_episode(get_site(spec.site), spec.scenario, make_controller(spec.method, root), spec.fault,
+                      root, method=spec.method)
+    keys = {"eval_id": spec.eval_id, "method": spec.method_name, "mpr": spec.scenario.mpr,
             "volume": spec.scenario.volume, "seed": spec.scenario.seed, "variant": spec.scenario.variant,
             "fault": spec.fault.name}
     steps = res.steps.with_columns(*[pl.lit(v).alias(k) for k, v in keys.items()]).select(STEP_COLUMNS)
     coll = pl.DataFrame(res.collisions, schema={"t_s": pl.Float64, "collider": pl.String, "victim": pl.String,
                                                 "type": pl.String, "lane": pl.String})
     coll = coll.with_columns(*[pl.lit(v).alias(k) for k, v in keys.items()])
-    dec = pl.DataFrame([{**keys, "decisions": res.decisions, "decision_time_s": res.decision_time_s,
+    dec = pl.DataFrame([{**keys, "controller": spec.method, "decisions": res.decisions, "decision_time_s": res.decision_time_s,
                          "wall_s": res.wall_s, "sim_s": res.sim_s,
                          "evaluated_s": spec.scenario.duration_s - spec.scenario.warmup_s}])
     return {"steps": steps, "collisions": coll, "decisions": dec}
@@ -108,8 +116,10 @@ def write_evaluation(out_dir: Path, result: EvaluationResult) -> dict[str, Path]
     return paths
 
 
-def scenario_grid(methods: list[str], mprs: list[float], volumes: list[str], seeds: int,
+def scenario_grid(methods: list[str] | dict[str, str], mprs: list[float], volumes: list[str], seeds: int,
                   base: ScenarioConfig, fault: FaultConfig = FaultConfig()) -> list[EpisodeSpec]:
-    return [EpisodeSpec(m, replace(base, mpr=p, volume=v, seed=s), fault)
-            for m in methods for p in mprs for v in volumes for s in range(seeds)]
+    """Every method × MPR × volume × seed; `methods` maps label → controller where they differ."""
+    named = methods if isinstance(methods, dict) else {m: m for m in methods}
+    return [EpisodeSpec(m, replace(base, mpr=p, volume=v, seed=s), fault, label=label)
+            for label, m in named.items() for p in mprs for v in volumes for s in range(seeds)]
 

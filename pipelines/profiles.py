@@ -38,6 +38,26 @@ class Profile:
     tune_epochs: int
     tune_steps_per_epoch: int
     tune_eval_episodes: int
+    #: Epochs of a training run (`train_steps` split evenly): after each, `train_eval_episodes`
+    #: short SUMO episodes per seed give the training curve of the paper's Fig. 5.
+    train_epochs: int
+    train_eval_episodes: int
+    #: TD3 (online): environment steps, the first `td3_start_steps` of them random actions.
+    td3_env_steps: int
+    td3_start_steps: int
+    #: E2: market penetration rates × volume levels.
+    mprs: tuple[float, ...]
+    volumes: tuple[str, ...]
+    #: E3/E4: gradient steps of each retrained CRR, and the grid of reward weights w1 × w2.
+    ablation_train_steps: int
+    reward_weights: tuple[float, ...]
+    #: E5: sweeps of V2X delay (decision steps), packet loss (probability) and sensor noise (m, m/s),
+    #: beside the paper's V2V and V2I loss.
+    delay_sweep: tuple[int, ...]
+    packet_loss_sweep: tuple[float, ...]
+    noise_sweep: tuple[float, ...]
+    #: E6: decisions timed per method (the paper: 10,000).
+    decision_samples: int
 
     def as_dict(self) -> dict[str, object]:
         return dataclasses.asdict(self)
@@ -47,15 +67,27 @@ PROFILES: dict[str, Profile] = {
     "smoke": Profile(name="smoke", synth_minutes=2.0, synth_seed=7,
                      eval_duration_s=240.0, eval_warmup_s=60.0, eval_seeds=1, eval_workers=1,
                      train_steps=50, train_seeds=1,
-                     tune_trials=2, tune_epochs=1, tune_steps_per_epoch=10, tune_eval_episodes=1),
+                     tune_trials=2, tune_epochs=1, tune_steps_per_epoch=10, tune_eval_episodes=1,
+                     train_epochs=1, train_eval_episodes=1, td3_env_steps=60, td3_start_steps=30,
+                     mprs=(0.0, 1.0), volumes=("medium",), ablation_train_steps=20, reward_weights=(1.0,),
+                     delay_sweep=(2,), packet_loss_sweep=(0.2,), noise_sweep=(0.5,), decision_samples=200),
     "quick": Profile(name="quick", synth_minutes=10.0, synth_seed=7,
                      eval_duration_s=600.0, eval_warmup_s=120.0, eval_seeds=2, eval_workers=2,
                      train_steps=2000, train_seeds=2,
-                     tune_trials=4, tune_epochs=2, tune_steps_per_epoch=200, tune_eval_episodes=1),
+                     tune_trials=4, tune_epochs=2, tune_steps_per_epoch=200, tune_eval_episodes=1,
+                     train_epochs=4, train_eval_episodes=1, td3_env_steps=2000, td3_start_steps=500,
+                     mprs=(0.0, 0.5, 1.0), volumes=("low", "high"), ablation_train_steps=1000,
+                     reward_weights=(0.5, 1.0), delay_sweep=(2,), packet_loss_sweep=(0.2,), noise_sweep=(0.5,),
+                     decision_samples=2000),
     "paper": Profile(name="paper", synth_minutes=60.0, synth_seed=7,
                      eval_duration_s=3600.0, eval_warmup_s=300.0, eval_seeds=5, eval_workers=2,
                      train_steps=50_000, train_seeds=5,
-                     tune_trials=100, tune_epochs=250, tune_steps_per_epoch=200, tune_eval_episodes=3),
+                     tune_trials=100, tune_epochs=250, tune_steps_per_epoch=200, tune_eval_episodes=3,
+                     train_epochs=250, train_eval_episodes=3, td3_env_steps=50_000, td3_start_steps=5_000,
+                     mprs=(0.0, 0.25, 0.5, 0.75, 1.0), volumes=("low", "medium", "high"),
+                     ablation_train_steps=50_000, reward_weights=(0.25, 0.5, 1.0, 2.0),
+                     delay_sweep=(1, 2, 4), packet_loss_sweep=(0.1, 0.3, 0.5), noise_sweep=(0.25, 0.5, 1.0),
+                     decision_samples=10_000),
 }
 
 

@@ -30,6 +30,10 @@ def test_profiles_grow_in_scale_and_paper_matches_the_paper():
     sizes = [f.name for f in dataclasses.fields(paper) if f.name not in ("name", "synth_seed")]
     for name in sizes:
         values = [getattr(PROFILES[p], name) for p in ("smoke", "quick", "paper")]
-        assert values[0] > 0 and values == sorted(values), name
+        if isinstance(values[0], tuple):  # grids: never fewer points
+            assert values[0] and [len(v) for v in values] == sorted(len(v) for v in values), name
+        else:
+            assert values[0] > 0 and values == sorted(values), name
+    assert paper.mprs == (0.0, 0.25, 0.5, 0.75, 1.0) and paper.decision_samples == 10_000  # §5.3, §5.6
     for p in PROFILES.values():
         assert set(p.as_dict()) == {f.name for f in dataclasses.fields(p)}

@@ -23,3 +23,11 @@ class IlsgResource(dg.ConfigurableResource):
 @dg.definitions
 def resources() -> dg.Definitions:
     return dg.Definitions(resources={"ilsg": IlsgResource()})
+
+
+def resources_for(home: str | None = None, profile: str | None = None) -> dict:
+    """Every resource the assets use, for one data root and profile (tests, scripts)."""
+    from ilsg_assets.defs.io import JsonIOManager
+    from ilsg_assets.defs.mdp.resources import MdpResource
+
+    return {"ilsg": IlsgResource(home=home, profile=profile), "mdp": MdpResource(), "json_io": JsonIOManager(home=home)}

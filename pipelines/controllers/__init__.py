@@ -7,9 +7,10 @@ from pipelines.controllers.base import ConstantController, Controller, GlosaCont
 __all__ = ["Controller", "IdmController", "GlosaController", "ConstantController", "make_controller"]
 
 
-def make_controller(method: str) -> Controller:
+def make_controller(method: str, root=None) -> Controller:
     """A controller by method name: idm, glosa, mpc, constant:A (tests), policy:REF — a registered
-    version ('crr-v2'), an alias ('champion') or a checkpoint file ('model.pt')."""
+    version ('crr-v2'), an alias ('champion') or a checkpoint file ('model.pt'); versions and
+    aliases are looked up in `root`'s registry (default: `$ILSG_HOME`)."""
     if method == "idm":
         return IdmController()
     if method == "glosa":
@@ -29,5 +30,5 @@ def make_controller(method: str) -> Controller:
         from models.registry import Registry
         from pipelines.paths import DataRoot
 
-        return PolicyController(Registry(DataRoot.resolve()).checkpoint(ref))  # verified against its card
+        return PolicyController(Registry(root or DataRoot.resolve()).checkpoint(ref))  # verified against its card
     raise ValueError(f"unknown method {method!r}; known: idm, glosa, mpc, policy:VERSION|ALIAS|PATH.pt")

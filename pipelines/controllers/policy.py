@@ -1,4 +1,7 @@
-"""A learned policy as a controller: the checkpoint's own state features, its first ensemble member."""
+"""A learned policy as a controller: the checkpoint's own state features and one ensemble member.
+
+Episode seed s is driven by member s mod E (unless a member is fixed), so the spread of results
+over evaluation seeds covers the training seeds as well as the traffic."""
 
 from __future__ import annotations
 
@@ -11,13 +14,18 @@ from pipelines.controllers.base import Controller
 
 
 class PolicyController(Controller):
-    def __init__(self, checkpoint: Path, member: int = 0):
+    def __init__(self, checkpoint: Path, member: int | None = None):
         from models import load_checkpoint  # torch only when a policy is evaluated
 
         self.model = load_checkpoint(Path(checkpoint))
-        self.member = member
+        self.fixed_member = member
+        self.member = member or 0
         self.columns = [F.STATE_NAMES.index(f) for f in self.model.features]
         self.name = f"policy:{self.model.name}"
+
+    def reset(self, seed: int) -> None:
+        if self.fixed_member is None:
+            self.member = seed % self.model.members
 
     def act(self, obs: np.ndarray, veh_ids: list[str]) -> np.ndarray:
         return self.model.act(obs[:, self.columns], member=self.member)

@@ -37,24 +37,6 @@ def test_synth_writes_a_drop_that_validates(tmp_path):
     assert CliRunner().invoke(cli, ["validate", str(out)]).exit_code == 0
 
 
-def test_main_job_generates_a_drop_when_landing_is_empty_and_ingests_every_drop(tmp_path, small_drop, monkeypatch):
-    home = tmp_path / "home"
-    monkeypatch.delenv("DAGSTER_HOME")  # the main job puts the instance under the data root
-    res = CliRunner().invoke(cli, ["--home", str(home), "--profile", "smoke", "run"])
-    assert res.exit_code == 0, res.output
-    root = DataRoot(home)
-    assert (root.dagster / "dagster.yaml").exists()
-    (drop,) = [p.name for p in root.landing.iterdir()]
-    assert drop == "synthetic_s7"
-    assert pl.read_parquet(root.lake_partition("raw_trajectories", drop)).height > 0
-    assert str(root.lake_partition("raw_trajectories", drop)) in res.output
-    # A second drop lands: the next run ingests it too, and re-runs the first idempotently.
-    copy_drop(small_drop, root.landing, "second", max_rows=500)
-    res = CliRunner().invoke(cli, ["--home", str(home), "--profile", "smoke", "run"])
-    assert res.exit_code == 0, res.output
-    assert pl.read_parquet(root.lake_partition("raw_trajectories", "second")).height == 500
-
-
 def test_mdp_writes_transitions_or_nothing(small_drop, tiny_drop, tmp_path):
     out = tmp_path / "out" / "t.parquet"
     res = CliRunner().invoke(cli, ["mdp", str(small_drop), "--out", str(out)])

@@ -30,6 +30,7 @@ def ui_server(tmp_path, small_drop):
     port = _free_port()
     env = {k: v for k, v in os.environ.items() if k != "DAGSTER_HOME"}
     env["ILSG_HOME"] = str(home)
+    env["ILSG_PROFILE"] = "smoke"  # the automation sensor brings the whole chain up to date meanwhile
     exe = Path(sys.executable).with_name("ilsg")
     proc = subprocess.Popen([str(exe), "ui", "--port", str(port)], env=env, start_new_session=True,
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
@@ -62,7 +63,7 @@ def test_a_run_launched_through_the_webserver_materializes_the_drop(ui_server):
         time.sleep(2)
     run_id = client.submit_job_execution("drop_job", repository_location_name="ilsg",
                                          tags={"dagster/partition": "ui_drop"})
-    deadline = time.time() + 120
+    deadline = time.time() + 400  # beside the chain's run that declarative automation starts
     while (status := client.get_run_status(run_id).value) not in ("SUCCESS", "FAILURE", "CANCELED"):
         assert time.time() < deadline, f"run {run_id} still {status}"
         time.sleep(2)

@@ -3,6 +3,7 @@
 import dagster as dg
 import polars as pl
 
+from ilsg_assets.defs.automation import CHAIN
 from ilsg_assets.defs.ingest.assets import DROP_MANIFEST, RAW_SIGNAL_TIMING, RAW_TRAJECTORIES
 from ilsg_assets.defs.ingest.partitions import drops_partitions
 from ilsg_assets.defs.mdp.resources import MdpResource
@@ -81,7 +82,7 @@ def mdp_transitions(context: dg.AssetExecutionContext, ilsg: IlsgResource, mdp: 
     })
 
 
-@dg.asset(deps=[MDP_TRANSITIONS], group_name="mdp", kinds={"polars", "parquet"})
+@dg.asset(deps=[MDP_TRANSITIONS], group_name="mdp", kinds={"polars", "parquet"}, automation_condition=CHAIN)
 def mdp_dataset(context: dg.AssetExecutionContext, ilsg: IlsgResource, mdp: MdpResource) -> dg.MaterializeResult:
     """Every drop's transitions, split into train and validation by episode, with normalisation statistics."""
     root, cfg = ilsg.root(), mdp.config()

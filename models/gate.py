@@ -1,0 +1,46 @@
+"""The promotion gate as one procedure (used by `ilsg models promote` and the `champion_gate`
+asset check): evaluate the candidate and the alias's holder in the same SUMO runs — E1's
+setting, MPR 1, medium volume, the profile's seeds — and move the alias only if the candidate
+is not worse on the safety metrics (near-miss rates, collisions) of the controlled vehicles."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import polars as pl
+
+from models.registry import Registry
+from pipelines.evaluation import evaluate, scenario_grid
+from pipelines.paths import DataRoot
+from pipelines.profiles import Profile
+from pipelines.scenario import ScenarioConfig
+
+GATE_METRICS = ("near_miss_2s", "near_miss_05s", "collisions")
+
+
+@dataclass
+class GateResult:
+    promoted: bool
+    reason: str
+    candidate: str
+    incumbent: str | None
+    #: One row per evaluated version (CAVs only), as `metrics.summarize` gives it.
+    summary: pl.DataFrame
+
+
+def run_gate(root: DataRoot, profile: Profile, version: str, alias: str = "champion",
+             seeds: int | None = None) -> GateResult:
+    reg = Registry(root)
+    reg.card(version)
+    current = reg.aliases().get(alias)
+    methods = {version: f"policy:{version}"}
+    if current and current != version:
+        methods[current] = f"policy:{current}"
+    base = ScenarioConfig(duration_s=profile.eval_duration_s, warmup_s=profile.eval_warmup_s)
+    result = evaluate(scenario_grid(methods, [1.0], ["medium"], seeds or profile.eval_seeds, base), root,
+                      workers=profile.eval_workers)
+    summary = result.summary(["method", "is_cav"]).filter(pl.col("is_cav")).sort("method")
+    rows = {r["method"]: r for r in summary.iter_rows(named=True)}
+    incumbent = current if current in rows else None
+    ok, why = reg.promote(version, alias, rows[version], rows.get(incumbent) if incumbent else None)
+    return GateResult(ok, why, version, current, summary)
