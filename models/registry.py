@@ -12,7 +12,6 @@ import json
 import math
 import re
 import shutil
-import subprocess
 import tempfile
 from dataclasses import dataclass
 from datetime import datetime, timezone
@@ -20,7 +19,7 @@ from pathlib import Path
 
 from pipelines.atomic import write_atomic, write_text_atomic
 from pipelines.ingest import file_sha256
-from pipelines.paths import REPO_ROOT, DataRoot
+from pipelines.paths import DataRoot, code_version  # noqa: F401  (code_version: part of this API)
 
 CARD_FORMAT_VERSION = 1
 ALIASES = ("champion", "challenger")
@@ -34,18 +33,6 @@ class RegistryError(ValueError):
 def is_version(ref: str) -> bool:
     """Whether `ref` names a version ('crr-v3') rather than an alias or a file."""
     return _VERSION.match(ref) is not None
-
-
-def code_version() -> str:
-    """The checkout's commit (with '+dirty' for uncommitted changes), else 'unknown'."""
-    try:
-        sha = subprocess.run(["git", "rev-parse", "HEAD"], cwd=REPO_ROOT, capture_output=True, text=True,
-                             check=True).stdout.strip()
-        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=REPO_ROOT,
-                               capture_output=True, text=True, check=True).stdout.strip()
-        return sha + ("+dirty" if dirty else "")
-    except (OSError, subprocess.CalledProcessError):
-        return "unknown"
 
 
 @dataclass(frozen=True)

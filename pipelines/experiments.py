@@ -23,7 +23,7 @@ import polars as pl
 from pipelines.atomic import write_atomic, write_text_atomic
 from pipelines.evaluation import EpisodeSpec, EvaluationResult, scenario_grid, write_evaluation
 from pipelines.faults import FaultConfig
-from pipelines.paths import DataRoot
+from pipelines.paths import DataRoot, code_version
 from pipelines.profiles import Profile
 from pipelines.scenario import ScenarioConfig
 
@@ -104,8 +104,6 @@ def write_experiment(root: DataRoot, name: str, run: dict, result: EvaluationRes
                      tables: dict[str, pl.DataFrame] | None = None) -> Path:
     """The experiment's tables (each atomically), then run.json last: a reader that finds run.json
     finds a complete experiment. A re-run replaces everything."""
-    from models.registry import code_version
-
     out = experiment_dir(root, name)
     if result is not None:
         write_evaluation(out, result)

@@ -82,7 +82,7 @@ def load_warehouse(root: DataRoot, profile: str, *, connect: Connect | None = No
     Dagster asset passes dagster-duckdb's, which retries while a reader holds the file).
     `notes`, when given, collects what was left out (incomplete experiments, unknown columns).
     """
-    from models.registry import code_version
+    from pipelines.paths import code_version
 
     # Every source is read before the database is opened: an unreadable source changes nothing.
     rows = sources.read_all(root, notes)

@@ -244,6 +244,14 @@ def _models(experiment: str, run: dict, decisions: pl.DataFrame | None) -> list[
     return rows
 
 
+def reference() -> dict[str, Rows]:
+    """The t quantiles of the interval view, from the one definition the report uses too."""
+    from pipelines.stats import T_TABLE_MAX_DF, t_quantile_975
+
+    return {"student_t_975": [{"df": k, "t": t_quantile_975(k)} for k in range(1, T_TABLE_MAX_DF + 1)]}
+
+
 def read_all(root: DataRoot, notes: list[str] | None = None) -> dict[str, Rows]:
     """Every table's rows from every source."""
-    return {**drops(root), **datasets(root), **registry(root), **tuning(root), **experiments(root, notes)}
+    return {**reference(), **drops(root), **datasets(root), **registry(root), **tuning(root),
+            **experiments(root, notes)}

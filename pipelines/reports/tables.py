@@ -14,7 +14,9 @@ from collections.abc import Sequence
 
 import polars as pl
 
+from pipelines.experiments import METHODS
 from pipelines.reports.paper import PAPER_TABLE4, PAPER_TABLE5
+from pipelines.stats import t_quantile_975
 
 #: Table 4's columns, as `pipelines.metrics` names them, plus collisions and travel time.
 TABLE4_METRICS = ["ttc_mean", "ttc_std", "ttc_cv", "jerk_mean", "jerk_std", "jerk_cv",
@@ -23,26 +25,7 @@ TABLE4_METRICS = ["ttc_mean", "ttc_std", "ttc_cv", "jerk_mean", "jerk_std", "jer
 #: Table 5's columns, plus the near-miss rates and collisions.
 TABLE5_METRICS = ["ttc_mean", "jerk_mean", "time_headway_mean", "near_miss_2s", "near_miss_05s", "collisions"]
 #: The paper's method order (Table 4 is alphabetical; CRR first reads better), then ours.
-METHOD_ORDER = ["crr", "bc", "bcq", "td3", "mpc", "glosa", "idm"]
-
-# t(0.975, df) for df = 1 … 30 (standard tables); beyond 30 the Cornish–Fisher expansion
-# below is within 1e-4 of the exact quantile.
-_T975 = [12.7062, 4.3027, 3.1824, 2.7764, 2.5706, 2.4469, 2.3646, 2.3060, 2.2622, 2.2281,
-         2.2010, 2.1788, 2.1604, 2.1448, 2.1314, 2.1199, 2.1098, 2.1009, 2.0930, 2.0860,
-         2.0796, 2.0739, 2.0687, 2.0639, 2.0595, 2.0555, 2.0518, 2.0484, 2.0452, 2.0423]
-_Z975 = 1.959963984540054
-
-
-def t_quantile_975(df: int) -> float:
-    """The 97.5 % quantile of Student's t with `df` degrees of freedom (two-sided 95 % interval)."""
-    if df < 1:
-        raise ValueError(f"a t-interval needs at least 1 degree of freedom, got {df}")
-    if df <= len(_T975):
-        return _T975[df - 1]
-    z, n = _Z975, float(df)
-    return (z + (z**3 + z) / (4 * n) + (5 * z**5 + 16 * z**3 + 3 * z) / (96 * n**2)
-            + (3 * z**7 + 19 * z**5 + 17 * z**3 - 15 * z) / (384 * n**3))
-
+METHOD_ORDER = list(METHODS)
 
 def order_key(name: str) -> tuple[int, str]:
     return (METHOD_ORDER.index(name), "") if name in METHOD_ORDER else (len(METHOD_ORDER), str(name))
