@@ -53,6 +53,18 @@ def _execute(job, instance, result: MainJobResult, key: str, profile: Profile, s
         say(f"    failed: {result.failed[key]}")
 
 
+def _chain_up_to_date(instance: dg.DagsterInstance) -> bool:
+    """The warehouse (the chain's last asset) was materialized after every drop's transitions and
+    the dataset: a chain that failed half-way, or a drop run by the sensor since, is not up to date."""
+    def last(key: str) -> float | None:
+        event = instance.get_latest_materialization_event(dg.AssetKey(key))
+        return event.timestamp if event else None
+
+    warehouse = last("warehouse")
+    inputs = [t for t in (last("mdp_transitions"), last("mdp_dataset")) if t is not None]
+    return warehouse is not None and all(warehouse >= t for t in inputs)
+
+
 def run_main_job(root: DataRoot, profile: Profile, defs: dg.Definitions,
                  synthesize: Callable[[str], None], say: Callable[[str], None] = print,
                  force: bool = False) -> MainJobResult:
@@ -78,8 +90,7 @@ def run_main_job(root: DataRoot, profile: Profile, defs: dg.Definitions,
     for i, drop in enumerate(todo, 1):
         say(f"[{i}/{len(todo)}] drop {drop}: materializing {drop_job.name} ...")
         _execute(drop_job, instance, result, drop, profile, say, partition_key=drop)
-    chain_done = instance.get_latest_materialization_event(dg.AssetKey("warehouse")) is not None
-    if not todo and chain_done and not force:
+    if not todo and _chain_up_to_date(instance) and not force:
         say("no new drop and the chain is up to date: nothing to run (--force re-runs it)")
     elif len(result.failed) < len(drops):
         say("over all drops: materializing chain_job (dataset, tuning, training, experiments, report, warehouse) ...")

@@ -196,7 +196,7 @@ def _dataset_or_exit(root: DataRoot):
 @click.option("--steps", type=int, default=None,
               help="Gradient steps (td3: SUMO steps per seed, online); default: the profile's.")
 @click.option("--epochs", type=int, default=None,
-              help="Epochs, each followed by SUMO evaluation episodes (default: the profile's; 0 episodes with --no-eval).")
+              help="Epochs of an offline algorithm, each followed by SUMO evaluation episodes (default: the profile's).")
 @click.option("--no-eval", is_flag=True, help="Skip the per-epoch SUMO evaluation.")
 @click.option("--seeds", default=None, help="Comma-separated seeds trained together (default: the profile's count).")
 @click.option("--batch-size", type=int, default=256, show_default=True)
@@ -275,7 +275,7 @@ def train(algo: str, steps: int | None, epochs: int | None, no_eval: bool, seeds
 
         card = Registry(root).register(model, dataset_manifest=ds.manifest, history=history, profile=prof.name,
                                        optuna=optuna_lineage, evaluation_curve=run.evaluation_curve,
-                                       evaluation={"online_episodes": run.online_episodes} if algo == "td3" else None)
+                                       evaluation=run.card_evaluation())
         summary["version"] = card["version"]
         summary["sha256"] = card["sha256"]
     click.echo(json.dumps(summary, indent=2))

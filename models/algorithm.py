@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import os
 from dataclasses import dataclass, fields
 from pathlib import Path
 from typing import Callable
@@ -13,6 +14,12 @@ import numpy as np
 import torch
 
 from models.data import Sampler, TensorData
+
+#: Torch threads for the small networks here: one by default. Measured on this 2-core machine with
+#: another process busy: BCQ 13 vs 0.7 and CRR 39 vs 1.0 gradient steps/s with one vs two
+#: threads (OpenMP workers spin for a core they do not get); SUMO workers run beside training.
+TORCH_THREADS = int(os.environ.get("ILSG_TORCH_THREADS", "1"))
+torch.set_num_threads(TORCH_THREADS)
 
 #: Version of the checkpoint layout written by `save`; `load` refuses others.
 FORMAT_VERSION = 1

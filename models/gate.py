@@ -9,13 +9,13 @@ from dataclasses import dataclass
 
 import polars as pl
 
-from models.registry import Registry
+from models.registry import GATE_METRICS, Registry, RegistryError
 from pipelines.evaluation import evaluate, scenario_grid
+from pipelines.experiments import base_scenario
 from pipelines.paths import DataRoot
 from pipelines.profiles import Profile
-from pipelines.scenario import ScenarioConfig
 
-GATE_METRICS = ("near_miss_2s", "near_miss_05s", "collisions")
+__all__ = ["GATE_METRICS", "GateResult", "run_gate"]
 
 
 @dataclass
@@ -33,14 +33,18 @@ def run_gate(root: DataRoot, profile: Profile, version: str, alias: str = "champ
     reg = Registry(root)
     reg.card(version)
     current = reg.aliases().get(alias)
+    if current == version:
+        return GateResult(True, f"{version} already holds {alias}", version, current, pl.DataFrame())
     methods = {version: f"policy:{version}"}
     if current and current != version:
         methods[current] = f"policy:{current}"
-    base = ScenarioConfig(duration_s=profile.eval_duration_s, warmup_s=profile.eval_warmup_s)
-    result = evaluate(scenario_grid(methods, [1.0], ["medium"], seeds or profile.eval_seeds, base), root,
-                      workers=profile.eval_workers)
+    result = evaluate(scenario_grid(methods, [1.0], ["medium"], seeds or profile.eval_seeds, base_scenario(profile)),
+                      root, workers=profile.eval_workers)
     summary = result.summary(["method", "is_cav"]).filter(pl.col("is_cav")).sort("method")
     rows = {r["method"]: r for r in summary.iter_rows(named=True)}
+    if version not in rows:
+        raise RegistryError(f"gate for {version}: its evaluation has no CAV steps (no controlled vehicle "
+                            f"entered in {profile.eval_duration_s:g} s); cannot judge it")
     incumbent = current if current in rows else None
     ok, why = reg.promote(version, alias, rows[version], rows.get(incumbent) if incumbent else None)
     return GateResult(ok, why, version, current, summary)

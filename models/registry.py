@@ -8,6 +8,8 @@ move of an alias with the metrics it was decided on. Loading verifies the checkp
 
 from __future__ import annotations
 
+import contextlib
+import fcntl
 import json
 import math
 import re
@@ -22,6 +24,8 @@ from pipelines.ingest import file_sha256
 from pipelines.paths import DataRoot, code_version  # noqa: F401  (code_version: part of this API)
 
 CARD_FORMAT_VERSION = 1
+#: The E1 safety metrics the promotion gate compares (lower is better).
+GATE_METRICS = ("near_miss_2s", "near_miss_05s", "collisions")
 ALIASES = ("champion", "challenger")
 _VERSION = re.compile(r"^(?P<algo>[a-z0-9]+)-v(?P<n>\d+)$")
 
@@ -77,12 +81,36 @@ class Registry:
         `history` is the training curve (losses per logged step); `evaluation_curve` the SUMO
         evaluations made during training (rows of epoch, step, member, seed, return, ttc_mean, jerk_mean).
         """
-        with tempfile.TemporaryDirectory(prefix="ilsg-register-") as tmp:
+        with tempfile.TemporaryDirectory(prefix="ilsg-register-") as tmp, self._lock():
             written = model.save(Path(tmp) / "model.pt")
             digest = file_sha256(written)
             target = self.base / "checkpoints" / f"{digest}.pt"
             if not target.exists():
                 write_atomic(target, lambda p: shutil.copyfile(written, p))
+            # The same weights from the same dataset and settings (a re-run: training is
+            # deterministic per seed) are the version already there, not a new one.
+            for c in self.list():
+                if (c["sha256"] == digest and c.get("dataset_id") == dataset_manifest.get("dataset_id")
+                        and c["hyperparameters"] == json.loads(json.dumps(model.config.as_dict()))):
+                    c.pop("aliases", None)
+                    return c
+            return self._write_card(model, digest, dataset_manifest, history, profile, evaluation, optuna,
+                                    evaluation_curve)
+
+    @contextlib.contextmanager
+    def _lock(self):
+        """One writer at a time (runs side by side under the multiprocess executor): version
+        numbers, aliases and the promotion history are read-modify-write."""
+        self.base.mkdir(parents=True, exist_ok=True)
+        with open(self.base / ".lock", "w") as fh:
+            fcntl.flock(fh, fcntl.LOCK_EX)
+            try:
+                yield
+            finally:
+                fcntl.flock(fh, fcntl.LOCK_UN)
+
+    def _write_card(self, model, digest: str, dataset_manifest: dict, history, profile, evaluation, optuna,
+                    evaluation_curve) -> dict:
         n = 1 + max((int(_VERSION.match(c["version"])["n"]) for c in self.list() if c["algorithm"] == model.name),
                     default=0)
         version = f"{model.name}-v{n}"
@@ -136,21 +164,23 @@ class Registry:
         safety metrics (near-miss rates, collisions) measured in the same evaluation."""
         if alias not in ALIASES:
             raise RegistryError(f"unknown alias {alias!r}; known: {list(ALIASES)}")
+        with self._lock():
+            return self._promote(version, alias, candidate, incumbent)
+
+    def _promote(self, version: str, alias: str, candidate: dict, incumbent: dict | None) -> tuple[bool, str]:
         self.card(version)
         current = self.aliases().get(alias)
-        if current is not None and current != version:
+        if current == version:
+            return True, f"{version} already holds {alias}"  # no move, no history entry
+        if float(candidate["collisions"]) > 0:
+            return False, f"{version} had {int(candidate['collisions'])} collision(s): never given an alias"
+        if current is not None:
             if incumbent is None:
                 return False, f"{alias} is {current}: an evaluation of both in the same run is needed"
-            worse = [m for m in ("near_miss_2s", "near_miss_05s", "collisions")
-                     if float(candidate[m]) > float(incumbent[m]) + 1e-12]
+            worse = [m for m in GATE_METRICS if float(candidate[m]) > float(incumbent[m]) + 1e-12]
             if worse:
                 return False, f"{version} is worse than {current} on {', '.join(worse)}"
-        if current is None:
-            reason = "no previous holder"
-        elif current == version:
-            reason = f"{version} already holds {alias}"
-        else:
-            reason = f"not worse than {current} on near_miss_2s, near_miss_05s, collisions"
+        reason = "no previous holder" if current is None else f"not worse than {current} on {', '.join(GATE_METRICS)}"
         aliases = {**self.aliases(), alias: version}
         write_text_atomic(self._aliases_path(), json.dumps(aliases, indent=2, sort_keys=True))
         # The alias first, then its history: a crash in between loses one history entry, never

@@ -20,6 +20,14 @@ class TrainingRun:
     evaluation_curve: list[dict] = field(default_factory=list)
     #: Online training only: {member, seed, episode, return, length, env_steps, terminated} per episode.
     online_episodes: list[dict] = field(default_factory=list)
+    #: Online training only: the loop's settings (`models.online.OnlineConfig`), kept in the card.
+    online_config: dict | None = None
+
+    def card_evaluation(self) -> dict | None:
+        """What the card's `evaluation` keeps beside the curves: the online loop and its episodes."""
+        if self.online_config is None:
+            return None
+        return {"online_config": self.online_config, "online_episodes": self.online_episodes}
 
 
 def epoch_sizes(steps: int, epochs: int) -> list[int]:
@@ -56,18 +64,19 @@ def train_td3_online(ds, profile, home: str | None = None,
                      progress: Callable[[int, int, list[dict]], None] | None = None,
                      seeds: tuple[int, ...] | None = None) -> TrainingRun:
     """TD3 online in the SUMO environment for `profile.td3_env_steps` steps per seed, states on the
-    dataset's scale; its curve: the returns of its own training episodes (`online_episodes`) and the evaluation episodes after training (`evaluation_curve`, one epoch)."""
-    from models.online import normalisation, train_online
+    dataset's scale; its curve: the returns of its own training episodes (`online_episodes`) and
+    the evaluation episodes after training (`evaluation_curve`, one epoch)."""
+    from models.online import OnlineConfig, normalisation, train_online
     from models.td3 import TD3, TD3Config
     from pipelines.gym_env import SpeedGuidanceEnv
 
     features = tuple(ds.manifest["state_features"])
     mean, std = normalisation(features, ds.stats)
     model = TD3(TD3Config(seeds=seeds or tuple(range(profile.train_seeds))), features, mean, std)
-    steps = profile.td3_env_steps
-    online = train_online(model, lambda: SpeedGuidanceEnv(home=home), steps, profile.td3_start_steps,
-                          exploration_noise=0.1, log_every=max(1, steps // 50))
-    run = TrainingRun(model, history=online.updates, online_episodes=online.episodes)
+    cfg = OnlineConfig(steps=profile.td3_env_steps, start_steps=profile.td3_start_steps,
+                       log_every=max(1, profile.td3_env_steps // 50))
+    online = train_online(model, lambda: SpeedGuidanceEnv(home=home), **cfg.as_dict())
+    run = TrainingRun(model, history=online.updates, online_episodes=online.episodes, online_config=cfg.as_dict())
     if profile.train_eval_episodes:
         run.evaluation_curve = evaluation_rows(model, 1, policy_returns(model, profile.train_eval_episodes, 123,
                                                                         home=home))

@@ -23,8 +23,10 @@ import polars as pl
 from pipelines.atomic import write_atomic, write_text_atomic
 from pipelines.evaluation import EpisodeSpec, EvaluationResult, scenario_grid, write_evaluation
 from pipelines.faults import FaultConfig
+from pipelines.mdp import VARIANTS
 from pipelines.paths import DataRoot, code_version
 from pipelines.profiles import Profile
+from pipelines.rewards import paper_weights
 from pipelines.scenario import ScenarioConfig
 
 EXPERIMENTS = ("e1_methods", "e2_mixed_traffic", "e3_ablations", "e4_reward_weights", "e5_robustness",
@@ -32,8 +34,8 @@ EXPERIMENTS = ("e1_methods", "e2_mixed_traffic", "e3_ablations", "e4_reward_weig
 #: E1's methods in the order of the paper's Table 4; learned ones run as `policy:VERSION`.
 METHODS = ("crr", "bc", "bcq", "td3", "mpc", "glosa", "idm")
 LEARNED = ("crr", "bc", "bcq", "td3")
-#: E3: the ablated MDPs (`pipelines.mdp.VARIANTS`), the full one first as the reference.
-ABLATIONS = ("full", "relvel_minus", "spat_minus", "jerk_minus", "slowpen_minus")
+#: E3: the ablated MDPs, the full one first as the reference.
+ABLATIONS = VARIANTS
 
 
 def experiment_dir(root: DataRoot, name: str) -> Path:
@@ -41,6 +43,7 @@ def experiment_dir(root: DataRoot, name: str) -> Path:
 
 
 def base_scenario(profile: Profile) -> ScenarioConfig:
+    """Every experiment's episode: the profile's duration and warm-up (E1 and the gate: MPR 1, medium)."""
     return ScenarioConfig(duration_s=profile.eval_duration_s, warmup_s=profile.eval_warmup_s)
 
 
@@ -66,9 +69,10 @@ def variant_specs(profile: Profile, variants: dict[str, str]) -> list[EpisodeSpe
 
 
 def weight_grid(profile: Profile) -> dict[str, dict[str, float]]:
-    """E4's variants: name → reward weights (w3, the TTC penalty's own weight, stays 1)."""
-    return {f"w1={w1:g},w2={w2:g}": {"w1": w1, "w2": w2, "w3": 1.0}
-            for w1 in profile.reward_weights for w2 in profile.reward_weights}
+    """E4's variants: name → the paper's weight1 (TTC and jerk) and weight2 (distance), and the
+    RewardConfig weights w1–w3 they map to (`rewards.paper_weights`)."""
+    return {f"weight1={a:g},weight2={b:g}": {"weight1": a, "weight2": b, **paper_weights(a, b)}
+            for a in profile.reward_weights for b in profile.reward_weights}
 
 
 def faults(profile: Profile) -> dict[str, FaultConfig]:

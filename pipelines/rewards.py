@@ -19,6 +19,12 @@ import numpy as np
 CLOSING_EPS_MPS = 1e-6
 
 
+def paper_weights(weight1: float, weight2: float) -> dict[str, float]:
+    """The paper's §5.4.1 weights as RewardConfig's: weight1 (safety and comfort) scales the TTC
+    and jerk terms (w3, w2), weight2 (efficiency) the distance term (w1)."""
+    return {"w1": weight2, "w2": weight1, "w3": weight1}
+
+
 @dataclass(frozen=True)
 class RewardConfig:
     """Weights and thresholds of the reward; `jerk_term`/`slow_penalty_term` off are the Jerk−/SlowPen− ablations."""

@@ -341,7 +341,8 @@ def report_e4(exp_dir: Path, out_dir: Path, report_dir: Path | None = None) -> S
     exp = Experiment.open(exp_dir)
     b = Builder(exp.name, "E4 — reward weights (Fig. 11)", out_dir, report_dir, exp.gaps)
     b.text(_run_summary(exp))
-    b.text("weight1 (w1) weighs the TTC and jerk terms, weight2 (w2) the distance travelled (paper §5.4.1); "
+    b.text("weight1 weighs the TTC and jerk terms (RewardConfig w3 and w2), weight2 the distance travelled (w1) "
+           "(paper §5.4.1); "
            "each cell is one policy retrained with those weights.")
     info = _variants_info(exp)
     if not info:
@@ -351,28 +352,31 @@ def report_e4(exp_dir: Path, out_dir: Path, report_dir: Path | None = None) -> S
         return b.section()
     table = seed_table(episodes, ["variant"], ["ttc_mean", "jerk_mean", "time_headway_mean", "near_miss_2s",
                                                "collisions"])
-    weights = pl.DataFrame([{"variant": k, "w1": _num(v.get("w1")), "w2": _num(v.get("w2")), "w3": _num(v.get("w3")),
+    # The paper's weight1 (TTC and jerk) and weight2 (distance) place a cell; w1–w3 are the
+    # RewardConfig weights they map to (pipelines.rewards.paper_weights), shown in the table.
+    weights = pl.DataFrame([{"variant": k, "weight1": _num(v.get("weight1")), "weight2": _num(v.get("weight2")),
+                             "w1": _num(v.get("w1")), "w2": _num(v.get("w2")), "w3": _num(v.get("w3")),
                              "model_version": v.get("model_version")} for k, v in info.items()],
-                           schema={"variant": pl.String, "w1": pl.Float64, "w2": pl.Float64, "w3": pl.Float64,
-                                   "model_version": pl.String})
-    table = table.join(weights, on="variant", how="left").sort("w1", "w2", nulls_last=True)
-    unplaced = table.filter(pl.col("w1").is_null() | pl.col("w2").is_null())["variant"].to_list()
+                           schema={"variant": pl.String, "weight1": pl.Float64, "weight2": pl.Float64,
+                                   "w1": pl.Float64, "w2": pl.Float64, "w3": pl.Float64, "model_version": pl.String})
+    table = table.join(weights, on="variant", how="left").sort("weight1", "weight2", nulls_last=True)
+    unplaced = table.filter(pl.col("weight1").is_null() | pl.col("weight2").is_null())["variant"].to_list()
     if unplaced:
-        b.gap(f"variants without w1/w2 in run.json, left out of the heat maps: {', '.join(unplaced)}")
-    placed = table.filter(pl.col("w1").is_not_null() & pl.col("w2").is_not_null())
+        b.gap(f"variants without weight1/weight2 in run.json, left out of the heat maps: {', '.join(unplaced)}")
+    placed = table.filter(pl.col("weight1").is_not_null() & pl.col("weight2").is_not_null())
     if placed.height:
-        dup = placed.group_by("w1", "w2").len().filter(pl.col("len") > 1)
+        dup = placed.group_by("weight1", "weight2").len().filter(pl.col("len") > 1)
         if dup.height:
-            b.gap("several variants share a (w1, w2) cell (different w3?): the cell shows their mean")
-        cells = placed.group_by("w1", "w2").agg(pl.col("ttc_mean").mean(), pl.col("jerk_mean").mean())
-        w1s, w2s = sorted(cells["w1"].unique().to_list()), sorted(cells["w2"].unique().to_list())
+            b.gap("several variants share a (weight1, weight2) cell: the cell shows their mean")
+        cells = placed.group_by("weight1", "weight2").agg(pl.col("ttc_mean").mean(), pl.col("jerk_mean").mean())
+        w1s, w2s = sorted(cells["weight1"].unique().to_list()), sorted(cells["weight2"].unique().to_list())
         grid = {m: np.full((len(w1s), len(w2s)), np.nan) for m in ("ttc_mean", "jerk_mean")}
         for r in cells.iter_rows(named=True):
             for m in grid:
-                grid[m][w1s.index(r["w1"]), w2s.index(r["w2"])] = np.nan if r[m] is None else r[m]
+                grid[m][w1s.index(r["weight1"]), w2s.index(r["weight2"])] = np.nan if r[m] is None else r[m]
         missing = int(np.isnan(grid["ttc_mean"]).sum())
         if missing:
-            b.gap(f"{missing} of {grid['ttc_mean'].size} (w1, w2) cells have no result (grey, 'n/a')")
+            b.gap(f"{missing} of {grid['ttc_mean'].size} (weight1, weight2) cells have no result (grey, 'n/a')")
         if len(w1s) * len(w2s) == 1:
             b.gap("one weight pair only: no sensitivity can be read")
         b.figure("reward_weights", plots.heatmaps(
@@ -381,11 +385,13 @@ def report_e4(exp_dir: Path, out_dir: Path, report_dir: Path | None = None) -> S
             "weight2 (distance travelled)", "weight1 (TTC and jerk)", "Reward weights: CAV TTC and jerk"),
             "Fig. 11 — mean TTC (left) and mean |jerk| (right) of the CAVs per reward-weight pair, means over "
             "seeds; brighter is better in both.", "reward-weight heat maps")
-    rows = [[r["variant"], fmt(r["w1"], 2), fmt(r["w2"], 2), fmt(r["w3"], 2), f"`{r['model_version'] or '–'}`",
+    rows = [[r["variant"], fmt(r["weight1"], 2), fmt(r["weight2"], 2), fmt(r["w1"], 2), fmt(r["w2"], 2), fmt(r["w3"], 2),
+             f"`{r['model_version'] or '–'}`",
              r["seeds"], fmt_ci(r, "ttc_mean"), fmt_ci(r, "jerk_mean"), fmt_ci(r, "time_headway_mean")]
             for r in table.iter_rows(named=True)]
     b.table("reward_weights", table, "**Per weight variant** (mean over seeds [95 % t-interval]).\n\n" + markdown_table(
-        ["variant", "w1", "w2", "w3", "model version", "seeds", "TTC mean [s]", "jerk mean [m/s³]", "TH mean [s]"], rows))
+        ["variant", "weight1", "weight2", "w1 (distance)", "w2 (jerk)", "w3 (TTC)", "model version", "seeds",
+         "TTC mean [s]", "jerk mean [m/s³]", "TH mean [s]"], rows))
     _one_seed_note(table, b, "E4")
     return b.section()
 

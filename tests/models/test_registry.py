@@ -65,7 +65,7 @@ def test_the_gate_moves_the_champion_only_when_not_worse(tmp_path):
     safe = {"near_miss_2s": 0.01, "near_miss_05s": 0.0, "collisions": 0}
     assert reg.promote("bc-v1", "champion", safe, None) == (True, "champion -> bc-v1")
     ok, why = reg.promote("bc-v2", "champion", {**safe, "collisions": 1}, safe)
-    assert not ok and "collisions" in why and reg.aliases()["champion"] == "bc-v1"
+    assert not ok and "collision" in why and reg.aliases()["champion"] == "bc-v1"
     ok, why = reg.promote("bc-v2", "champion", safe, None)
     assert not ok and "same run" in why
     assert reg.promote("bc-v3", "champion", {**safe, "near_miss_2s": 0.005}, safe)[0]
@@ -122,3 +122,25 @@ def test_the_evaluation_curve_is_kept_in_the_card(tmp_path):
     assert reg.card(card["version"])["evaluation_curve"] == curve
     other = reg.register(_model(1)[0], dataset_manifest=MANIFEST, history=[], profile="smoke")
     assert reg.card(other["version"])["evaluation_curve"] is None
+
+
+def test_registering_the_same_weights_again_gives_the_same_version(tmp_path):
+    reg = Registry(DataRoot(tmp_path))
+    model = _model(0)[0]
+    first = reg.register(model, dataset_manifest=MANIFEST, history=[], profile="smoke")
+    again = reg.register(model, dataset_manifest=MANIFEST, history=[], profile="smoke")
+    assert again["version"] == first["version"] and len(reg.list()) == 1
+    other = reg.register(model, dataset_manifest={**MANIFEST, "dataset_id": "another"}, history=[], profile="smoke")
+    assert other["version"] != first["version"]  # other data: its own version, whatever the bytes
+
+
+def test_a_version_with_collisions_never_gets_an_alias_and_holding_it_is_no_move(tmp_path):
+    reg = Registry(DataRoot(tmp_path))
+    for seed in range(2):
+        reg.register(_model(seed)[0], dataset_manifest=MANIFEST, history=[], profile="smoke")
+    safe = {"near_miss_2s": 0.0, "near_miss_05s": 0.0, "collisions": 0}
+    ok, why = reg.promote("bc-v1", "champion", {**safe, "collisions": 1}, None)
+    assert not ok and "collision" in why and reg.aliases() == {}
+    assert reg.promote("bc-v2", "champion", safe, None)[0]
+    ok, why = reg.promote("bc-v2", "champion", safe, None)
+    assert ok and "already holds" in why and len(reg.promotions()) == 1

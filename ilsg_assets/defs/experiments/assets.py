@@ -65,17 +65,28 @@ def _finish(context, ilsg: IlsgResource, name: str, run: dict, result=None, tabl
     return dg.MaterializeResult(metadata=meta)
 
 
+def _champion(ilsg: IlsgResource) -> str:
+    """The CRR the experiments evaluate: the champion (the gate decides who that is)."""
+    from models.registry import Registry
+
+    champion = Registry(ilsg.root()).aliases().get("champion")
+    if champion is None:
+        raise dg.Failure("no champion in the registry: the champion_gate check has not promoted a CRR yet")
+    return champion
+
+
 def _scenario(prof) -> dict:
     return X.base_scenario(prof).as_dict()
 
 
-@dg.asset(group_name=GROUP, kinds={"sumo"}, automation_condition=CHAIN,
+@dg.asset(group_name=GROUP, kinds={"sumo"}, automation_condition=CHAIN, pool="sumo",
           ins={k: dg.AssetIn(k) for k in POLICY_INPUTS})
 def e1_methods(context: dg.AssetExecutionContext, ilsg: IlsgResource, crr_policy: dict, bc_policy: dict,
                bcq_policy: dict, td3_policy: dict) -> dg.MaterializeResult:
     """E1: CRR against BC, BCQ, TD3, MPC, GLOSA and plain IDM at MPR 1 (Table 4, Figs. 6–7)."""
     prof = ilsg.get_profile()
     versions = {p["algorithm"]: p["version"] for p in (crr_policy, bc_policy, bcq_policy, td3_policy)}
+    versions["crr"] = _champion(ilsg)
     methods = X.controllers(versions)
     result = _evaluate(context, ilsg, X.e1_specs(prof, versions), "E1")
     run = {"scenario": _scenario(prof), "seeds": prof.eval_seeds, "mprs": [1.0], "volumes": ["medium"],
@@ -83,14 +94,14 @@ def e1_methods(context: dg.AssetExecutionContext, ilsg: IlsgResource, crr_policy
     return _finish(context, ilsg, "e1_methods", run, result)
 
 
-@dg.asset(group_name=GROUP, kinds={"sumo"}, automation_condition=CHAIN)
+@dg.asset(group_name=GROUP, kinds={"sumo"}, automation_condition=CHAIN, pool="sumo")
 def e2_mixed_traffic(context: dg.AssetExecutionContext, ilsg: IlsgResource, crr_policy: dict) -> dg.MaterializeResult:
     """E2: CRR over market penetration × volume; CAVs and HDVs apart (Figs. 8–9)."""
-    prof = ilsg.get_profile()
-    result = _evaluate(context, ilsg, X.e2_specs(prof, crr_policy["version"]), "E2")
+    prof, champion = ilsg.get_profile(), _champion(ilsg)
+    result = _evaluate(context, ilsg, X.e2_specs(prof, champion), "E2")
     run = {"scenario": _scenario(prof), "seeds": prof.eval_seeds, "mprs": list(prof.mprs),
            "volumes": list(prof.volumes),
-           "methods": {"crr": {"controller": f"policy:{crr_policy['version']}", "model_version": crr_policy["version"]}}}
+           "methods": {"crr": {"controller": f"policy:{champion}", "model_version": champion}}}
     return _finish(context, ilsg, "e2_mixed_traffic", run, result)
 
 
@@ -109,7 +120,7 @@ def _retrain_variants(context, ilsg: IlsgResource, mdp: MdpResource, crr_policy:
 
     root, prof = ilsg.root(), ilsg.get_profile()
     reg = Registry(root)
-    champion = reg.card(crr_policy["version"])
+    champion = reg.card(_champion(ilsg))
     params = {k: v for k, v in champion["hyperparameters"].items() if k not in ("seeds", "device")}
     params["hidden"] = tuple(params["hidden"])
     registered = set(context.instance.get_dynamic_partitions("drops"))
@@ -139,7 +150,7 @@ def _retrain_variants(context, ilsg: IlsgResource, mdp: MdpResource, crr_policy:
     return out
 
 
-@dg.asset(group_name=GROUP, kinds={"sumo", "pytorch"}, automation_condition=CHAIN, deps=[MDP_DATASET])
+@dg.asset(group_name=GROUP, kinds={"sumo", "pytorch"}, automation_condition=CHAIN, pool="sumo", deps=[MDP_DATASET])
 def e3_ablations(context: dg.AssetExecutionContext, ilsg: IlsgResource, mdp: MdpResource,
                  crr_policy: dict) -> dg.MaterializeResult:
     """E3: CRR retrained without relative velocity, SPaT, the jerk term or the slow-speed penalty (Fig. 10)."""
@@ -154,7 +165,7 @@ def e3_ablations(context: dg.AssetExecutionContext, ilsg: IlsgResource, mdp: Mdp
     return _finish(context, ilsg, "e3_ablations", run, result)
 
 
-@dg.asset(group_name=GROUP, kinds={"sumo", "pytorch"}, automation_condition=CHAIN, deps=[MDP_DATASET])
+@dg.asset(group_name=GROUP, kinds={"sumo", "pytorch"}, automation_condition=CHAIN, pool="sumo", deps=[MDP_DATASET])
 def e4_reward_weights(context: dg.AssetExecutionContext, ilsg: IlsgResource, mdp: MdpResource,
                       crr_policy: dict) -> dg.MaterializeResult:
     """E4: CRR retrained over the grid of w1 (TTC and jerk) × w2 (distance) (Fig. 11)."""
@@ -168,13 +179,10 @@ def e4_reward_weights(context: dg.AssetExecutionContext, ilsg: IlsgResource, mdp
     return _finish(context, ilsg, "e4_reward_weights", run, result)
 
 
-@dg.asset(group_name=GROUP, kinds={"sumo"}, automation_condition=CHAIN)
+@dg.asset(group_name=GROUP, kinds={"sumo"}, automation_condition=CHAIN, pool="sumo")
 def e5_robustness(context: dg.AssetExecutionContext, ilsg: IlsgResource, crr_policy: dict) -> dg.MaterializeResult:
     """E5: the champion under V2V loss, V2I loss, delay, packet loss and sensor noise (Table 5)."""
-    from models.registry import Registry
-
-    prof = ilsg.get_profile()
-    champion = Registry(ilsg.root()).aliases().get("champion", crr_policy["version"])
+    prof, champion = ilsg.get_profile(), _champion(ilsg)
     result = _evaluate(context, ilsg, X.e5_specs(prof, champion), "E5")
     run = {"scenario": _scenario(prof), "seeds": prof.eval_seeds,
            "faults": {name: f.as_dict() for name, f in X.faults(prof).items()},
@@ -182,7 +190,7 @@ def e5_robustness(context: dg.AssetExecutionContext, ilsg: IlsgResource, crr_pol
     return _finish(context, ilsg, "e5_robustness", run, result)
 
 
-@dg.asset(group_name=GROUP, kinds={"pytorch"}, automation_condition=CHAIN, deps=[MDP_DATASET])
+@dg.asset(group_name=GROUP, kinds={"pytorch"}, automation_condition=CHAIN, pool="sumo", deps=[MDP_DATASET])
 def e6_decision_time(context: dg.AssetExecutionContext, ilsg: IlsgResource, crr_policy: dict) -> dg.MaterializeResult:
     """E6: time per decision, CRR against MPC, over states sampled from the dataset's validation split."""
     import numpy as np
@@ -197,7 +205,8 @@ def e6_decision_time(context: dg.AssetExecutionContext, ilsg: IlsgResource, crr_
     pool = pool if pool.height else ds.transitions
     idx = np.random.default_rng(0).integers(0, pool.height, prof.decision_samples)
     states = pool.select(F.STATE_NAMES).to_numpy()[idx].astype(np.float64)
-    methods = {"crr": f"policy:{crr_policy['version']}", "mpc": "mpc"}
+    champion = _champion(ilsg)
+    methods = {"crr": f"policy:{champion}", "mpc": "mpc"}
     context.log.info(f"E6: {len(states):,} decisions per method")
     times = X.time_decisions({m: make_controller(c, root) for m, c in methods.items()}, states)
     summary = times.group_by("method").agg(pl.col("time_ms").mean().alias("mean_ms"),
@@ -206,6 +215,6 @@ def e6_decision_time(context: dg.AssetExecutionContext, ilsg: IlsgResource, crr_
     for r in summary.iter_rows(named=True):
         context.log.info(f"E6 {r['method']}: mean {r['mean_ms']:.3f} ms, p95 {r['p95_ms']:.3f} ms")
     run = {"decisions": int(len(states)), "dataset_id": ds.dataset_id,
-           "methods": {m: {"controller": c, "model_version": crr_policy["version"] if m == "crr" else None}
+           "methods": {m: {"controller": c, "model_version": champion if m == "crr" else None}
                        for m, c in methods.items()}}
     return _finish(context, ilsg, "e6_decision_time", run, tables={"decision_times": times})

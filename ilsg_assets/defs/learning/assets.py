@@ -67,7 +67,7 @@ def _train_offline(context, ilsg: IlsgResource, algo: str, params: dict | None =
 
 
 @dg.asset(deps=[MDP_DATASET], group_name=GROUP, kinds={"optuna", "pytorch"}, io_manager_key="json_io",
-          automation_condition=CHAIN)
+          automation_condition=CHAIN, pool="sumo")
 def crr_tuning(context: dg.AssetExecutionContext, ilsg: IlsgResource) -> dg.Output:
     """Optuna over CRR's learning rates, batch size, γ and β; objective the mean SUMO return over seeds.
     One study per dataset, stored under `optuna/`: re-materializing continues it."""
@@ -78,7 +78,8 @@ def crr_tuning(context: dg.AssetExecutionContext, ilsg: IlsgResource) -> dg.Outp
 
     root, prof = ilsg.root(), ilsg.get_profile()
     ds = read_dataset(root)
-    study_name = f"crr-{ds.dataset_id[:12]}"
+    # One study per dataset and profile: trials of different sizes are not comparable.
+    study_name = f"crr-{ds.dataset_id[:12]}-{prof.name}"
     storage = root.optuna / f"{study_name}.journal"
     cfg = TuningConfig(trials=prof.tune_trials, seeds=prof.train_seeds, epochs=prof.tune_epochs,
                        steps_per_epoch=prof.tune_steps_per_epoch, eval_episodes=prof.tune_eval_episodes)
@@ -107,7 +108,7 @@ def crr_tuning(context: dg.AssetExecutionContext, ilsg: IlsgResource) -> dg.Outp
 
 
 @dg.asset(deps=[MDP_DATASET], group_name=GROUP, kinds={"pytorch"}, io_manager_key="json_io",
-          automation_condition=CHAIN)
+          automation_condition=CHAIN, pool="sumo")
 def crr_policy(context: dg.AssetExecutionContext, ilsg: IlsgResource, crr_tuning: dict) -> dg.Output:
     """CRR trained with the study's best hyperparameters (Table 3 for the rest), registered with its
     Optuna trial in the lineage; the `champion_gate` check decides whether it becomes the champion."""
@@ -116,21 +117,21 @@ def crr_policy(context: dg.AssetExecutionContext, ilsg: IlsgResource, crr_tuning
 
 
 @dg.asset(deps=[MDP_DATASET], group_name=GROUP, kinds={"pytorch"}, io_manager_key="json_io",
-          automation_condition=CHAIN)
+          automation_condition=CHAIN, pool="sumo")
 def bc_policy(context: dg.AssetExecutionContext, ilsg: IlsgResource) -> dg.Output:
     """Behaviour cloning of the drivers' actions (Table 3)."""
     return _train_offline(context, ilsg, "bc")
 
 
 @dg.asset(deps=[MDP_DATASET], group_name=GROUP, kinds={"pytorch"}, io_manager_key="json_io",
-          automation_condition=CHAIN)
+          automation_condition=CHAIN, pool="sumo")
 def bcq_policy(context: dg.AssetExecutionContext, ilsg: IlsgResource) -> dg.Output:
     """BCQ (Fujimoto et al. 2019) on the same dataset (Table 3)."""
     return _train_offline(context, ilsg, "bcq")
 
 
 @dg.asset(deps=[MDP_DATASET], group_name=GROUP, kinds={"pytorch", "sumo"}, io_manager_key="json_io",
-          automation_condition=CHAIN)
+          automation_condition=CHAIN, pool="sumo")
 def td3_policy(context: dg.AssetExecutionContext, ilsg: IlsgResource) -> dg.Output:
     """TD3 trained online in the SUMO environment (Table 3), states normalised like the dataset's."""
     from models.registry import Registry
@@ -139,7 +140,7 @@ def td3_policy(context: dg.AssetExecutionContext, ilsg: IlsgResource) -> dg.Outp
     root, prof = ilsg.root(), ilsg.get_profile()
     ds = read_dataset(root)
     context.log.info(f"td3: {prof.td3_env_steps:,} SUMO steps x {prof.train_seeds} seeds online "
-                     f"({prof.td3_start_steps:,} random), {prof.train_epochs} epochs with evaluation")
+                     f"({prof.td3_start_steps:,} random), then {prof.train_eval_episodes} evaluation episode(s) per seed")
 
     def progress(epoch, epochs, rows):
         mean = sum(r["return"] for r in rows) / len(rows) if rows else float("nan")
@@ -148,7 +149,7 @@ def td3_policy(context: dg.AssetExecutionContext, ilsg: IlsgResource) -> dg.Outp
     run = train_td3_online(ds, prof, home=str(root.home), progress=progress)
     card = Registry(root).register(run.model, dataset_manifest=ds.manifest, history=run.history, profile=prof.name,
                                    evaluation_curve=run.evaluation_curve,
-                                   evaluation={"online_episodes": run.online_episodes})
+                                   evaluation=run.card_evaluation())
     context.log.info(f"registered {card['version']} ({card['sha256'][:12]})")
     value = {"version": card["version"], "algorithm": "td3", "sha256": card["sha256"], "dataset_id": ds.dataset_id}
     return dg.Output(value, metadata=_training_metadata(context, card, root))

@@ -1,6 +1,10 @@
-"""The promotion gate as a blocking check: the new CRR version becomes the champion only if it is
-not worse than the current one on near-miss rates and collisions in the same SUMO runs; if it is
-worse, the check fails and the experiments downstream do not run on it."""
+"""The promotion gate as a blocking check: the new CRR version becomes the champion only if it has
+no collision and is not worse than the current champion on near-miss rates and collisions in the
+same SUMO runs. The experiments evaluate the champion, so:
+- refused while a champion exists: the check fails as a warning, the champion stays, and the
+  experiments run on it (the UI shows the failed check with both versions' metrics);
+- refused with no champion at all (the first CRR collides): the check fails as an error and
+  blocks everything downstream — no experiment runs without a safe champion."""
 
 import dagster as dg
 
@@ -12,12 +16,18 @@ from ilsg_assets.defs.resources import IlsgResource
 def champion_gate(context: dg.AssetCheckExecutionContext, ilsg: IlsgResource, crr_policy: dict) -> dg.AssetCheckResult:
     from models.gate import GATE_METRICS, run_gate
 
-    gate = run_gate(ilsg.root(), ilsg.get_profile(), crr_policy["version"], "champion")
-    context.log.info(f"gate: {gate.reason}")
+    from models.registry import Registry
+
+    root = ilsg.root()
+    gate = run_gate(root, ilsg.get_profile(), crr_policy["version"], "champion")
+    champion = Registry(root).aliases().get("champion")
+    context.log.info(f"gate: {gate.reason}; champion {champion}")
     rows = ["| version | " + " | ".join(GATE_METRICS) + " |", "|---" * (1 + len(GATE_METRICS)) + "|"]
     for r in gate.summary.iter_rows(named=True):
         rows.append(f"| {r['method']} | " + " | ".join(f"{r[m]:.4g}" for m in GATE_METRICS) + " |")
-    return dg.AssetCheckResult(passed=gate.promoted, severity=dg.AssetCheckSeverity.ERROR, metadata={
+    severity = dg.AssetCheckSeverity.ERROR if champion is None else dg.AssetCheckSeverity.WARN
+    return dg.AssetCheckResult(passed=gate.promoted, severity=severity, metadata={
         "candidate": gate.candidate, "incumbent": gate.incumbent or "none", "reason": gate.reason,
+        "champion": champion or "none",
         "comparison": dg.MetadataValue.md("\n".join(rows)),
     })
