@@ -34,6 +34,8 @@ EXPERIMENTS = ("e1_methods", "e2_mixed_traffic", "e3_ablations", "e4_reward_weig
 #: E1's methods in the order of the paper's Table 4; learned ones run as `policy:VERSION`.
 METHODS = ("crr", "bc", "bcq", "td3", "mpc", "glosa", "idm")
 LEARNED = ("crr", "bc", "bcq", "td3")
+#: The assets that train them (`<method>_policy`), each passing {version, …} on.
+POLICY_ASSETS = tuple(f"{m}_policy" for m in LEARNED)
 #: E3: the ablated MDPs, the full one first as the reference.
 ABLATIONS = VARIANTS
 

@@ -60,6 +60,12 @@ class DropMeta:
             **{f"sha256_{name.replace('.', '_')}": [digest] for name, digest in sorted(sha256.items())},
         })
 
+    @staticmethod
+    def file_hashes(manifest: pl.DataFrame) -> dict[str, str]:
+        """The drop's files and their sha256 from its `drop_manifest` row (file name with `_` for `.`)."""
+        row = manifest.row(0, named=True)
+        return {k.removeprefix("sha256_"): v for k, v in row.items() if k.startswith("sha256_")}
+
     @classmethod
     def from_manifest(cls, manifest: pl.DataFrame) -> "DropMeta":
         row = manifest.row(0, named=True)

@@ -5,9 +5,7 @@ tiny real SUMO experiments E1, E2, E3, E5 and E6 written as the experiment contr
 from __future__ import annotations
 
 import json
-import time
 from dataclasses import replace
-from datetime import datetime, timezone
 
 import numpy as np
 import optuna
@@ -18,12 +16,13 @@ import torch
 from models.bc import BC, BCConfig
 from models.crr import CRR, CRRConfig
 from models.data import training_split
-from models.registry import Registry, code_version
+from models.registry import Registry
 from models.tuning import journal, search_space
 from pipelines.atomic import write_atomic, write_text_atomic
 from pipelines.controllers import make_controller
 from pipelines.dataset import build_dataset, write_dataset
-from pipelines.evaluation import EpisodeSpec, evaluate, scenario_grid, write_evaluation
+from pipelines.experiments import time_decisions, write_experiment
+from pipelines.evaluation import EpisodeSpec, evaluate, scenario_grid
 from pipelines.faults import FaultConfig
 from pipelines.ingest import read_drop
 from pipelines.lake import write_partition
@@ -68,28 +67,14 @@ def _study(root: DataRoot) -> optuna.Study:
 
 def _write_experiment(root: DataRoot, name: str, specs: list[EpisodeSpec], run: dict,
                       extra: dict[str, pl.DataFrame] | None = None) -> None:
-    out = root.lake / "experiments" / name
-    if specs:
-        write_evaluation(out, evaluate(specs, root))
-    for table, df in (extra or {}).items():
-        write_atomic(out / f"{table}.parquet", lambda tmp, df=df: df.write_parquet(tmp))
-    meta = {"experiment": name, "profile": "smoke", "code_version": code_version(),
-            "created_utc": datetime.now(timezone.utc).isoformat(timespec="seconds"),
-            "scenario": BASE.as_dict(), "seeds": SEEDS, **run}
-    write_text_atomic(out / "run.json", json.dumps(meta, indent=2, sort_keys=True))
+    """Through the producer the experiment assets use (`pipelines.experiments.write_experiment`)."""
+    result = evaluate(specs, root) if specs else None
+    write_experiment(root, name, {"profile": "smoke", "scenario": BASE.as_dict(), "seeds": SEEDS, **run},
+                     result, extra)
 
 
 def _decision_times(controllers: dict[str, str], states: np.ndarray) -> pl.DataFrame:
-    rows = []
-    for label, method in controllers.items():
-        ctl = make_controller(method)
-        ctl.reset(0)
-        ctl.act(states[:1], ["veh0"])
-        for k, s in enumerate(states):
-            t0 = time.perf_counter()
-            ctl.act(s[None, :], ["veh0"])
-            rows.append({"method": label, "decision": k, "time_ms": (time.perf_counter() - t0) * 1e3})
-    return pl.DataFrame(rows)
+    return time_decisions({label: make_controller(method) for label, method in controllers.items()}, states)
 
 
 @pytest.fixture(scope="session")

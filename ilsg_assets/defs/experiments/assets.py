@@ -9,6 +9,7 @@ import dagster as dg
 import polars as pl
 
 from ilsg_assets.defs.automation import CHAIN
+from ilsg_assets.defs.ingest.assets import DROP_MANIFEST, RAW_SIGNAL_TIMING, RAW_TRAJECTORIES
 from ilsg_assets.defs.mdp.assets import MDP_DATASET
 from ilsg_assets.defs.mdp.resources import MdpResource
 from ilsg_assets.defs.resources import IlsgResource
@@ -16,7 +17,9 @@ from pipelines import experiments as X
 from pipelines.evaluation import evaluate
 
 GROUP = "experiments"
-POLICY_INPUTS = ("crr_policy", "bc_policy", "bcq_policy", "td3_policy")
+#: E3/E4 rebuild their MDPs from every drop's raw partitions: those are their inputs too.
+VARIANT_INPUTS = [MDP_DATASET, RAW_TRAJECTORIES, RAW_SIGNAL_TIMING, DROP_MANIFEST]
+POLICY_INPUTS = X.POLICY_ASSETS
 
 
 def _evaluate(context, ilsg: IlsgResource, specs, what: str):
@@ -130,7 +133,7 @@ def _retrain_variants(context, ilsg: IlsgResource, mdp: MdpResource, crr_policy:
         manifest = read_partition(root, "drop_manifest", d)
         raw[d] = (read_partition(root, "raw_trajectories", d), read_partition(root, "raw_signal_timing", d),
                   DropMeta.from_manifest(manifest),
-                  {k.removeprefix("sha256_"): v for k, v in manifest.row(0, named=True).items() if k.startswith("sha256_")})
+                  DropMeta.file_hashes(manifest))
     base_cfg = mdp.config()
     out = {}
     for i, (name, v) in enumerate(variants.items(), 1):
@@ -150,7 +153,7 @@ def _retrain_variants(context, ilsg: IlsgResource, mdp: MdpResource, crr_policy:
     return out
 
 
-@dg.asset(group_name=GROUP, kinds={"sumo", "pytorch"}, automation_condition=CHAIN, pool="sumo", deps=[MDP_DATASET])
+@dg.asset(group_name=GROUP, kinds={"sumo", "pytorch"}, automation_condition=CHAIN, pool="sumo", deps=VARIANT_INPUTS)
 def e3_ablations(context: dg.AssetExecutionContext, ilsg: IlsgResource, mdp: MdpResource,
                  crr_policy: dict) -> dg.MaterializeResult:
     """E3: CRR retrained without relative velocity, SPaT, the jerk term or the slow-speed penalty (Fig. 10)."""
@@ -165,7 +168,7 @@ def e3_ablations(context: dg.AssetExecutionContext, ilsg: IlsgResource, mdp: Mdp
     return _finish(context, ilsg, "e3_ablations", run, result)
 
 
-@dg.asset(group_name=GROUP, kinds={"sumo", "pytorch"}, automation_condition=CHAIN, pool="sumo", deps=[MDP_DATASET])
+@dg.asset(group_name=GROUP, kinds={"sumo", "pytorch"}, automation_condition=CHAIN, pool="sumo", deps=VARIANT_INPUTS)
 def e4_reward_weights(context: dg.AssetExecutionContext, ilsg: IlsgResource, mdp: MdpResource,
                       crr_policy: dict) -> dg.MaterializeResult:
     """E4: CRR retrained over the grid of w1 (TTC and jerk) × w2 (distance) (Fig. 11)."""

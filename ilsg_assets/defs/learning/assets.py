@@ -90,6 +90,10 @@ def crr_tuning(context: dg.AssetExecutionContext, ilsg: IlsgResource) -> dg.Outp
                          f"({done}/{cfg.trials}) params={trial.params}")
 
     study = tune(training_split(ds), cfg, storage, study_name, home=str(root.home), callbacks=[log_trial])
+    if not any(t.state == optuna.trial.TrialState.COMPLETE for t in study.trials):
+        states = sorted({t.state.name.lower() for t in study.trials})
+        raise dg.Failure(f"study {study_name} ({storage}) has no completed trial among {len(study.trials)} "
+                         f"({', '.join(states)}): nothing to train CRR from")
     best = study.best_trial
     rows = ["| trial | state | value | " + " | ".join(best.params) + " |", "|---" * (3 + len(best.params)) + "|"]
     for t in study.trials:

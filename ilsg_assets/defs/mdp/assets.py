@@ -94,8 +94,7 @@ def mdp_dataset(context: dg.AssetExecutionContext, ilsg: IlsgResource, mdp: MdpR
     parts = {d: read_partition(root, "mdp_transitions", d) for d in drops}
     hashes = {}
     for d in drops:
-        row = read_partition(root, "drop_manifest", d).row(0, named=True)
-        hashes[d] = {k.removeprefix("sha256_"): v for k, v in row.items() if k.startswith("sha256_")}
+        hashes[d] = DropMeta.file_hashes(read_partition(root, "drop_manifest", d))
     ds = build_dataset(parts, hashes, cfg, ilsg.get_profile().name)
     path = write_dataset(root, ds)
     stats = ["| feature | mean | std | min | max |", "|---|---|---|---|---|"]

@@ -7,7 +7,7 @@ from ilsg_assets.defs.automation import CHAIN
 from ilsg_assets.defs.resources import IlsgResource
 from pipelines import experiments as X
 
-POLICIES = ("crr_policy", "bc_policy", "bcq_policy", "td3_policy")
+POLICIES = X.POLICY_ASSETS
 
 
 @dg.asset(group_name="reports", kinds={"markdown"}, automation_condition=CHAIN,

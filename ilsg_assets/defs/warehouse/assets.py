@@ -7,14 +7,13 @@ from dagster_duckdb import DuckDBResource
 from ilsg_assets.defs.automation import CHAIN
 from ilsg_assets.defs.metadata import preview
 from ilsg_assets.defs.resources import IlsgResource
+from pipelines.experiments import EXPERIMENTS, POLICY_ASSETS
 from warehouse.load import load_warehouse
 from warehouse.query import canned, run_query
 
 #: What the warehouse reads. Listed as keys, not imported definitions: the warehouse depends on
 #: their outputs in the data root, and an upstream asset not defined (yet) is still a valid dependency.
-UPSTREAM = ("mdp_dataset", "crr_tuning", "crr_policy", "bc_policy", "bcq_policy", "td3_policy",
-            "e1_methods", "e2_mixed_traffic", "e3_ablations", "e4_reward_weights", "e5_robustness",
-            "e6_decision_time")
+UPSTREAM = ("mdp_dataset", "crr_tuning", *POLICY_ASSETS, *EXPERIMENTS)
 PREVIEW_COLUMNS = ("method", "seeds", "ttc_mean", "ttc_mean_lo", "ttc_mean_hi", "jerk_mean", "time_headway_mean",
                    "near_miss_2s", "near_miss_05s", "collisions", "travel_time_mean")
 
