@@ -26,11 +26,14 @@ test: install
 ui: install
 	$(BIN)/ilsg ui
 
-## Benchmarks, each next to its reference in the same run.
+## Benchmarks, each next to its reference in the same run (the training one against d3rlpy,
+## the optional `bench` extra, installed here and nowhere else).
 bench: install
+	$(BIN)/python -m pip install --quiet --disable-pip-version-check -e '.[dev,bench]'
 	$(BIN)/ilsg bench ingest --minutes 60 --json
 	$(BIN)/ilsg bench mdp --minutes 60 --json
 	$(BIN)/ilsg bench sim --duration 600 --json
+	$(BIN)/ilsg bench train --json
 
 ## Remove everything produced under the data root (.ilsg/ unless ILSG_HOME is set).
 clean-data:

@@ -484,6 +484,24 @@ def bench_sim(duration: float, as_json: bool) -> None:
     click.echo(json.dumps(res) if as_json else "\n".join(f"{k:>24}: {v}" for k, v in res.items()))
 
 
+@bench.command("train")
+@click.option("--seeds", type=int, default=5, show_default=True, help="Seeds trained together (ensemble members).")
+@click.option("--steps", type=int, default=20, show_default=True, help="Gradient steps per timed turn.")
+@click.option("--repeats", type=int, default=5, show_default=True, help="Interleaved turns; the best counts.")
+@click.option("--batch-size", type=int, default=256, show_default=True)
+@click.option("--hidden", default="256,256", show_default=True, help="Hidden layer sizes, comma-separated.")
+@click.option("--no-d3rlpy", is_flag=True, help="Leave d3rlpy out (it is left out anyway when not installed).")
+@click.option("--json", "as_json", is_flag=True, help="Print one JSON object.")
+def bench_train(seeds: int, steps: int, repeats: int, batch_size: int, hidden: str, no_d3rlpy: bool,
+                as_json: bool) -> None:
+    """CRR gradient steps/s per seed (our ensemble, fp32 and bf16) next to d3rlpy's CRR, same data and sizes."""
+    from models.benchmark import bench_train as run_bench
+
+    res = run_bench(seeds=seeds, steps=steps, repeats=repeats, batch_size=batch_size,
+                    hidden=tuple(int(h) for h in hidden.split(",")), d3rlpy=False if no_d3rlpy else None)
+    click.echo(json.dumps(res) if as_json else "\n".join(f"{k:>26}: {v}" for k, v in res.items()))
+
+
 from ilsg_cli.sql import sql  # noqa: E402  (the warehouse's query command lives in its own module)
 
 cli.add_command(sql)

@@ -3,6 +3,7 @@ loop over tensors on the device, acting, and a weights-only checkpoint."""
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import json
 import os
@@ -18,8 +19,8 @@ from models.data import Sampler, TensorData
 #: Torch threads for the small networks here: one by default. Measured on this 2-core machine with
 #: another process busy: BCQ 13 vs 0.7 and CRR 39 vs 1.0 gradient steps/s with one vs two
 #: threads (OpenMP workers spin for a core they do not get); SUMO workers run beside training.
+#: Set when the first model is built, not at import.
 TORCH_THREADS = int(os.environ.get("ILSG_TORCH_THREADS", "1"))
-torch.set_num_threads(TORCH_THREADS)
 
 #: Version of the checkpoint layout written by `save`; `load` refuses others.
 FORMAT_VERSION = 1
@@ -60,8 +61,19 @@ class AlgorithmConfig:
 class Algorithm:
     name = "algorithm"
     config_class = AlgorithmConfig
+    #: What `precision` may be for this algorithm; "bf16" where its update runs its network passes
+    #: under `autocast()` (each pass its own context, so no pass sees weights cast before a step).
+    precisions: tuple[str, ...] = ("fp32",)
 
-    def __init__(self, config: AlgorithmConfig, features: tuple[str, ...], mean, std):
+    def __init__(self, config: AlgorithmConfig, features: tuple[str, ...], mean, std, *, precision: str = "fp32"):
+        """`precision` "bf16" trains with the network passes in bfloat16 (weights, Adam and losses
+        stay float32): faster on CPUs with AMX, but not the fp32 maths; acting and checkpoints are
+        the same either way."""
+        if precision not in self.precisions:
+            raise ValueError(f"{self.name} trains in {' or '.join(self.precisions)}, not {precision!r}")
+        self.precision = precision
+        if torch.get_num_threads() != TORCH_THREADS:
+            torch.set_num_threads(TORCH_THREADS)
         self.config = config
         self.features = tuple(features)
         self.members = len(config.seeds)
@@ -73,6 +85,7 @@ class Algorithm:
         self.mean = torch.as_tensor(mean, dtype=torch.float32, device=self.device)
         self.std = torch.as_tensor(std, dtype=torch.float32, device=self.device)
         self._noise = [torch.Generator().manual_seed(50_000 + s) for s in config.seeds]
+        self._sampler: Sampler | None = None  # made by the first `fit`, kept so that batches go on
         self.build()
         for m in self.modules().values():
             m.to(self.device)
@@ -92,21 +105,36 @@ class Algorithm:
         raise NotImplementedError
 
     # -- shared -------------------------------------------------------------------------------
+    def adam(self, params, lr: float) -> torch.optim.Adam:
+        """Adam with torch's fused kernel (one pass over each parameter instead of one per
+        elementwise op: CRR steps/s per seed +17 % on the 2-core CPU; same update rule)."""
+        return torch.optim.Adam(params, lr=lr, fused=self.device.type in ("cpu", "cuda"))
+
+    def autocast(self):
+        """The context for a network pass: bfloat16 autocast under precision "bf16", else none."""
+        if self.precision == "bf16":
+            return torch.autocast(self.device.type, dtype=torch.bfloat16)
+        return contextlib.nullcontext()
+
     def noise(self, shape: torch.Size) -> torch.Tensor:
         """Standard normal noise of shape (E, …), each member from its own seeded stream."""
-        return torch.stack([torch.randn(shape[1:], generator=g) for g in self._noise]).to(self.device)
+        out = torch.empty(shape)
+        for e, g in enumerate(self._noise):
+            torch.randn(shape[1:], generator=g, out=out[e])
+        return out.to(self.device)
 
     def fit(self, data: TensorData, steps: int, callback: Callable[[int, dict], None] | None = None,
             log_every: int = 100) -> list[dict]:
-        """`steps` gradient steps for every member on batches drawn on the device."""
+        """`steps` gradient steps for every member on batches drawn on the device. Each member's
+        batch stream goes on across calls: fit(d, a) then fit(d, b) trains as fit(d, a + b)."""
         if data.features != self.features:
             raise ValueError(f"dataset features {data.features} differ from the model's {self.features}")
-        sampler = Sampler(data.n, list(self.config.seeds), self.config.batch_size, self.device)
+        if self._sampler is None or self._sampler.n != data.n:
+            self._sampler = Sampler(data.n, list(self.config.seeds), self.config.batch_size, self.device)
         history = []
-        for _ in range(steps):
-            idx = sampler.indices()
+        for s, a, r, s2, terminal in self._sampler.batches(data, steps):
             self.steps += 1
-            logs = self.update(data.s[idx], data.a[idx], data.r[idx], data.s2[idx], data.terminal[idx])
+            logs = self.update(s, a, r, s2, terminal)
             if self.steps % log_every == 0 or self.steps == 1:
                 history.append({"step": self.steps, **logs})
                 if callback:

@@ -31,7 +31,7 @@ class BC(Algorithm):
         self.actor = EnsembleMLP(self.members, self.state_dim, 1, c.hidden)
         for e, seed in enumerate(c.seeds):
             self.actor.reset_member(e, torch.Generator().manual_seed(seed))
-        self.opt = torch.optim.Adam(self.actor.parameters(), lr=c.lr)
+        self.opt = self.adam(self.actor.parameters(), c.lr)
 
     def modules(self) -> dict[str, torch.nn.Module]:
         return {"actor": self.actor}

@@ -108,9 +108,9 @@ class BCQ(Algorithm):
         for target, net in ((self.actor_target, self.actor), (self.critic_target, self.critic)):
             target.load_state_dict(net.state_dict())
             target.requires_grad_(False)
-        self.actor_opt = torch.optim.Adam(self.actor.parameters(), lr=c.actor_lr)
-        self.critic_opt = torch.optim.Adam(self.critic.parameters(), lr=c.critic_lr)
-        self.vae_opt = torch.optim.Adam([*self.encoder.parameters(), *self.decoder.parameters()], lr=c.imitator_lr)
+        self.actor_opt = self.adam(self.actor.parameters(), c.actor_lr)
+        self.critic_opt = self.adam(self.critic.parameters(), c.critic_lr)
+        self.vae_opt = self.adam([*self.encoder.parameters(), *self.decoder.parameters()], c.imitator_lr)
 
     def modules(self) -> dict[str, torch.nn.Module]:
         return {"encoder": self.encoder, "decoder": self.decoder, "actor": self.actor,

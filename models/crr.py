@@ -9,6 +9,8 @@ Losses, per seed (E seeds trained as one ensemble; shapes (E, B, ·)):
 The actor is a Gaussian squashed into the action bounds (`models.policy`); acting deterministically
 uses the squashed mean. Terminal transitions do not bootstrap; truncated ones do (d3rlpy keeps
 terminals and timeouts apart for the same reason).
+With precision "bf16" (`Algorithm.autocast`) the network passes run in bfloat16 (about 1.6× the
+steps/s on this CPU, `ilsg bench train`); the default fp32 is the maths above exactly.
 """
 
 from __future__ import annotations
@@ -59,6 +61,7 @@ class CRRConfig(AlgorithmConfig):
 class CRR(Algorithm):
     name = "crr"
     config_class = CRRConfig
+    precisions = ("fp32", "bf16")
 
     def build(self) -> None:
         c, E, D = self.config, self.members, self.state_dim
@@ -71,48 +74,53 @@ class CRR(Algorithm):
                 self.critic.reset_member(2 * e + j, torch.Generator().manual_seed(1_000 * (j + 1) + seed))
         self.critic_target.load_state_dict(self.critic.state_dict())
         self.critic_target.requires_grad_(False)
-        self.actor_opt = torch.optim.Adam(self.actor.parameters(), lr=c.actor_lr)
-        self.critic_opt = torch.optim.Adam(self.critic.parameters(), lr=c.critic_lr)
+        self.actor_opt = self.adam(self.actor.parameters(), c.actor_lr)
+        self.critic_opt = self.adam(self.critic.parameters(), c.critic_lr)
 
     def modules(self) -> dict[str, torch.nn.Module]:
         return {"actor": self.actor, "critic": self.critic, "critic_target": self.critic_target}
 
     def _dist(self, s: torch.Tensor):
-        out = self.actor(s)  # (E, B, 2)
+        out = self.actor(s).float()  # (E, B, 2); float() undoes a bf16 autocast, a no-op in fp32
         return out[..., :1], out[..., 1:].clamp(LOG_STD_MIN, LOG_STD_MAX)
 
     def _q(self, net: EnsembleMLP, s: torch.Tensor, a: torch.Tensor) -> torch.Tensor:
         """Both twins' Q(s, a), (E, B, ·) → (E, 2, B)."""
         x = torch.cat([s, a], dim=-1).repeat_interleave(2, dim=0)  # (2E, B, D+1)
-        return net(x).squeeze(-1).view(self.members, 2, -1)
+        return net(x).float().squeeze(-1).view(self.members, 2, -1)
 
-    def _sample(self, mu: torch.Tensor, log_std: torch.Tensor) -> torch.Tensor:
-        return squash(mu + log_std.exp() * self.noise(mu.shape))
+    @staticmethod
+    def _sample(mu: torch.Tensor, log_std: torch.Tensor, eps: torch.Tensor) -> torch.Tensor:
+        return squash(mu + log_std.exp() * eps)
 
     def deterministic(self, s: torch.Tensor) -> torch.Tensor:
         mu, _ = self._dist(s)
         return squash(mu)
 
     def update(self, s, a, r, s2, terminal) -> dict[str, float]:
-        c = self.config
+        c, E, B, m = self.config, self.members, s.shape[1], self.config.n_action_samples
+        # The step's Gaussian draws in one call per member: ε[:, :B] for a', then B for each a_k.
+        eps = self.noise(torch.Size((E, (1 + m) * B, 1)))
         # Critics: TD(0) towards the twin-minimum of the targets at a policy action.
-        with torch.no_grad():
-            a2 = self._sample(*self._dist(s2))
+        with torch.no_grad(), self.autocast():
+            a2 = self._sample(*self._dist(s2), eps[:, :B])
             q_next = self._q(self.critic_target, s2, a2).min(dim=1).values  # (E, B)
             y = r + c.gamma * (1.0 - terminal) * q_next
-        q = self._q(self.critic, s, a)  # (E, 2, B)
+        with self.autocast():
+            q = self._q(self.critic, s, a)  # (E, 2, B)
         critic_loss = ((q - y.unsqueeze(1)) ** 2).mean(dim=2).sum()
         self.critic_opt.zero_grad(set_to_none=True)
         critic_loss.backward()
         self.critic_opt.step()
-        # Actor: advantage-weighted regression onto the dataset's actions.
-        mu, log_std = self._dist(s)
-        with torch.no_grad():
+        # Actor: advantage-weighted regression onto the dataset's actions. Each a_k gets its own
+        # pass of the critics: one pass over all (1 + m)·B rows was slower here (measured 67 vs 80
+        # steps/s per seed), its (2E, 5B, 256) activations falling out of the cache.
+        with self.autocast():
+            mu, log_std = self._dist(s)
+        with torch.no_grad(), self.autocast():
             q_sa = self._q(self.critic, s, a).min(dim=1).values  # (E, B)
-            values = []
-            for _ in range(c.n_action_samples):
-                a_k = self._sample(mu.detach(), log_std.detach())
-                values.append(self._q(self.critic, s, a_k).min(dim=1).values)
+            values = [self._q(self.critic, s, self._sample(mu, log_std, eps[:, (1 + k) * B:(2 + k) * B]))
+                      .min(dim=1).values for k in range(m)]
             adv = q_sa - torch.stack(values).mean(dim=0)
             if c.advantage_type == "exp":
                 weight = torch.exp(adv / c.beta).clamp(max=c.weight_cap)
@@ -123,7 +131,7 @@ class CRR(Algorithm):
         actor_loss.backward()
         self.actor_opt.step()
         self._sync_targets()
-        return {"critic_loss": critic_loss.item() / self.members, "actor_loss": actor_loss.item() / self.members,
+        return {"critic_loss": critic_loss.item() / E, "actor_loss": actor_loss.item() / E,
                 "weight_mean": weight.mean().item()}
 
     def _sync_targets(self) -> None:

@@ -57,9 +57,25 @@ class Sampler:
         self.n, self.batch_size, self.device = n, batch_size, device
         self.generators = [torch.Generator(device="cpu").manual_seed(10_000 + s) for s in seeds]
 
-    def indices(self) -> torch.Tensor:  # (E, B)
-        idx = torch.stack([torch.randint(self.n, (self.batch_size,), generator=g) for g in self.generators])
+    def indices(self, steps: int = 1) -> torch.Tensor:
+        """(E, steps·B): step k's batch in columns k·B … (k+1)·B − 1. `randint` draws element by
+        element, so one call for `steps` batches gives what `steps` calls would."""
+        idx = torch.stack([torch.randint(self.n, (steps * self.batch_size,), generator=g) for g in self.generators])
         return idx.to(self.device)
+
+    def batches(self, data: TensorData, steps: int, chunk_rows: int = 1 << 18):
+        """`steps` batches (s, a, r, s2, terminal) of shapes (E, B, ·), gathered on the device a
+        chunk of steps at a time (about `chunk_rows` rows per chunk), handed out as views."""
+        members, b = len(self.generators), self.batch_size
+        chunk = max(1, chunk_rows // (members * b))
+        done = 0
+        while done < steps:
+            k = min(chunk, steps - done)
+            idx = self.indices(k)
+            block = [t[idx] for t in (data.s, data.a, data.r, data.s2, data.terminal)]
+            for j in range(k):
+                yield tuple(t[:, j * b:(j + 1) * b] for t in block)
+            done += k
 
 
 def training_split(ds, device: str | torch.device = "cpu") -> TensorData:

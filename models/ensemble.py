@@ -47,5 +47,7 @@ class EnsembleMLP(nn.Module):
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         for layer in self.layers[:-1]:
-            x = torch.relu(layer(x))
+            # In place: baddbmm's backward needs its inputs, not its output, so autograd allows it,
+            # and it saves allocating and writing a second (E, B, hidden) tensor per layer.
+            x = layer(x).relu_()
         return self.layers[-1](x)

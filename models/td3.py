@@ -75,8 +75,8 @@ class TD3(Algorithm):
         for target, net in ((self.actor_target, self.actor), (self.critic_target, self.critic)):
             target.load_state_dict(net.state_dict())
             target.requires_grad_(False)
-        self.actor_opt = torch.optim.Adam(self.actor.parameters(), lr=c.actor_lr)
-        self.critic_opt = torch.optim.Adam(self.critic.parameters(), lr=c.critic_lr)
+        self.actor_opt = self.adam(self.actor.parameters(), c.actor_lr)
+        self.critic_opt = self.adam(self.critic.parameters(), c.critic_lr)
         self._actor_loss = float("nan")  # the last actor loss, logged between delayed updates
 
     def modules(self) -> dict[str, torch.nn.Module]:

@@ -1,0 +1,121 @@
+"""The training benchmark's JSON, run tiny: its keys and plausible values, with and without d3rlpy."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+
+from models.benchmark import bench_data, bench_train, d3rlpy_missing, standardise, tensor_data
+from pipelines import features as F
+
+TINY = {"seeds": 2, "steps": 3, "repeats": 1, "batch_size": 32, "hidden": (16, 16), "transitions": 2_000}
+KEYS = {"steps_per_s_per_seed", "seeds", "batch_size", "hidden", "d3rlpy_steps_per_s", "ratio"}
+
+
+def test_data_is_real_shaped_and_the_same_for_both_sides():
+    arrays = standardise(bench_data(1_000))
+    data = tensor_data(arrays)
+    assert data.s.shape == (1_000, len(F.STATE_NAMES)) and data.a.shape == (1_000, 1)
+    assert F.ACTION_LOW <= float(data.a.min()) and float(data.a.max()) <= F.ACTION_HIGH
+    np.testing.assert_array_equal(data.s.numpy(), arrays["observations"])  # d3rlpy's MDPDataset takes these
+    # s' is the next row inside an episode; an episode ends with a terminal or a timeout, never both.
+    inside = (arrays["terminals"] + arrays["timeouts"]) == 0
+    np.testing.assert_array_equal(arrays["next_observations"][:-1][inside[:-1]], arrays["observations"][1:][inside[:-1]])
+    assert not np.any(arrays["terminals"] * arrays["timeouts"])
+    assert arrays["terminals"].sum() > 0 and arrays["timeouts"].sum() > 0
+
+
+def test_ours_alone_reports_the_keys_and_says_why_d3rlpy_is_missing():
+    res = bench_train(**TINY, d3rlpy=False)
+    assert KEYS <= set(res)
+    assert res["seeds"] == 2 and res["batch_size"] == 32 and res["hidden"] == [16, 16]
+    assert res["steps_per_s_per_seed"] > 0 and res["bf16_steps_per_s_per_seed"] > 0
+    assert res["d3rlpy_steps_per_s"] is None and res["ratio"] is None
+    assert res["d3rlpy_skipped"]
+    json.dumps(res)  # one JSON object
+
+
+def test_side_by_side_with_d3rlpy():
+    why = d3rlpy_missing()
+    if why:
+        pytest.skip(f"d3rlpy side not run: {why}")
+    res = bench_train(**TINY, d3rlpy=True)
+    assert res["d3rlpy"] == "2.8.1" and res["d3rlpy_skipped"] is None
+    assert res["d3rlpy_steps_per_s"] > 0 and res["d3rlpy_update_steps_per_s"] > 0
+    assert res["ratio"] == pytest.approx(res["steps_per_s_per_seed"] / res["d3rlpy_steps_per_s"], rel=0.01)
+
+
+def test_requiring_d3rlpy_without_it_is_a_clear_error(monkeypatch):
+    import models.benchmark as bench
+
+    monkeypatch.setattr(bench, "d3rlpy_missing", lambda: "d3rlpy is not installed (pip install -e '.[bench]')")
+    with pytest.raises(RuntimeError, match=r"\.\[bench\]"):
+        bench.bench_train(**TINY, d3rlpy=True)
+
+
+def test_cli_prints_one_json_object():
+    from ilsg_cli.main import cli
+
+    out = CliRunner().invoke(cli, ["bench", "train", "--seeds", "1", "--steps", "2", "--repeats", "1",
+                                   "--batch-size", "16", "--hidden", "8,8", "--no-d3rlpy", "--json"])
+    assert out.exit_code == 0, out.output
+    res = json.loads(out.output)
+    assert KEYS <= set(res) and res["hidden"] == [8, 8] and res["seeds"] == 1
+
+
+# -- what the speed work changed in training (guards for the figures above) --------------------
+
+def bandit(n: int = 4000, seed: int = 0, best: float = 1.0, terminal_share: float = 1.0):
+    """Reward −(a − best)² for actions uniform in the bounds (as in test_algorithms)."""
+    import torch
+
+    from models.data import TensorData
+
+    d, g = len(F.STATE_NAMES), torch.Generator().manual_seed(seed)
+    s = torch.randn(n, d, generator=g)
+    a = torch.rand(n, 1, generator=g) * (F.ACTION_HIGH - F.ACTION_LOW) + F.ACTION_LOW
+    terminal = (torch.rand(n, generator=g) < terminal_share).float()
+    return TensorData(s, a, -(a[:, 0] - best) ** 2, torch.randn(n, d, generator=g), terminal, tuple(F.STATE_NAMES),
+                      torch.zeros(d), torch.ones(d))
+
+
+def _bandit_crr(**kw):
+    from models.crr import CRR, CRRConfig
+
+    d = len(F.STATE_NAMES)
+    config = CRRConfig(**{"hidden": (32, 32), "batch_size": 64, **kw.pop("config", {})})
+    return CRR(config, tuple(F.STATE_NAMES), np.zeros(d), np.ones(d), **kw)
+
+
+def test_fit_in_parts_trains_as_one_fit():
+    """Each member's batch stream goes on across `fit` calls (epochs no longer replay one stream)."""
+    data, states = bandit(seed=5, terminal_share=0.5), np.random.default_rng(0).normal(size=(10, 8))
+    whole, parts = _bandit_crr(config={"seeds": (0, 1)}), _bandit_crr(config={"seeds": (0, 1)})
+    whole.fit(data, 12)
+    parts.fit(data, 5)
+    parts.fit(data, 7)
+    np.testing.assert_array_equal(parts.act(states), whole.act(states))
+
+
+def test_bf16_keeps_the_ensemble_exact_and_finds_the_best_action():
+    data, states = bandit(best=1.0), np.random.default_rng(2).normal(size=(200, 8))
+    both = _bandit_crr(config={"seeds": (4, 9)}, precision="bf16")
+    both.fit(data, 15)
+    alone = _bandit_crr(config={"seeds": (9,)}, precision="bf16")
+    alone.fit(data, 15)
+    np.testing.assert_allclose(alone.act(states, member=0), both.act(states)[1], atol=1e-5)
+    crr = _bandit_crr(config={"actor_lr": 1e-3, "critic_lr": 1e-3}, precision="bf16")
+    crr.fit(data, 600)
+    assert abs(crr.act(states, member=0).mean() - 1.0) < 0.3
+
+
+def test_an_unsupported_precision_is_refused():
+    from models.bc import BC, BCConfig
+
+    with pytest.raises(ValueError, match="bf16"):
+        BC(BCConfig(), tuple(F.STATE_NAMES), np.zeros(8), np.ones(8), precision="bf16")
+    with pytest.raises(ValueError, match="fp16"):
+        _bandit_crr(precision="fp16")
