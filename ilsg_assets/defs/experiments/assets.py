@@ -153,33 +153,34 @@ def _retrain_variants(context, ilsg: IlsgResource, mdp: MdpResource, crr_policy:
     return out
 
 
+def _variant_experiment(context, ilsg: IlsgResource, mdp: MdpResource, crr_policy: dict, name: str,
+                        variants: dict[str, dict]) -> dg.MaterializeResult:
+    """E3/E4: retrain one CRR per variant, evaluate each, write the experiment."""
+    prof = ilsg.get_profile()
+    variants = _retrain_variants(context, ilsg, mdp, crr_policy, variants)
+    specs = X.variant_specs(prof, {k: v["model_version"] for k, v in variants.items()})
+    result = _evaluate(context, ilsg, specs, name.split("_")[0].upper())
+    run = {"scenario": _scenario(prof), "seeds": prof.eval_seeds, "variants": variants,
+           "train_steps": prof.ablation_train_steps,
+           "methods": {"crr": {"controller": "policy:<variant>", "model_version": None}}}
+    return _finish(context, ilsg, name, run, result)
+
+
 @dg.asset(group_name=GROUP, kinds={"sumo", "pytorch"}, automation_condition=CHAIN, pool="sumo", deps=VARIANT_INPUTS)
 def e3_ablations(context: dg.AssetExecutionContext, ilsg: IlsgResource, mdp: MdpResource,
                  crr_policy: dict) -> dg.MaterializeResult:
     """E3: CRR retrained without relative velocity, SPaT, the jerk term or the slow-speed penalty (Fig. 10)."""
-    prof = ilsg.get_profile()
     base = mdp.config().reward
     variants = {name: {"mdp_variant": name, "w1": base.w1, "w2": base.w2, "w3": base.w3} for name in X.ABLATIONS}
-    variants = _retrain_variants(context, ilsg, mdp, crr_policy, variants)
-    result = _evaluate(context, ilsg, X.variant_specs(prof, {k: v["model_version"] for k, v in variants.items()}), "E3")
-    run = {"scenario": _scenario(prof), "seeds": prof.eval_seeds, "variants": variants,
-           "train_steps": prof.ablation_train_steps,
-           "methods": {"crr": {"controller": "policy:<variant>", "model_version": None}}}
-    return _finish(context, ilsg, "e3_ablations", run, result)
+    return _variant_experiment(context, ilsg, mdp, crr_policy, "e3_ablations", variants)
 
 
 @dg.asset(group_name=GROUP, kinds={"sumo", "pytorch"}, automation_condition=CHAIN, pool="sumo", deps=VARIANT_INPUTS)
 def e4_reward_weights(context: dg.AssetExecutionContext, ilsg: IlsgResource, mdp: MdpResource,
                       crr_policy: dict) -> dg.MaterializeResult:
-    """E4: CRR retrained over the grid of w1 (TTC and jerk) × w2 (distance) (Fig. 11)."""
-    prof = ilsg.get_profile()
-    variants = {name: {"mdp_variant": "full", **w} for name, w in X.weight_grid(prof).items()}
-    variants = _retrain_variants(context, ilsg, mdp, crr_policy, variants)
-    result = _evaluate(context, ilsg, X.variant_specs(prof, {k: v["model_version"] for k, v in variants.items()}), "E4")
-    run = {"scenario": _scenario(prof), "seeds": prof.eval_seeds, "variants": variants,
-           "train_steps": prof.ablation_train_steps,
-           "methods": {"crr": {"controller": "policy:<variant>", "model_version": None}}}
-    return _finish(context, ilsg, "e4_reward_weights", run, result)
+    """E4: CRR retrained over the grid of the paper's weight1 (TTC and jerk) × weight2 (distance) (Fig. 11)."""
+    variants = {name: {"mdp_variant": "full", **w} for name, w in X.weight_grid(ilsg.get_profile()).items()}
+    return _variant_experiment(context, ilsg, mdp, crr_policy, "e4_reward_weights", variants)
 
 
 @dg.asset(group_name=GROUP, kinds={"sumo"}, automation_condition=CHAIN, pool="sumo")
