@@ -23,8 +23,9 @@ WITH long AS (
     FROM long
     GROUP BY ALL
 )
+-- Every metric here is non-negative: a lower bound below 0 is clipped to 0, as in the report.
 SELECT g.*,
-       g.mean - t.t * g.sd / sqrt(g.n) AS lo,
+       greatest(g.mean - t.t * g.sd / sqrt(g.n), 0) AS lo,
        g.mean + t.t * g.sd / sqrt(g.n) AS hi
 FROM g ASOF LEFT JOIN student_t_975 t ON g.n - 1 >= t.df;
 
