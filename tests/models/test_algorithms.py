@@ -81,27 +81,43 @@ def test_crr_finds_the_best_action_and_bc_the_average():
     assert -((a_crr - 1.0) ** 2).mean() > -((a_bc - 1.0) ** 2).mean() + 1.0
 
 
-def test_every_crr_field_changes_training():
-    """No dead config field: changing any one (where it applies) changes the trained actor."""
+# Per algorithm: a config, and for every field a changed value — or (fields the change needs,
+# value) where a field applies only in another setting (CRR's tau only with soft updates).
+DEAD_FIELD_CASES = [
+    (CRR, CRRConfig(**SMALL, target_update_interval=3),
+     {"actor_lr": 3e-3, "critic_lr": 3e-3, "gamma": 0.5, "beta": 2.0, "weight_cap": 1.01,
+      "advantage_type": "binary", "n_action_samples": 1, "target_update_type": "soft",
+      "target_update_interval": 1, "tau": ({"target_update_type": "soft"}, 0.5), "seeds": (1,), "batch_size": 32,
+      "hidden": (16, 16)}),
+    (BCQ, BCQConfig(**SMALL),
+     {"actor_lr": 3e-3, "critic_lr": 3e-3, "imitator_lr": 3e-3, "gamma": 0.5, "tau": 0.5, "lam": 0.0,
+      "n_action_samples": 3, "max_perturbation": 0.5, "kl_weight": 2.0, "latent_clip": 2.0, "seeds": (1,),
+      "batch_size": 32, "hidden": (16, 16)}),
+    (TD3, TD3Config(**SMALL),
+     {"actor_lr": 3e-3, "critic_lr": 3e-3, "gamma": 0.5, "tau": 0.5, "policy_noise": 1.0, "noise_clip": 0.01,
+      "policy_delay": 1, "seeds": (1,), "batch_size": 32, "hidden": (16, 16)}),
+]
+
+
+@pytest.mark.parametrize("cls,base,changes", DEAD_FIELD_CASES, ids=["crr", "bcq", "td3"])
+def test_every_field_changes_training(cls, base, changes):
+    """No dead config field: changing any one (where it applies) changes the trained policy."""
     data = bandit(seed=5, terminal_share=0.5)  # bootstrapping, so that γ and the targets matter
-    base = CRRConfig(**SMALL, target_update_interval=3)
     states = np.random.default_rng(3).normal(size=(30, D))
 
     def trained(cfg):
-        algo = CRR(cfg, FEATURES, torch.zeros(D), torch.ones(D))
+        algo = cls(cfg, FEATURES, torch.zeros(D), torch.ones(D))
         algo.fit(data, steps=8)
         return algo.act(states, member=0)
 
     ref = trained(base)
-    changes = {"actor_lr": 3e-3, "critic_lr": 3e-3, "gamma": 0.5, "beta": 2.0, "weight_cap": 1.01,
-               "advantage_type": "binary", "n_action_samples": 1, "target_update_type": "soft",
-               "target_update_interval": 1, "seeds": (1,), "batch_size": 32, "hidden": (16, 16)}
-    soft = dataclasses.replace(base, target_update_type="soft")
-    for field in dataclasses.fields(CRRConfig):
+    for field in dataclasses.fields(cls.config_class):
         if field.name == "device":
             continue
-        if field.name == "tau":
-            a, b = trained(soft), trained(dataclasses.replace(soft, tau=0.5))
+        change = changes[field.name]
+        if isinstance(change, tuple) and len(change) == 2 and isinstance(change[0], dict):
+            setting = dataclasses.replace(base, **change[0])
+            a, b = trained(setting), trained(dataclasses.replace(setting, **{field.name: change[1]}))
         else:
-            a, b = ref, trained(dataclasses.replace(base, **{field.name: changes[field.name]}))
+            a, b = ref, trained(dataclasses.replace(base, **{field.name: change}))
         assert not np.array_equal(a, b), f"{field.name} has no effect"  # training is deterministic

@@ -1,9 +1,8 @@
 """BCQ and TD3 (the paper's baselines): Table 3's settings, bandits whose best action is known,
-no dead config field, and TD3's online loop in the real SUMO environment."""
+and TD3's online loop in the real SUMO environment (their dead-field test is with CRR's in
+test_algorithms.py; models.algorithm runs torch on one thread)."""
 
 from __future__ import annotations
-
-import dataclasses
 
 import numpy as np
 import pytest
@@ -20,16 +19,6 @@ from pipelines.gym_env import SpeedGuidanceEnv
 from tests.models.test_algorithms import FEATURES, SMALL, D, bandit
 
 MIDDLE = (F.ACTION_LOW + F.ACTION_HIGH) / 2
-
-
-@pytest.fixture(autouse=True)
-def _one_thread():
-    # Batched 32-unit layers are ~100x slower with two threads on a loaded 2-core machine
-    # (measured: 7 ms against 0.014 ms per baddbmm); results are the same.
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
 
 
 def two_modes(n: int = 4000, seed: int = 0, good: float = 1.0, bad: float = -3.0) -> TensorData:
@@ -88,33 +77,6 @@ def test_td3_offline_finds_the_best_action():
     a = td3.act(np.random.default_rng(2).normal(size=(200, D)), member=0)
     assert abs(a.mean() - 1.0) < 0.4
     assert -((a - 1.0) ** 2).mean() > -((MIDDLE - 1.0) ** 2) + 2.0  # far better than imitating the data
-
-
-@pytest.mark.parametrize("cls,base,changes", [
-    (BCQ, BCQConfig(**SMALL),
-     {"actor_lr": 3e-3, "critic_lr": 3e-3, "imitator_lr": 3e-3, "gamma": 0.5, "tau": 0.5, "lam": 0.0,
-      "n_action_samples": 3, "max_perturbation": 0.5, "kl_weight": 2.0, "latent_clip": 2.0, "seeds": (1,),
-      "batch_size": 32, "hidden": (16, 16)}),
-    (TD3, TD3Config(**SMALL),
-     {"actor_lr": 3e-3, "critic_lr": 3e-3, "gamma": 0.5, "tau": 0.5, "policy_noise": 1.0, "noise_clip": 0.01,
-      "policy_delay": 1, "seeds": (1,), "batch_size": 32, "hidden": (16, 16)}),
-], ids=["bcq", "td3"])
-def test_every_field_changes_training(cls, base, changes):
-    """No dead config field: changing any one changes the trained policy."""
-    data = bandit(seed=5, terminal_share=0.5)  # bootstrapping, so that γ and the targets matter
-    states = np.random.default_rng(3).normal(size=(30, D))
-
-    def trained(cfg):
-        algo = cls(cfg, FEATURES, torch.zeros(D), torch.ones(D))
-        algo.fit(data, steps=8)
-        return algo.act(states, member=0)
-
-    ref = trained(base)
-    for field in dataclasses.fields(cls.config_class):
-        if field.name == "device":
-            continue
-        changed = trained(dataclasses.replace(base, **{field.name: changes[field.name]}))
-        assert not np.array_equal(ref, changed), f"{field.name} has no effect"  # training is deterministic
 
 
 # -- TD3 online, in the real environment --------------------------------------------------------

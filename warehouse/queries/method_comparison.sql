@@ -2,39 +2,18 @@
 -- idm; E1 runs one scenario, MPR 1 at medium volume) for the controlled vehicles: TTC, jerk and
 -- time-headway mean/std/CV over all their vehicle-steps, near-miss rates (TTC < 2 s, < 0.5 s),
 -- collisions and travel time, with 95 % t-intervals over seeds (_lo, _hi) from the per-episode values.
-WITH ci AS (
-    SELECT method, mpr, volume,
-           max(n) AS seeds,
-           max(lo) FILTER (metric = 'ttc_mean') AS ttc_mean_lo,
-           max(hi) FILTER (metric = 'ttc_mean') AS ttc_mean_hi,
-           max(lo) FILTER (metric = 'jerk_mean') AS jerk_mean_lo,
-           max(hi) FILTER (metric = 'jerk_mean') AS jerk_mean_hi,
-           max(lo) FILTER (metric = 'time_headway_mean') AS time_headway_mean_lo,
-           max(hi) FILTER (metric = 'time_headway_mean') AS time_headway_mean_hi,
-           max(lo) FILTER (metric = 'near_miss_2s') AS near_miss_2s_lo,
-           max(hi) FILTER (metric = 'near_miss_2s') AS near_miss_2s_hi,
-           max(lo) FILTER (metric = 'near_miss_05s') AS near_miss_05s_lo,
-           max(hi) FILTER (metric = 'near_miss_05s') AS near_miss_05s_hi,
-           max(lo) FILTER (metric = 'collisions') AS collisions_per_episode_lo,
-           max(hi) FILTER (metric = 'collisions') AS collisions_per_episode_hi,
-           max(lo) FILTER (metric = 'travel_time_mean') AS travel_time_mean_lo,
-           max(hi) FILTER (metric = 'travel_time_mean') AS travel_time_mean_hi
-    FROM evaluation_intervals
-    WHERE experiment = 'e1_methods' AND is_cav
-    GROUP BY ALL
-)
 SELECT s.method, s.mpr, s.volume, ci.seeds, s.vehicles,
        s.ttc_mean, ci.ttc_mean_lo, ci.ttc_mean_hi, s.ttc_std, s.ttc_cv,
        s.jerk_mean, ci.jerk_mean_lo, ci.jerk_mean_hi, s.jerk_std, s.jerk_cv,
        s.time_headway_mean, ci.time_headway_mean_lo, ci.time_headway_mean_hi, s.time_headway_std, s.time_headway_cv,
        s.near_miss_2s, ci.near_miss_2s_lo, ci.near_miss_2s_hi,
        s.near_miss_05s, ci.near_miss_05s_lo, ci.near_miss_05s_hi,
-       s.collisions, ci.collisions_per_episode_lo, ci.collisions_per_episode_hi,
+       s.collisions, ci.collisions_lo AS collisions_per_episode_lo, ci.collisions_hi AS collisions_per_episode_hi,
        s.emergency_braking,
        s.travel_time_mean, ci.travel_time_mean_lo, ci.travel_time_mean_hi,
        s.stops_mean, s.throughput_veh_per_h, s.ms_per_decision
 FROM evaluation_summaries s
-LEFT JOIN ci USING (method, mpr, volume)
+LEFT JOIN evaluation_bounds ci USING (experiment, method, mpr, volume, variant, fault, is_cav)
 WHERE s.experiment = 'e1_methods' AND s.is_cav
 ORDER BY coalesce(list_position(['crr', 'bc', 'bcq', 'td3', 'mpc', 'glosa', 'idm'], s.method), 99), s.method,
          s.mpr, s.volume;

@@ -29,6 +29,19 @@ SELECT g.*,
        g.mean + t.t * g.sd / sqrt(g.n) AS hi
 FROM g ASOF LEFT JOIN student_t_975 t ON g.n - 1 >= t.df;
 
+-- The same bounds side by side, one row per summary row: <metric>_lo, <metric>_hi and the number
+-- of seeds, for the canned queries to join on the summary's keys.
+CREATE OR REPLACE VIEW evaluation_bounds AS
+SELECT *
+FROM (PIVOT (SELECT experiment, method, mpr, volume, variant, fault, is_cav, metric, lo, hi FROM evaluation_intervals)
+      ON metric IN ('ttc_mean', 'jerk_mean', 'time_headway_mean', 'near_miss_2s', 'near_miss_05s', 'collisions',
+                    'emergency_braking', 'travel_time_mean', 'stops_mean', 'throughput_veh_per_h')
+      USING max(lo) AS lo, max(hi) AS hi
+      GROUP BY experiment, method, mpr, volume, variant, fault, is_cav)
+JOIN (SELECT experiment, method, mpr, volume, variant, fault, is_cav, max(n) AS seeds
+      FROM evaluation_intervals GROUP BY ALL)
+USING (experiment, method, mpr, volume, variant, fault, is_cav);
+
 -- From every evaluation summary row back to what made it: the experiment run's profile and code
 -- version, the controller and model version, the model's checkpoint sha256, profile and code
 -- version, its dataset, its Optuna study and trial, and the drops' files with their sha256 as the
