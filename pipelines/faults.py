@@ -57,13 +57,14 @@ class FaultModel:
         if cfg.delay_steps < 0 or cfg.noise_std < 0:
             raise ValueError("delay_steps and noise_std must not be negative")
         self.cfg = cfg
+        self._noop = cfg == FaultConfig()  # decided once, not at every decision step
         self.rng = np.random.default_rng(seed)
         self._history: dict[str, deque] = {}
         self._held: dict[str, np.ndarray] = {}
 
     def apply(self, veh_ids: list[str], obs: np.ndarray) -> np.ndarray:
         c = self.cfg
-        if c == FaultConfig():
+        if self._noop:
             return obs
         out = np.array(obs, dtype=float, copy=True)
         for k, vid in enumerate(veh_ids):

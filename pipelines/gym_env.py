@@ -23,6 +23,7 @@ from pipelines.rewards import RewardConfig, reward_parts, time_to_collision, tot
 from pipelines.scenario import CAV_TYPE, IDM_PARAMS, ScenarioConfig, write_routes
 from pipelines.simulation import SignalProgram, observe, shield_speeds, sumo_command
 from pipelines.sites import get_site
+from pipelines.demand import approach_lanes
 from pipelines.sumo_network import build_network, load_libsumo
 
 _I = {n: i for i, n in enumerate(F.STATE_NAMES)}
@@ -93,7 +94,8 @@ class SpeedGuidanceEnv(gym.Env):
         group = self.site.group(self.site.study_signal_group)
         self._program = SignalProgram(traci, self.site.tls_id, group.link_indices[0], 3600.0)
         route = f"r{next(i for i, m in enumerate(self.site.movements) if m.approach == self.site.study_edge and m.turn == 'through')}"
-        lane = int(self.np_random.integers(1, 4))
+        lanes = approach_lanes(self.site, self.site.study_edge, "through")
+        lane = lanes[int(self.np_random.integers(0, len(lanes)))]
         traci.vehicle.add(EGO, route, typeID=CAV_TYPE, departLane=str(lane), departSpeed="0", departPos="base")
         for _ in range(200):  # until the ego is inserted (its lane's start may be occupied)
             traci.simulationStep()

@@ -30,12 +30,11 @@ from pipelines.rewards import time_to_collision
 from pipelines.scenario import GLOSA_OPTIONS, IDM_PARAMS, ScenarioConfig, write_routes
 from pipelines.sites import Site
 from pipelines.spat import SpatTimeline
-from pipelines.sumo_network import build_network, load_libsumo, sumo_binary
+from pipelines.sumo_network import SUMO_STATE_LETTER, build_network, load_libsumo, sumo_binary
 
 _I = {name: i for i, name in enumerate(F.STATE_NAMES)}
 #: How far ahead a vehicle sees its leader (m): about the drone view's approach.
 LEADER_RANGE_M = 200.0
-_TO_STATE = {"G": "G", "g": "G", "y": "Y", "Y": "Y", "r": "R", "R": "R", "s": "R", "u": "Y", "o": "R", "O": "R"}
 
 
 @dataclass
@@ -56,7 +55,7 @@ class SignalProgram:
         program = traci.trafficlight.getProgram(tls_id)
         logic = next(p for p in traci.trafficlight.getAllProgramLogics(tls_id) if p.programID == program)
         durations = [float(p.duration) for p in logic.phases]
-        states = [_TO_STATE[p.state[link_index]] for p in logic.phases]
+        states = [SUMO_STATE_LETTER[p.state[link_index]] for p in logic.phases]
         # Anchor the cycle on the running phase: its end is getNextSwitch.
         now = traci.simulation.getTime()
         phase = traci.trafficlight.getPhase(tls_id)
@@ -265,14 +264,15 @@ def _loop(traci, site, scn, controller, fault_model, kinds, method) -> EpisodeRe
                                "lane": c.lane})
         on_approach = list(traci.edge.getLastStepVehicleIDs(site.study_edge))
         subs = traci.vehicle.getAllSubscriptionResults()
+        alive = set(traci.vehicle.getIDList())  # once per step, not once per vehicle
         for vid in set(subs) - set(on_approach):  # past the stop line: no longer observed
-            if vid in traci.vehicle.getIDList():
+            if vid in alive:
                 traci.vehicle.unsubscribe(vid)
         for vid in list(controlled):
             if vid not in on_approach:
                 controlled.discard(vid)
                 fault_model.forget(vid)
-                if vid in traci.vehicle.getIDList():
+                if vid in alive:
                     traci.vehicle.setSpeed(vid, -1.0)  # back to SUMO past the stop line
         if not on_approach:
             continue

@@ -97,3 +97,8 @@ def build_network(site: Site, root: DataRoot) -> Path:
         if result.returncode != 0:
             raise RuntimeError(f"netconvert failed for site {site.name!r}:\n{result.stderr.strip()}")
     return net
+
+
+#: SUMO's link-state characters as the drone data's signal states (G, Y, R): the one mapping the
+#: synthetic drops and the simulation's SPaT both read.
+SUMO_STATE_LETTER = {"G": "G", "g": "G", "y": "Y", "Y": "Y", "r": "R", "R": "R", "s": "R", "u": "Y", "o": "R", "O": "R"}

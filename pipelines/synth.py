@@ -36,7 +36,7 @@ from pipelines.atomic import atomic_dir
 from pipelines.demand import poisson_arrivals
 from pipelines.paths import DataRoot
 from pipelines.sites import Site, get_site
-from pipelines.sumo_network import build_network, load_libsumo, sumo_binary, sumo_version
+from pipelines.sumo_network import SUMO_STATE_LETTER, build_network, load_libsumo, sumo_binary, sumo_version
 
 GENERATOR_VERSION = 1
 
@@ -324,11 +324,10 @@ def _citysim_table(frames: dict[str, np.ndarray], drivers, site: Site, cfg: Synt
 
 def _signal_table(site: Site, tls_states: list[str], cfg: SynthConfig, rng: np.random.Generator):
     step_frames = int(round(cfg.step_s * cfg.fps))
-    to_state = {"G": "G", "g": "G", "y": "Y", "Y": "Y", "r": "R", "R": "R", "s": "R", "u": "Y", "o": "R", "O": "R"}
     rows = []
     last_frame = len(tls_states) * step_frames - 1
     for group in site.signal_groups:
-        seq = [to_state[s[group.link_indices[0]]] for s in tls_states]
+        seq = [SUMO_STATE_LETTER[s[group.link_indices[0]]] for s in tls_states]
         start = 0
         for m in range(1, len(seq) + 1):
             if m == len(seq) or seq[m] != seq[start]:

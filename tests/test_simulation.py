@@ -68,7 +68,9 @@ def test_mpc_reaches_the_stop_line_at_or_after_green(episodes):
     t = np.arange(1, len(plan) + 1) * 0.5
     assert (x[t < 10.0] <= 30.0 + 1e-6).all()
     assert (plan >= F.ACTION_LOW - 1e-9).all() and (plan <= F.ACTION_HIGH + 1e-9).all()
-    assert mpc.solve_times == [] and ep.decision_time_s > 0
+    assert mpc.solve_times == [] and ep.decision_time_s > 0  # plan() is not a decision; act() is
+    mpc.act(np.array([[30.0, 8.0, 10.0, 10.0, 0.0, 1000.0, 0.0, 0.0]]), ["v"])
+    assert len(mpc.solve_times) == 1
 
 
 def test_runs_are_deterministic_per_seed(site, session_root, episodes):

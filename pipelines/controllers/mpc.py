@@ -183,12 +183,9 @@ class MpcController(Controller):
             uba[2 * n:][before] = room - x0[1:][before]
         lbx = np.concatenate([np.full(n, F.ACTION_LOW), np.zeros(n)])
         ubx = np.concatenate([np.full(n, F.ACTION_HIGH), np.full(n, inf)])
-        if q.first:
-            with _quiet_stdout():
-                sol = q.solver(h=q.H, g=g, a=q.A, lba=lba, uba=uba, lbx=lbx, ubx=ubx)
-            q.first = False
-        else:
+        with _quiet_stdout() if q.first else contextlib.nullcontext():  # the banner comes with the first solve
             sol = q.solver(h=q.H, g=g, a=q.A, lba=lba, uba=uba, lbx=lbx, ubx=ubx)
+        q.first = False
         return np.asarray(sol["x"]).ravel()[:n]
 
     def act(self, obs: np.ndarray, veh_ids: list[str]) -> np.ndarray:

@@ -15,7 +15,8 @@ POLICIES = X.POLICY_ASSETS
 def report(context: dg.AssetExecutionContext, ilsg: IlsgResource, crr_policy: dict, bc_policy: dict,
            bcq_policy: dict, td3_policy: dict) -> dg.MaterializeResult:
     """reports/report.md: Table 4 with confidence intervals and the paper's values, Table 5, Figs. 5–11."""
-    from models.registry import Registry, code_version
+    from models.registry import Registry
+    from pipelines.paths import code_version
     from pipelines import reports
 
     root, prof = ilsg.root(), ilsg.get_profile()
