@@ -32,7 +32,7 @@ def algorithm_class(name: str):
 
 def load_checkpoint(path: Path, device: str = "cpu"):
     """Any algorithm's checkpoint, by the name it records (weights only)."""
-    import torch
+    from models.algorithm import read_checkpoint
 
-    payload = torch.load(path, map_location=device, weights_only=True)
-    return algorithm_class(payload["algorithm"]).load(path, device=device)
+    payload = read_checkpoint(path, device)
+    return algorithm_class(payload["algorithm"]).from_payload(payload, path, device)

@@ -105,6 +105,20 @@ class Algorithm:
         raise NotImplementedError
 
     # -- shared -------------------------------------------------------------------------------
+    def twin_q(self, net: torch.nn.Module, s: torch.Tensor, a: torch.Tensor) -> torch.Tensor:
+        """Both twins' Q(s, a) of a critic ensemble laid out as member 2e + j (twin j of seed e):
+        (E, B, ·) → (E, 2, B); float() undoes a bf16 autocast and is a no-op in fp32."""
+        x = torch.cat([s, a], dim=-1).repeat_interleave(2, dim=0)  # (2E, B, D+1)
+        return net(x).float().squeeze(-1).view(self.members, 2, -1)
+
+    @staticmethod
+    @torch.no_grad()
+    def polyak(pairs, tau: float) -> None:
+        """Soft target updates: each (target, online) module pair moves a fraction `tau` towards the online one."""
+        for target, net in pairs:
+            for t, p in zip(target.parameters(), net.parameters()):
+                t.lerp_(p, tau)
+
     def adam(self, params, lr: float) -> torch.optim.Adam:
         """Adam with torch's fused kernel (one pass over each parameter instead of one per
         elementwise op: CRR steps/s per seed +17 % on the 2-core CPU; same update rule)."""
@@ -162,7 +176,11 @@ class Algorithm:
 
     @classmethod
     def load(cls, path: Path, device: str = "cpu") -> "Algorithm":
-        payload = torch.load(path, map_location=device, weights_only=True)  # never an arbitrary pickle
+        return cls.from_payload(read_checkpoint(path, device), path, device)
+
+    @classmethod
+    def from_payload(cls, payload: dict, path: Path, device: str = "cpu") -> "Algorithm":
+        """A model from a checkpoint already read (`read_checkpoint`): the file is read once."""
         if payload.get("format_version") != FORMAT_VERSION:
             raise ValueError(f"{path}: checkpoint format {payload.get('format_version')} is not {FORMAT_VERSION}")
         if payload["algorithm"] != cls.name:
@@ -173,3 +191,8 @@ class Algorithm:
             m.load_state_dict(payload["state"][name])
         algo.steps = int(payload["steps"])
         return algo
+
+
+def read_checkpoint(path: Path, device: str = "cpu") -> dict:
+    """A checkpoint's payload, weights only: never an arbitrary pickle."""
+    return torch.load(path, map_location=device, weights_only=True)

@@ -131,18 +131,13 @@ class BCQ(Algorithm):
         xi = self.config.max_perturbation * HALF_RANGE * torch.tanh(net(torch.cat([s, a], dim=-1)))
         return (a + xi).clamp(LOW, HIGH)
 
-    def _q(self, net: EnsembleMLP, s: torch.Tensor, a: torch.Tensor) -> torch.Tensor:
-        """Both twins' Q(s, a), (E, B, ·) → (E, 2, B)."""
-        x = torch.cat([s, a], dim=-1).repeat_interleave(2, dim=0)  # (2E, B, D+1)
-        return net(x).squeeze(-1).view(self.members, 2, -1)
-
     def deterministic(self, s: torch.Tensor) -> torch.Tensor:
         E, B, _ = s.shape
         n = self.config.n_action_samples
         s_rep = s.repeat_interleave(n, dim=1)  # (E, B·n, D): state b at rows b·n … b·n + n − 1
         z = self.act_latents.repeat(1, B, 1)  # (E, B·n, L): z_k at row b·n + k
         cand = self._perturb(self.actor, s_rep, self._decode(s_rep, z))  # (E, B·n, 1)
-        q1 = self._q(self.critic, s_rep, cand)[:, 0].view(E, B, n)
+        q1 = self.twin_q(self.critic, s_rep, cand)[:, 0].view(E, B, n)
         best = q1.argmax(dim=2, keepdim=True)  # (E, B, 1)
         return cand.view(E, B, n).gather(2, best)
 
@@ -165,10 +160,10 @@ class BCQ(Algorithm):
         with torch.no_grad():
             s2_rep = s2.repeat_interleave(n, dim=1)  # (E, B·n, D)
             a2 = self._perturb(self.actor_target, s2_rep, self._decode(s2_rep, self._prior((E, B * n, L))))
-            q2 = self._q(self.critic_target, s2_rep, a2)  # (E, 2, B·n)
+            q2 = self.twin_q(self.critic_target, s2_rep, a2)  # (E, 2, B·n)
             soft = c.lam * q2.min(dim=1).values + (1 - c.lam) * q2.max(dim=1).values  # (E, B·n)
             y = r + c.gamma * (1.0 - terminal) * soft.view(E, B, n).max(dim=2).values  # (E, B)
-        q = self._q(self.critic, s, a)  # (E, 2, B)
+        q = self.twin_q(self.critic, s, a)  # (E, 2, B)
         critic_loss = ((q - y.unsqueeze(1)) ** 2).mean(dim=2).sum()
         self.critic_opt.zero_grad(set_to_none=True)
         critic_loss.backward()
@@ -176,13 +171,10 @@ class BCQ(Algorithm):
         # Actor: perturb generator actions towards higher Q_1.
         with torch.no_grad():
             sampled = self._decode(s, self._prior((E, B, L)))
-        actor_loss = -self._q(self.critic, s, self._perturb(self.actor, s, sampled))[:, 0].mean(dim=1).sum()
+        actor_loss = -self.twin_q(self.critic, s, self._perturb(self.actor, s, sampled))[:, 0].mean(dim=1).sum()
         self.actor_opt.zero_grad(set_to_none=True)
         actor_loss.backward()
         self.actor_opt.step()
-        with torch.no_grad():
-            for target, net in ((self.critic_target, self.critic), (self.actor_target, self.actor)):
-                for t, p in zip(target.parameters(), net.parameters()):
-                    t.lerp_(p, c.tau)
+        self.polyak(((self.critic_target, self.critic), (self.actor_target, self.actor)), c.tau)
         return {"vae_loss": vae_loss.item() / E, "critic_loss": critic_loss.item() / E,
                 "actor_loss": actor_loss.item() / E}

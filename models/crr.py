@@ -84,11 +84,6 @@ class CRR(Algorithm):
         out = self.actor(s).float()  # (E, B, 2); float() undoes a bf16 autocast, a no-op in fp32
         return out[..., :1], out[..., 1:].clamp(LOG_STD_MIN, LOG_STD_MAX)
 
-    def _q(self, net: EnsembleMLP, s: torch.Tensor, a: torch.Tensor) -> torch.Tensor:
-        """Both twins' Q(s, a), (E, B, ·) → (E, 2, B)."""
-        x = torch.cat([s, a], dim=-1).repeat_interleave(2, dim=0)  # (2E, B, D+1)
-        return net(x).float().squeeze(-1).view(self.members, 2, -1)
-
     @staticmethod
     def _sample(mu: torch.Tensor, log_std: torch.Tensor, eps: torch.Tensor) -> torch.Tensor:
         return squash(mu + log_std.exp() * eps)
@@ -104,10 +99,10 @@ class CRR(Algorithm):
         # Critics: TD(0) towards the twin-minimum of the targets at a policy action.
         with torch.no_grad(), self.autocast():
             a2 = self._sample(*self._dist(s2), eps[:, :B])
-            q_next = self._q(self.critic_target, s2, a2).min(dim=1).values  # (E, B)
+            q_next = self.twin_q(self.critic_target, s2, a2).min(dim=1).values  # (E, B)
             y = r + c.gamma * (1.0 - terminal) * q_next
         with self.autocast():
-            q = self._q(self.critic, s, a)  # (E, 2, B)
+            q = self.twin_q(self.critic, s, a)  # (E, 2, B)
         critic_loss = ((q - y.unsqueeze(1)) ** 2).mean(dim=2).sum()
         self.critic_opt.zero_grad(set_to_none=True)
         critic_loss.backward()
@@ -118,8 +113,8 @@ class CRR(Algorithm):
         with self.autocast():
             mu, log_std = self._dist(s)
         with torch.no_grad(), self.autocast():
-            q_sa = self._q(self.critic, s, a).min(dim=1).values  # (E, B)
-            values = [self._q(self.critic, s, self._sample(mu, log_std, eps[:, (1 + k) * B:(2 + k) * B]))
+            q_sa = self.twin_q(self.critic, s, a).min(dim=1).values  # (E, B)
+            values = [self.twin_q(self.critic, s, self._sample(mu, log_std, eps[:, (1 + k) * B:(2 + k) * B]))
                       .min(dim=1).values for k in range(m)]
             adv = q_sa - torch.stack(values).mean(dim=0)
             if c.advantage_type == "exp":
@@ -137,8 +132,6 @@ class CRR(Algorithm):
     def _sync_targets(self) -> None:
         c = self.config
         if c.target_update_type == "soft":
-            with torch.no_grad():
-                for t, p in zip(self.critic_target.parameters(), self.critic.parameters()):
-                    t.lerp_(p, c.tau)
+            self.polyak(((self.critic_target, self.critic),), c.tau)
         elif self.steps % c.target_update_interval == 0:
             self.critic_target.load_state_dict(self.critic.state_dict())

@@ -28,9 +28,6 @@ class TensorData:
     def n(self) -> int:
         return self.s.shape[0]
 
-    def normalise(self, states: torch.Tensor) -> torch.Tensor:
-        return (states - self.mean) / self.std
-
 
 def from_transitions(df: pl.DataFrame, features: tuple[str, ...], stats: dict[str, dict[str, float]],
                      device: str | torch.device = "cpu", reward: str = "r") -> TensorData:

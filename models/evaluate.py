@@ -5,12 +5,9 @@ from __future__ import annotations
 
 import numpy as np
 
+from pipelines import features as F
 from pipelines.gym_env import SpeedGuidanceEnv
 from pipelines.scenario import ScenarioConfig
-
-
-def _columns(model) -> list[int]:
-    return [_index(f) for f in model.features]
 
 
 def policy_returns(model, episodes: int, seed: int, home: str | None = None,
@@ -18,6 +15,7 @@ def policy_returns(model, episodes: int, seed: int, home: str | None = None,
                    max_steps: int = 240) -> list[dict]:
     """For each member: mean return, mean TTC (where defined) and mean |jerk| over `episodes`."""
     env = SpeedGuidanceEnv(scenario=scenario, home=home, max_steps=max_steps)
+    columns = [F.STATE_NAMES.index(f) for f in model.features]  # observation → the model's state, once
     out = []
     try:
         for member in range(model.members):
@@ -26,7 +24,7 @@ def policy_returns(model, episodes: int, seed: int, home: str | None = None,
                 obs, _ = env.reset(seed=seed + ep)  # the same traffic for every member
                 total, done = 0.0, False
                 while not done:
-                    state = obs[None, :][:, _columns(model)]
+                    state = obs[None, :][:, columns]
                     a = model.act(state, member=member)
                     obs, r, term, trunc, info = env.step(np.asarray(a, dtype=np.float32))
                     total += r
@@ -40,9 +38,3 @@ def policy_returns(model, episodes: int, seed: int, home: str | None = None,
     finally:
         env.close()
     return out
-
-
-def _index(feature: str) -> int:
-    from pipelines.features import STATE_NAMES
-
-    return STATE_NAMES.index(feature)

@@ -36,7 +36,7 @@ def run_gate(root: DataRoot, profile: Profile, version: str, alias: str = "champ
     if current == version:
         return GateResult(True, f"{version} already holds {alias}", version, current, pl.DataFrame())
     methods = {version: f"policy:{version}"}
-    if current and current != version:
+    if current:  # (holding the alias already returned above)
         methods[current] = f"policy:{current}"
     result = evaluate(scenario_grid(methods, [1.0], ["medium"], seeds or profile.eval_seeds, base_scenario(profile)),
                       root, workers=profile.eval_workers)

@@ -89,13 +89,17 @@ class Registry:
                 write_atomic(target, lambda p: shutil.copyfile(written, p))
             # The same weights from the same dataset and settings (a re-run: training is
             # deterministic per seed) are the version already there, not a new one.
-            for c in self.list():
+            cards = self.list()
+            hyperparameters = json.loads(json.dumps(model.config.as_dict()))  # as a card holds them
+            for c in cards:
                 if (c["sha256"] == digest and c.get("dataset_id") == dataset_manifest.get("dataset_id")
-                        and c["hyperparameters"] == json.loads(json.dumps(model.config.as_dict()))):
+                        and c["hyperparameters"] == hyperparameters):
                     c.pop("aliases", None)
                     return c
-            return self._write_card(model, digest, dataset_manifest, history, profile, evaluation, optuna,
-                                    evaluation_curve)
+            n = 1 + max((int(_VERSION.match(c["version"])["n"]) for c in cards if c["algorithm"] == model.name),
+                        default=0)
+            return self._write_card(f"{model.name}-v{n}", model, digest, dataset_manifest, history, profile,
+                                    evaluation, optuna, evaluation_curve)
 
     @contextlib.contextmanager
     def _lock(self):
@@ -109,11 +113,8 @@ class Registry:
             finally:
                 fcntl.flock(fh, fcntl.LOCK_UN)
 
-    def _write_card(self, model, digest: str, dataset_manifest: dict, history, profile, evaluation, optuna,
-                    evaluation_curve) -> dict:
-        n = 1 + max((int(_VERSION.match(c["version"])["n"]) for c in self.list() if c["algorithm"] == model.name),
-                    default=0)
-        version = f"{model.name}-v{n}"
+    def _write_card(self, version: str, model, digest: str, dataset_manifest: dict, history, profile, evaluation,
+                    optuna, evaluation_curve) -> dict:
         card = {
             "format_version": CARD_FORMAT_VERSION, "version": version, "algorithm": model.name,
             "sha256": digest, "checkpoint": f"checkpoints/{digest}.pt",

@@ -83,11 +83,6 @@ class TD3(Algorithm):
         return {"actor": self.actor, "actor_target": self.actor_target, "critic": self.critic,
                 "critic_target": self.critic_target}
 
-    def _q(self, net: EnsembleMLP, s: torch.Tensor, a: torch.Tensor) -> torch.Tensor:
-        """Both twins' Q(s, a), (E, B, ·) → (E, 2, B)."""
-        x = torch.cat([s, a], dim=-1).repeat_interleave(2, dim=0)  # (2E, B, D+1)
-        return net(x).squeeze(-1).view(self.members, 2, -1)
-
     def deterministic(self, s: torch.Tensor) -> torch.Tensor:
         return squash(self.actor(s))
 
@@ -98,22 +93,19 @@ class TD3(Algorithm):
             a2 = squash(self.actor_target(s2))  # (E, B, 1)
             eps = (self.noise(a2.shape) * c.policy_noise * HALF_RANGE).clamp(-c.noise_clip * HALF_RANGE,
                                                                                 c.noise_clip * HALF_RANGE)
-            q_next = self._q(self.critic_target, s2, (a2 + eps).clamp(LOW, HIGH)).min(dim=1).values  # (E, B)
+            q_next = self.twin_q(self.critic_target, s2, (a2 + eps).clamp(LOW, HIGH)).min(dim=1).values  # (E, B)
             y = r + c.gamma * (1.0 - terminal) * q_next
-        q = self._q(self.critic, s, a)  # (E, 2, B)
+        q = self.twin_q(self.critic, s, a)  # (E, 2, B)
         critic_loss = ((q - y.unsqueeze(1)) ** 2).mean(dim=2).sum()
         self.critic_opt.zero_grad(set_to_none=True)
         critic_loss.backward()
         self.critic_opt.step()
         # Delayed actor and targets (`self.steps` counts this step already, as `fit` does).
         if self.steps % c.policy_delay == 0:
-            actor_loss = -self._q(self.critic, s, self.deterministic(s))[:, 0].mean(dim=1).sum()
+            actor_loss = -self.twin_q(self.critic, s, self.deterministic(s))[:, 0].mean(dim=1).sum()
             self.actor_opt.zero_grad(set_to_none=True)
             actor_loss.backward()
             self.actor_opt.step()
             self._actor_loss = actor_loss.item() / E
-            with torch.no_grad():
-                for target, net in ((self.critic_target, self.critic), (self.actor_target, self.actor)):
-                    for t, p in zip(target.parameters(), net.parameters()):
-                        t.lerp_(p, c.tau)
+            self.polyak(((self.critic_target, self.critic), (self.actor_target, self.actor)), c.tau)
         return {"critic_loss": critic_loss.item() / E, "actor_loss": self._actor_loss}

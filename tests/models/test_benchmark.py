@@ -68,19 +68,7 @@ def test_cli_prints_one_json_object():
 
 # -- what the speed work changed in training (guards for the figures above) --------------------
 
-def bandit(n: int = 4000, seed: int = 0, best: float = 1.0, terminal_share: float = 1.0):
-    """Reward −(a − best)² for actions uniform in the bounds (as in test_algorithms)."""
-    import torch
-
-    from models.data import TensorData
-
-    d, g = len(F.STATE_NAMES), torch.Generator().manual_seed(seed)
-    s = torch.randn(n, d, generator=g)
-    a = torch.rand(n, 1, generator=g) * (F.ACTION_HIGH - F.ACTION_LOW) + F.ACTION_LOW
-    terminal = (torch.rand(n, generator=g) < terminal_share).float()
-    return TensorData(s, a, -(a[:, 0] - best) ** 2, torch.randn(n, d, generator=g), terminal, tuple(F.STATE_NAMES),
-                      torch.zeros(d), torch.ones(d))
-
+from tests.models.test_algorithms import bandit  # noqa: E402  (the same bandit as the algorithm tests)
 
 def _bandit_crr(**kw):
     from models.crr import CRR, CRRConfig
