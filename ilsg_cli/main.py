@@ -176,7 +176,8 @@ def eval_cmd(method, mpr, volume, seeds, duration, warmup, workers, v2v_loss, v2
             "near_miss_2s", "near_miss_05s", "collisions", "emergency_braking", "travel_time_mean", "stops_mean",
             "throughput_veh_per_h"]
     with pl.Config(tbl_cols=-1, tbl_width_chars=250, float_precision=3, tbl_hide_dataframe_shape=True):
-        click.echo(result.summary().select([c for c in cols if c in result.summary().columns]))
+        summary = result.summary()
+        click.echo(summary.select([c for c in cols if c in summary.columns]))
     click.echo(f"wrote {', '.join(str(p) for p in paths.values())}")
 
 
@@ -207,7 +208,9 @@ def _dataset_or_exit(root: DataRoot):
               help="Take the hyperparameters of this Optuna study's best trial (crr only); recorded in the card.")
 def train(algo: str, steps: int | None, epochs: int | None, no_eval: bool, seeds: str | None, batch_size: int,
           out: Path | None, register: bool, study_name: str | None) -> None:
-    """Train an offline algorithm on the MDP dataset in the lake (the training split)."""
+    """Train an algorithm on the MDP dataset in the lake (the training split; td3 online in SUMO)."""
+    import dataclasses
+
     from models import algorithm_class
     from models.data import training_split
 
@@ -224,8 +227,6 @@ def train(algo: str, steps: int | None, epochs: int | None, no_eval: bool, seeds
         sys.exit(2)
     optuna_lineage = None
     if study_name:
-        import dataclasses
-
         import optuna
 
         from models.tuning import journal
@@ -242,8 +243,6 @@ def train(algo: str, steps: int | None, epochs: int | None, no_eval: bool, seeds
         optuna_lineage = {"study": study_name, "storage": str(storage_path), "trial": study.best_trial.number,
                           "value": study.best_value, "params": study.best_params}
     if algo == "td3":
-        import dataclasses
-
         from models.training import train_td3_online
 
         tprof = dataclasses.replace(prof, td3_env_steps=steps or prof.td3_env_steps,
@@ -362,15 +361,14 @@ def models_promote(version: str, alias: str, seeds: int | None) -> None:
 
 def _print_e1(root: DataRoot) -> None:
     """E1's method table (Table 4's columns) from the warehouse, if it was built."""
-    from warehouse.query import WarehouseError, canned, run_query
+    from warehouse.query import E1_COLUMNS, WarehouseError, canned, run_query
 
     try:
         table = run_query(canned("method_comparison"), root)
     except (WarehouseError, FileNotFoundError) as e:
         click.echo(f"no E1 table yet: {e}")
         return
-    cols = ["method", "seeds", "ttc_mean", "ttc_mean_lo", "ttc_mean_hi", "jerk_mean", "time_headway_mean",
-            "near_miss_2s", "near_miss_05s", "collisions", "travel_time_mean"]
+    cols = E1_COLUMNS
     import polars as pl
 
     with pl.Config(tbl_rows=20, tbl_cols=len(cols), tbl_width_chars=200, float_precision=3,

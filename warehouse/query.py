@@ -18,6 +18,11 @@ from pipelines.paths import DataRoot
 QUERIES_DIR = Path(__file__).resolve().parent / "queries"
 
 
+#: The columns of `method_comparison` worth a glance (the main job prints them, the asset previews them).
+E1_COLUMNS = ("method", "seeds", "ttc_mean", "ttc_mean_lo", "ttc_mean_hi", "jerk_mean", "time_headway_mean",
+              "near_miss_2s", "near_miss_05s", "collisions", "travel_time_mean")
+
+
 class WarehouseError(RuntimeError):
     pass
 

@@ -11,10 +11,11 @@ Both need the daemon: `make ui` (`dagster dev`) runs it, or `dagster-daemon run`
 
 import dagster as dg
 
+from ilsg_assets.defs.ingest.sensors import DROP_ASSETS
+
 #: Materialize when an upstream asset was updated (or is about to be), once nothing upstream is missing.
 CHAIN = dg.AutomationCondition.eager()
 
-DROP_ASSETS = ("raw_trajectories", "raw_signal_timing", "drop_manifest", "mdp_transitions")
 
 #: Everything over all drops, in dependency order (the main job's second half).
 chain_job = dg.define_asset_job(

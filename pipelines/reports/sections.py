@@ -499,8 +499,10 @@ def report_e6(exp_dir: Path, out_dir: Path, report_dir: Path | None = None) -> S
     rows = [[r["method"], f"{r['decisions']:,}", fmt_ci(r, "time_ms_mean", 3), fmt(r["time_ms_median"], 3),
              fmt(r["time_ms_p95"], 3), fmt(r["time_ms_max"], 3), fmt(r["ratio_to_crr"], 2),
              fmt(r["paper_time_ms_mean"], 1)] for r in table.iter_rows(named=True)]
-    b.table("decision_time", table, "**Time per decision [ms]** (the interval is over decisions; the paper: CRR "
-            "0.0097 s, MPC 0.0399 s, about four times longer).\n\n" + markdown_table(
+    paper = PAPER_DECISION_TIME_MS
+    b.table("decision_time", table, f"**Time per decision [ms]** (the interval is over decisions; the paper: CRR "
+            f"{paper['crr'] / 1e3:g} s, MPC {paper['mpc'] / 1e3:g} s, about {paper['mpc'] / paper['crr']:.0f} times "
+            "longer).\n\n" + markdown_table(
                 ["method", "decisions", "mean [95 % CI]", "median", "95th pct", "max", "× CRR", "paper mean"], rows))
     return b.section()
 

@@ -34,13 +34,9 @@ def _evaluate(context, ilsg: IlsgResource, specs, what: str):
     return evaluate(specs, root, workers=prof.eval_workers, progress=progress)
 
 
-def _section_metadata(context, name: str, section) -> dict:
-    from pipelines.figures import markdown_image
-
-    meta = {}
-    for fig, path in section.figures.items():
-        meta[fig] = dg.MetadataValue.md(markdown_image(path.read_bytes(), fig))
-        meta[f"{fig}_path"] = dg.MetadataValue.path(str(path))
+def _section_metadata(section) -> dict:
+    """The section with its figures embedded (once), the figure files, table sizes and gaps."""
+    meta = {f"{fig}_path": dg.MetadataValue.path(str(path)) for fig, path in section.figures.items()}
     meta["report_section"] = dg.MetadataValue.md(section.markdown_inline())
     for table, df in section.tables.items():
         meta[f"{table}_rows"] = df.height
@@ -62,7 +58,7 @@ def _finish(context, ilsg: IlsgResource, name: str, run: dict, result=None, tabl
         meta["collisions"] = result.collisions.height
     try:
         section = getattr(reports, f"report_{name.split('_')[0]}")(out, root.reports / name)
-        meta.update(_section_metadata(context, name, section))
+        meta.update(_section_metadata(section))
     except Exception as e:  # the runs are kept even when a figure fails; the report asset retries
         context.log.warning(f"{name}: report section failed: {e!r}")
     return dg.MaterializeResult(metadata=meta)
@@ -108,7 +104,7 @@ def e2_mixed_traffic(context: dg.AssetExecutionContext, ilsg: IlsgResource, crr_
     return _finish(context, ilsg, "e2_mixed_traffic", run, result)
 
 
-def _retrain_variants(context, ilsg: IlsgResource, mdp: MdpResource, crr_policy: dict,
+def _retrain_variants(context, ilsg: IlsgResource, mdp: MdpResource,
                       variants: dict[str, dict]) -> dict[str, dict]:
     """One CRR per variant MDP (built from the drops' raw partitions), the champion's hyperparameters,
     registered with its variant dataset; returns variant → {mdp_variant, w1, w2, w3, model_version}."""
@@ -153,11 +149,11 @@ def _retrain_variants(context, ilsg: IlsgResource, mdp: MdpResource, crr_policy:
     return out
 
 
-def _variant_experiment(context, ilsg: IlsgResource, mdp: MdpResource, crr_policy: dict, name: str,
+def _variant_experiment(context, ilsg: IlsgResource, mdp: MdpResource, name: str,
                         variants: dict[str, dict]) -> dg.MaterializeResult:
     """E3/E4: retrain one CRR per variant, evaluate each, write the experiment."""
     prof = ilsg.get_profile()
-    variants = _retrain_variants(context, ilsg, mdp, crr_policy, variants)
+    variants = _retrain_variants(context, ilsg, mdp, variants)
     specs = X.variant_specs(prof, {k: v["model_version"] for k, v in variants.items()})
     result = _evaluate(context, ilsg, specs, name.split("_")[0].upper())
     run = {"scenario": _scenario(prof), "seeds": prof.eval_seeds, "variants": variants,
@@ -172,7 +168,7 @@ def e3_ablations(context: dg.AssetExecutionContext, ilsg: IlsgResource, mdp: Mdp
     """E3: CRR retrained without relative velocity, SPaT, the jerk term or the slow-speed penalty (Fig. 10)."""
     base = mdp.config().reward
     variants = {name: {"mdp_variant": name, "w1": base.w1, "w2": base.w2, "w3": base.w3} for name in X.ABLATIONS}
-    return _variant_experiment(context, ilsg, mdp, crr_policy, "e3_ablations", variants)
+    return _variant_experiment(context, ilsg, mdp, "e3_ablations", variants)
 
 
 @dg.asset(group_name=GROUP, kinds={"sumo", "pytorch"}, automation_condition=CHAIN, pool="sumo", deps=VARIANT_INPUTS)
@@ -180,7 +176,7 @@ def e4_reward_weights(context: dg.AssetExecutionContext, ilsg: IlsgResource, mdp
                       crr_policy: dict) -> dg.MaterializeResult:
     """E4: CRR retrained over the grid of the paper's weight1 (TTC and jerk) × weight2 (distance) (Fig. 11)."""
     variants = {name: {"mdp_variant": "full", **w} for name, w in X.weight_grid(ilsg.get_profile()).items()}
-    return _variant_experiment(context, ilsg, mdp, crr_policy, "e4_reward_weights", variants)
+    return _variant_experiment(context, ilsg, mdp, "e4_reward_weights", variants)
 
 
 @dg.asset(group_name=GROUP, kinds={"sumo"}, automation_condition=CHAIN, pool="sumo")

@@ -10,10 +10,12 @@ from ilsg_assets.defs.ingest.partitions import drops_partitions
 from ilsg_assets.defs.resources import IlsgResource
 from pipelines.ingest import is_complete
 
+#: Every asset partitioned by drop: what one drop's run materializes.
+DROP_ASSETS = ("raw_trajectories", "raw_signal_timing", "drop_manifest", "mdp_transitions")
 #: Runs for one drop partition: every asset partitioned by drop.
 drop_job = dg.define_asset_job(
     "drop_job",
-    selection=dg.AssetSelection.assets("raw_trajectories", "raw_signal_timing", "drop_manifest", "mdp_transitions"),
+    selection=dg.AssetSelection.assets(*DROP_ASSETS),
     description="Ingest one drop and build its MDP transitions.",
 )
 #: The assets over all drops, after the drops' partitions.

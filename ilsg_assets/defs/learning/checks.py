@@ -16,11 +16,8 @@ from ilsg_assets.defs.resources import IlsgResource
 def champion_gate(context: dg.AssetCheckExecutionContext, ilsg: IlsgResource, crr_policy: dict) -> dg.AssetCheckResult:
     from models.gate import GATE_METRICS, run_gate
 
-    from models.registry import Registry
-
-    root = ilsg.root()
-    gate = run_gate(root, ilsg.get_profile(), crr_policy["version"], "champion")
-    champion = Registry(root).aliases().get("champion")
+    gate = run_gate(ilsg.root(), ilsg.get_profile(), crr_policy["version"], "champion")
+    champion = gate.candidate if gate.promoted else gate.incumbent
     context.log.info(f"gate: {gate.reason}; champion {champion}")
     rows = ["| version | " + " | ".join(GATE_METRICS) + " |", "|---" * (1 + len(GATE_METRICS)) + "|"]
     for r in gate.summary.iter_rows(named=True):

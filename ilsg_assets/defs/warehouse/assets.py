@@ -9,13 +9,11 @@ from ilsg_assets.defs.metadata import preview
 from ilsg_assets.defs.resources import IlsgResource
 from pipelines.experiments import EXPERIMENTS, POLICY_ASSETS
 from warehouse.load import load_warehouse
-from warehouse.query import canned, run_query
+from warehouse.query import E1_COLUMNS, canned, run_query
 
 #: What the warehouse reads. Listed as keys, not imported definitions: the warehouse depends on
 #: their outputs in the data root, and an upstream asset not defined (yet) is still a valid dependency.
 UPSTREAM = ("mdp_dataset", "crr_tuning", *POLICY_ASSETS, *EXPERIMENTS)
-PREVIEW_COLUMNS = ("method", "seeds", "ttc_mean", "ttc_mean_lo", "ttc_mean_hi", "jerk_mean", "time_headway_mean",
-                   "near_miss_2s", "near_miss_05s", "collisions", "travel_time_mean")
 
 
 @dg.asset(deps=[dg.AssetKey(k) for k in UPSTREAM], group_name="warehouse", kinds={"duckdb"},
@@ -42,6 +40,6 @@ def warehouse(context: dg.AssetExecutionContext, ilsg: IlsgResource) -> dg.Mater
         "evaluation_summaries": counts["evaluation_summaries"],
         "model_versions": counts["model_versions"],
         "lineage_rows": counts["lineage"],
-        "method_comparison": preview(comparison.select([c for c in PREVIEW_COLUMNS if c in comparison.columns])),
+        "method_comparison": preview(comparison.select([c for c in E1_COLUMNS if c in comparison.columns])),
         "left_out": "\n".join(notes),
     })
