@@ -1,0 +1,43 @@
+-- Views over the tables: confidence intervals over seeds (lineage is in 95_lineage.sql).
+
+-- 95 % t-intervals over seeds of the per-episode metrics, one row per summary row and metric:
+-- n episodes (seeds) with the metric defined, their mean and standard deviation, and
+-- mean ± t(0.975, n−1)·sd/√n. Null bounds when n < 2.
+CREATE OR REPLACE VIEW evaluation_intervals AS
+WITH long AS (
+    UNPIVOT (
+        SELECT experiment, method, mpr, volume, variant, fault, is_cav,
+               ttc_mean::DOUBLE AS ttc_mean, jerk_mean::DOUBLE AS jerk_mean,
+               time_headway_mean::DOUBLE AS time_headway_mean, near_miss_2s::DOUBLE AS near_miss_2s,
+               near_miss_05s::DOUBLE AS near_miss_05s, collisions::DOUBLE AS collisions,
+               emergency_braking::DOUBLE AS emergency_braking, travel_time_mean::DOUBLE AS travel_time_mean,
+               stops_mean::DOUBLE AS stops_mean, throughput_veh_per_h::DOUBLE AS throughput_veh_per_h
+        FROM evaluation_episodes
+    )
+    ON ttc_mean, jerk_mean, time_headway_mean, near_miss_2s, near_miss_05s, collisions, emergency_braking,
+       travel_time_mean, stops_mean, throughput_veh_per_h
+    INTO NAME metric VALUE value
+), g AS (
+    SELECT experiment, method, mpr, volume, variant, fault, is_cav, metric,
+           count(value) AS n, avg(value) AS mean, stddev_samp(value) AS sd
+    FROM long
+    GROUP BY ALL
+)
+-- Every metric here is non-negative: a lower bound below 0 is clipped to 0, as in the report.
+SELECT g.*,
+       greatest(g.mean - t.t * g.sd / sqrt(g.n), 0) AS lo,
+       g.mean + t.t * g.sd / sqrt(g.n) AS hi
+FROM g ASOF LEFT JOIN student_t_975 t ON g.n - 1 >= t.df;
+
+-- The same bounds side by side, one row per summary row: <metric>_lo, <metric>_hi and the number
+-- of seeds, for the canned queries to join on the summary's keys.
+CREATE OR REPLACE VIEW evaluation_bounds AS
+SELECT *
+FROM (PIVOT (SELECT experiment, method, mpr, volume, variant, fault, is_cav, metric, lo, hi FROM evaluation_intervals)
+      ON metric IN ('ttc_mean', 'jerk_mean', 'time_headway_mean', 'near_miss_2s', 'near_miss_05s', 'collisions',
+                    'emergency_braking', 'travel_time_mean', 'stops_mean', 'throughput_veh_per_h')
+      USING max(lo) AS lo, max(hi) AS hi
+      GROUP BY experiment, method, mpr, volume, variant, fault, is_cav)
+JOIN (SELECT experiment, method, mpr, volume, variant, fault, is_cav, max(n) AS seeds
+      FROM evaluation_intervals GROUP BY ALL)
+USING (experiment, method, mpr, volume, variant, fault, is_cav);
