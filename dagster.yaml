@@ -5,7 +5,11 @@ telemetry:
   enabled: false
 concurrency:
   runs:
-    max_concurrent_runs: 2
+    # One writer per data root (README "Guarantees"): the daemon launches one run at a time, and
+    # every launched run also holds the data root's writer lock (ilsg_assets/defs/executor.py), so it
+    # waits while another writer (`ilsg run`, `ilsg replace-drop`) holds it. Steps inside a run still go
+    # side by side (multiprocess executor, pools below).
+    max_concurrent_runs: 1
   pools:
     # SUMO-heavy assets join pool "sumo"; two cores, so two at a time.
     default_limit: 2

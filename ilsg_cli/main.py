@@ -139,10 +139,13 @@ def mdp(drop_dir: Path, out: Path, config_file: Path | None, variant: str) -> No
 @click.option("--delay", "delay_steps", type=int, default=0, help="Fault: V2X delay in 0.5 s steps.")
 @click.option("--packet-loss", type=float, default=0.0, help="Fault: V2X packet loss probability.")
 @click.option("--noise", type=float, default=0.0, help="Fault: Gaussian noise std on d, v, dd, dv.")
+@click.option("--zone-start", "zone_start", type=float, default=None,
+              help="Where the controller takes a CAV over, m before the stop line (default: a policy's "
+                   "control zone from its card; else the site's field of view).")
 @click.option("--out", "out", type=click.Path(file_okay=False, path_type=Path), required=True,
               help="Folder for steps/episodes/summary/collisions/decisions parquet.")
 def eval_cmd(method, mpr, volume, seeds, duration, warmup, workers, v2v_loss, v2i_loss, delay_steps,
-             packet_loss, noise, out) -> None:
+             packet_loss, noise, zone_start, out) -> None:
     """Evaluate a method in SUMO over MPR x volume x seeds; write parquet and print the summary."""
     import polars as pl
 
@@ -155,13 +158,18 @@ def eval_cmd(method, mpr, volume, seeds, duration, warmup, workers, v2v_loss, v2
     from models.registry import RegistryError
 
     try:
-        make_controller(method)
+        controller = make_controller(method)
     except (ValueError, NotImplementedError, RegistryError) as e:
         click.echo(f"cannot evaluate {method!r}: {e}", err=True)
         sys.exit(2)
     prof = get_profile()
+    if zone_start is None and hasattr(controller, "model"):  # a policy drives where its data does
+        from pipelines.sites import get_site
+        from pipelines.support import zone_start_m
+
+        zone_start = zone_start_m(get_site(), controller.model.inputs.support)
     base = ScenarioConfig(duration_s=duration or prof.eval_duration_s,
-                          warmup_s=warmup if warmup is not None else prof.eval_warmup_s)
+                          warmup_s=warmup if warmup is not None else prof.eval_warmup_s, zone_start_m=zone_start)
     fault = FaultConfig(v2v_loss=v2v_loss, v2i_loss=v2i_loss, delay_steps=delay_steps,
                         packet_loss=packet_loss, noise_std=noise)
     specs = scenario_grid([method], list(mpr), list(volume), seeds or prof.eval_seeds, base, fault)
@@ -172,9 +180,9 @@ def eval_cmd(method, mpr, volume, seeds, duration, warmup, workers, v2v_loss, v2
     finally:
         bar.close()
     paths = write_evaluation(out, result)
-    cols = ["method", "mpr", "volume", "fault", "is_cav", "vehicles", "ttc_mean", "jerk_mean", "time_headway_mean",
-            "near_miss_2s", "near_miss_05s", "collisions", "emergency_braking", "travel_time_mean", "stops_mean",
-            "throughput_veh_per_h"]
+    cols = ["method", "mpr", "volume", "fault", "is_cav", "vehicles", "reached_line_share", "travel_time_mean",
+            "ood_share", "ttc_mean", "jerk_mean", "time_headway_mean", "near_miss_2s", "near_miss_05s", "collisions",
+            "emergency_braking", "stopped_share", "throughput_veh_per_h"]
     with pl.Config(tbl_cols=-1, tbl_width_chars=250, float_precision=3, tbl_hide_dataframe_shape=True):
         summary = result.summary()
         click.echo(summary.select([c for c in cols if c in summary.columns]))
@@ -253,7 +261,7 @@ def train(algo: str, steps: int | None, epochs: int | None, no_eval: bool, seeds
     else:
         from models.training import train_offline
 
-        model = cls(config, features, data.mean, data.std)
+        model = cls(config, data.inputs)
         n = steps or prof.train_steps
         n_epochs = epochs or prof.train_epochs
         bar, update = _progress_bar(f"train {algo}")
@@ -293,7 +301,13 @@ def tune(trials: int | None, study_name: str) -> None:
     cfg = TuningConfig(trials=trials or prof.tune_trials, seeds=prof.train_seeds, epochs=prof.tune_epochs,
                        steps_per_epoch=prof.tune_steps_per_epoch, eval_episodes=prof.tune_eval_episodes)
     path = root.optuna / f"{study_name}.journal"
-    study = run_tuning(data, cfg, path, study_name, home=str(root.home))
+    from pipelines.writer_lock import DataRootBusy
+
+    try:
+        study = run_tuning(data, cfg, path, study_name, home=str(root.home))
+    except DataRootBusy as e:
+        click.echo(f"ilsg tune: {e}", err=True)
+        sys.exit(1)
     click.echo(json.dumps({"study": study_name, "storage": str(path), "trials": len(study.trials),
                            "best_value": study.best_value, "best_params": study.best_params,
                            "best_trial": study.best_trial.number}, indent=2))
@@ -308,9 +322,13 @@ def models() -> None:
 @click.option("--json", "as_json", is_flag=True)
 def models_list(as_json: bool) -> None:
     """Every registered version with its algorithm, dataset, steps and aliases."""
-    from models.registry import Registry
+    from models.registry import Registry, RegistryError
 
-    cards = Registry(DataRoot.resolve()).list()
+    try:
+        cards = Registry(DataRoot.resolve()).list()
+    except RegistryError as e:
+        click.echo(f"ilsg models list: {e}", err=True)
+        sys.exit(1)
     rows = [{k: c.get(k) for k in ("version", "algorithm", "dataset_id", "steps", "seeds", "created_utc",
                                    "aliases", "sha256")} for c in cards]
     if as_json:
@@ -353,14 +371,17 @@ def models_promote(version: str, alias: str, seeds: int | None) -> None:
         click.echo(str(e), err=True)
         sys.exit(1)
     ok, why = gate.promoted, gate.reason
-    click.echo(gate.summary.select("method", "near_miss_2s", "near_miss_05s", "collisions", "ttc_mean", "jerk_mean"))
+    click.echo(gate.summary.select("method", "reached_line_share", "travel_time_mean", "near_miss_2s", "near_miss_05s",
+                                   "collisions", "ttc_mean", "jerk_mean"))
     click.echo(("promoted: " if ok else "not promoted: ") + why)
     if not ok:
         sys.exit(3)
 
 
 def _print_e1(root: DataRoot) -> None:
-    """E1's method table (Table 4's columns) from the warehouse, if it was built."""
+    """E1's method table (Table 4's columns) from the warehouse, if it was built, and whether its
+    learned policies drive (`pipelines.acceptance`)."""
+    from pipelines.acceptance import drive_checks, passed, render
     from warehouse.query import E1_COLUMNS, WarehouseError, canned, run_query
 
     try:
@@ -371,10 +392,35 @@ def _print_e1(root: DataRoot) -> None:
     cols = E1_COLUMNS
     import polars as pl
 
-    with pl.Config(tbl_rows=20, tbl_cols=len(cols), tbl_width_chars=200, float_precision=3,
+    with pl.Config(tbl_rows=20, tbl_cols=len(cols), tbl_width_chars=250, float_precision=3,
                    tbl_hide_dataframe_shape=True, tbl_hide_column_data_types=True):
-        click.echo("E1 — method comparison (CAVs, MPR 1, medium volume; 95 % CI over seeds):")
+        click.echo("E1 — method comparison (CAVs in the control zone, MPR 1, medium volume; 95 % CI over seeds):")
         click.echo(table.select([c for c in cols if c in table.columns]))
+    try:
+        checks = drive_checks(table)
+    except ValueError as e:
+        click.echo(f"drive check: {e}")
+        return
+    click.echo(f"Do the learned policies drive? {'yes' if passed(checks) else 'NO'} (ilsg drive-check):")
+    click.echo(render(checks))
+
+
+@cli.command("drive-check")
+@click.option("--json", "as_json", is_flag=True, help="The criteria as JSON.")
+def drive_check(as_json: bool) -> None:
+    """Whether E1's learned policies drive: reached share, zone travel time against IDM's, collisions,
+    out-of-support share, CRR's jerk and near-miss rate against IDM's; exit 1 when one fails."""
+    from pipelines.acceptance import drive_checks, passed, render
+    from warehouse.query import WarehouseError, canned, run_query
+
+    try:
+        checks = drive_checks(run_query(canned("method_comparison"), DataRoot.resolve()))
+    except (WarehouseError, FileNotFoundError, ValueError) as e:
+        click.echo(f"ilsg drive-check: {e}", err=True)
+        sys.exit(2)
+    click.echo(json.dumps({"passed": passed(checks), "methods": checks}, indent=2) if as_json else render(checks))
+    if not passed(checks):
+        sys.exit(1)
 
 
 @cli.command()
@@ -384,6 +430,7 @@ def run(force: bool) -> None:
     from ilsg_assets.definitions import defs
     from ilsg_assets.main_job import ALL_DROPS, run_main_job
     from pipelines.synth import SynthConfig, synthesize_drop
+    from pipelines.writer_lock import DataRootBusy
 
     root, prof = DataRoot.resolve(), get_profile()
     click.echo(f"ilsg main job: profile {prof.name}, data root {root.home}")
@@ -396,10 +443,16 @@ def run(force: bool) -> None:
         finally:
             bar.close()
 
-    result = run_main_job(root, prof, defs(), synthesize, say=click.echo, force=force)
+    try:
+        result = run_main_job(root, prof, defs(), synthesize, say=click.echo, force=force)
+    except DataRootBusy as e:
+        click.echo(f"ilsg run: {e}", err=True)
+        sys.exit(1)
     for drop in result.drops:
-        state = "FAILED" if drop in result.failed else "ok"
-        click.echo(f"  {drop}: {state}  raw: {root.lake_partition('raw_trajectories', drop)}")
+        if drop in result.failed:
+            click.echo(f"  {drop}: SET ASIDE ({result.failed[drop]})")
+        else:
+            click.echo(f"  {drop}: ok  raw: {root.lake_partition('raw_trajectories', drop)}")
     if ALL_DROPS in result.failed:
         click.echo(f"  chain: FAILED ({result.failed[ALL_DROPS]})")
     _print_e1(root)
@@ -407,7 +460,35 @@ def run(force: bool) -> None:
     click.echo(f"Warehouse: {root.warehouse}  (ilsg sql --query method_comparison; ilsg sql --list)")
     click.echo(f"Registry:  {root.registry}  (ilsg models list); Dagster runs in {root.dagster} (make ui)")
     if not result.success:
+        set_aside = [d for d in result.drops if d in result.failed]
+        if set_aside:
+            click.echo(f"ilsg run: drop(s) set aside: {', '.join(set_aside)} (the reasons above)", err=True)
         sys.exit(1)
+
+
+@cli.command("replace-drop")
+@click.argument("drop_id")
+def replace_drop_cmd(drop_id: str) -> None:
+    """Replace an ingested drop on purpose with the files now in landing/DROP_ID/: re-ingest it and
+    rebuild everything downstream (dataset, models, experiments, report, warehouse) with its new sha256."""
+    from ilsg_assets.definitions import defs
+    from ilsg_assets.main_job import ALL_DROPS, replace_drop
+    from pipelines.writer_lock import DataRootBusy
+
+    root, prof = DataRoot.resolve(), get_profile()
+    try:
+        result = replace_drop(root, prof, defs(), drop_id, say=click.echo)
+    except DataRootBusy as e:
+        click.echo(f"ilsg replace-drop: {e}", err=True)
+        sys.exit(1)
+    if drop_id in result.failed:
+        click.echo(f"ilsg replace-drop: drop {drop_id} not replaced: {result.failed[drop_id]}", err=True)
+        sys.exit(1)
+    if ALL_DROPS in result.failed:
+        click.echo(f"ilsg replace-drop: drop {drop_id} replaced, but the chain failed: {result.failed[ALL_DROPS]}",
+                   err=True)
+        sys.exit(1)
+    click.echo(f"drop {drop_id} replaced; everything downstream rebuilt (ilsg sql --query lineage)")
 
 
 @cli.command()

@@ -1,4 +1,9 @@
-"""`ilsg sql`: query the DuckDB warehouse, read-only — free SQL or a canned query by name."""
+"""`ilsg sql`: query the DuckDB warehouse, read-only — free SQL or a canned query by name.
+
+Read-only by construction (`warehouse.query.READ_ONLY_CONFIG`): whatever the SQL says, the
+connection cannot write or read other files, attach databases, install or load extensions, or
+change its own settings; such a statement fails with DuckDB's message and exit 1.
+"""
 
 from __future__ import annotations
 
@@ -18,6 +23,9 @@ from pipelines.paths import DataRoot
 @click.option("--list", "list_queries", is_flag=True, help="List the canned queries and what each answers.")
 def sql(sql_text: str | None, name: str | None, fmt: str, list_queries: bool) -> None:
     """Query the warehouse ($ILSG_HOME/warehouse.duckdb) with QUERY, or a canned query with --query NAME.
+
+    Read-only: no statement can write a file, read one other than the warehouse, ATTACH, INSTALL,
+    LOAD or SET.
 
     \b
     Examples:

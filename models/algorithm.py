@@ -15,6 +15,7 @@ import numpy as np
 import torch
 
 from models.data import Sampler, TensorData
+from models.inputs import NetworkInput
 
 #: Torch threads for the small networks here: one by default. Measured on this 2-core machine with
 #: another process busy: BCQ 13 vs 0.7 and CRR 39 vs 1.0 gradient steps/s with one vs two
@@ -22,8 +23,11 @@ from models.data import Sampler, TensorData
 #: Set when the first model is built, not at import.
 TORCH_THREADS = int(os.environ.get("ILSG_TORCH_THREADS", "1"))
 
-#: Version of the checkpoint layout written by `save`; `load` refuses others.
-FORMAT_VERSION = 1
+#: Version of the checkpoint layout written by `save`; `load` reads it and the older ones below.
+#: 2: the network input (`models.inputs.NetworkInput`: support, gap encoding, normalisation);
+#: 1: features, mean and std only (loads unguarded, reading dd raw, as it was trained).
+FORMAT_VERSION = 2
+READABLE_FORMATS = (1, 2)
 
 
 @dataclass(frozen=True)
@@ -65,25 +69,25 @@ class Algorithm:
     #: under `autocast()` (each pass its own context, so no pass sees weights cast before a step).
     precisions: tuple[str, ...] = ("fp32",)
 
-    def __init__(self, config: AlgorithmConfig, features: tuple[str, ...], mean, std, *, precision: str = "fp32"):
-        """`precision` "bf16" trains with the network passes in bfloat16 (weights, Adam and losses
-        stay float32): faster on CPUs with AMX, but not the fp32 maths; acting and checkpoints are
-        the same either way."""
+    def __init__(self, config: AlgorithmConfig, inputs: NetworkInput, *, precision: str = "fp32"):
+        """`inputs`: what the networks read (the state features, their training support, the
+        encoding and normalisation; `models.inputs`). `precision` "bf16" trains with the network
+        passes in bfloat16 (weights, Adam and losses stay float32): faster on CPUs with AMX, but
+        not the fp32 maths; acting and checkpoints are the same either way."""
         if precision not in self.precisions:
             raise ValueError(f"{self.name} trains in {' or '.join(self.precisions)}, not {precision!r}")
         self.precision = precision
         if torch.get_num_threads() != TORCH_THREADS:
             torch.set_num_threads(TORCH_THREADS)
         self.config = config
-        self.features = tuple(features)
+        self.inputs = inputs
+        self.features = inputs.features
         self.members = len(config.seeds)
-        self.state_dim = len(self.features)
+        self.state_dim = inputs.dim  # what the networks read: the encoded state
         self.steps = 0
         dev = config.device
         self.device = torch.device("cuda" if dev == "auto" and torch.cuda.is_available() else
                                    ("cpu" if dev == "auto" else dev))
-        self.mean = torch.as_tensor(mean, dtype=torch.float32, device=self.device)
-        self.std = torch.as_tensor(std, dtype=torch.float32, device=self.device)
         self._noise = [torch.Generator().manual_seed(50_000 + s) for s in config.seeds]
         self._sampler: Sampler | None = None  # made by the first `fit`, kept so that batches go on
         self.build()
@@ -141,8 +145,9 @@ class Algorithm:
             log_every: int = 100) -> list[dict]:
         """`steps` gradient steps for every member on batches drawn on the device. Each member's
         batch stream goes on across calls: fit(d, a) then fit(d, b) trains as fit(d, a + b)."""
-        if data.features != self.features:
-            raise ValueError(f"dataset features {data.features} differ from the model's {self.features}")
+        if data.inputs != self.inputs:
+            raise ValueError(f"the data is encoded for {data.inputs.columns} with other statistics than the "
+                             f"model's {self.inputs.columns}: build both from one NetworkInput")
         if self._sampler is None or self._sampler.n != data.n:
             self._sampler = Sampler(data.n, list(self.config.seeds), self.config.batch_size, self.device)
         history = []
@@ -157,18 +162,24 @@ class Algorithm:
 
     @torch.no_grad()
     def act(self, states: np.ndarray, member: int | None = None) -> np.ndarray:
-        """Deterministic actions (m/s²) for raw states (n, D); all members (E, n) or one (n,)."""
+        """Deterministic actions (m/s²) for raw states (n, D) — clipped to the training support
+        first (`models.inputs`); all members (E, n) or one (n,)."""
         x = torch.as_tensor(np.asarray(states, dtype=np.float32), device=self.device)
-        x = ((x - self.mean) / self.std).unsqueeze(0).expand(self.members, -1, -1)
+        x = self.inputs.encode(x).unsqueeze(0).expand(self.members, -1, -1)
         out = self.deterministic(x).squeeze(-1).cpu().numpy()
         return out if member is None else out[member]
 
+    def out_of_support(self, states: np.ndarray) -> np.ndarray:
+        """(n,) True for the raw states the guard clips: some feature outside its training range."""
+        return self.inputs.out_of_support(states)
+
     def save(self, path: Path) -> Path:
-        """Weights only, with the config, features and normalisation: loadable with weights_only=True."""
+        """Weights only, with the config and the network input (features, support, encoding,
+        normalisation): loadable with weights_only=True."""
         state = {name: m.state_dict() for name, m in self.modules().items()}
         payload = {"format_version": FORMAT_VERSION, "algorithm": self.name,
                    "config": json.dumps(self.config.as_dict(), sort_keys=True), "features": list(self.features),
-                   "mean": self.mean.cpu(), "std": self.std.cpu(), "steps": self.steps, "state": state}
+                   "inputs": self.inputs.to_json(), "steps": self.steps, "state": state}
         path = Path(path)
         path.parent.mkdir(parents=True, exist_ok=True)
         torch.save(payload, path)
@@ -181,12 +192,17 @@ class Algorithm:
     @classmethod
     def from_payload(cls, payload: dict, path: Path, device: str = "cpu") -> "Algorithm":
         """A model from a checkpoint already read (`read_checkpoint`): the file is read once."""
-        if payload.get("format_version") != FORMAT_VERSION:
-            raise ValueError(f"{path}: checkpoint format {payload.get('format_version')} is not {FORMAT_VERSION}")
+        version = payload.get("format_version")
+        if version not in READABLE_FORMATS:
+            raise ValueError(f"{path}: checkpoint format {version} is not one of {READABLE_FORMATS}")
         if payload["algorithm"] != cls.name:
             raise ValueError(f"{path} holds a {payload['algorithm']} model, not {cls.name}")
         config = cls.config_class.from_dict({**json.loads(payload["config"]), "device": device})
-        algo = cls(config, tuple(payload["features"]), payload["mean"], payload["std"])
+        if version == 1:
+            inputs = NetworkInput.unguarded(tuple(payload["features"]), payload["mean"].numpy(), payload["std"].numpy())
+        else:
+            inputs = NetworkInput.from_dict(json.loads(payload["inputs"]))
+        algo = cls(config, inputs)
         for name, m in algo.modules().items():
             m.load_state_dict(payload["state"][name])
         algo.steps = int(payload["steps"])

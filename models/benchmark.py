@@ -21,6 +21,7 @@ import torch
 
 from models.crr import CRR, CRRConfig
 from models.data import TensorData
+from models.inputs import NetworkInput
 from pipelines import features as F
 
 D3RLPY_VERSION = "2.8.1"
@@ -59,7 +60,7 @@ def tensor_data(arrays: dict[str, np.ndarray]) -> TensorData:
 
     return TensorData(s=t(arrays["observations"]), a=t(arrays["actions"]), r=t(arrays["rewards"]),
                       s2=t(arrays["next_observations"]), terminal=t(arrays["terminals"]),
-                      features=tuple(F.STATE_NAMES), mean=t(arrays["mean"]), std=t(arrays["std"]))
+                      inputs=NetworkInput.unguarded(tuple(F.STATE_NAMES), arrays["mean"], arrays["std"]))
 
 
 def d3rlpy_missing() -> str | None:
@@ -122,9 +123,9 @@ def bench_train(seeds: int = 5, steps: int = 20, repeats: int = 5, batch_size: i
     arrays = standardise(bench_data(transitions))
     data = tensor_data(arrays)
     cfg = CRRConfig(seeds=tuple(range(seeds)), batch_size=batch_size, hidden=tuple(hidden))
-    ours = {"fp32": CRR(cfg, data.features, data.mean, data.std)}
+    ours = {"fp32": CRR(cfg, data.inputs)}
     if bf16:
-        ours["bf16"] = CRR(cfg, data.features, data.mean, data.std, precision="bf16")
+        ours["bf16"] = CRR(cfg, data.inputs, precision="bf16")
     warmup = max(3, steps // 4)
     for model in ours.values():
         model.fit(data, warmup, log_every=10 ** 9)

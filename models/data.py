@@ -1,4 +1,6 @@
-"""The MDP dataset as tensors on the training device, sampled there: no per-step Python work."""
+"""The MDP dataset as tensors on the training device, sampled there: no per-step Python work.
+States are stored as the networks read them (`models.inputs.NetworkInput.encode`: guarded by the
+training support, the leader gap encoded, standardised), so training and acting agree."""
 
 from __future__ import annotations
 
@@ -8,43 +10,42 @@ import numpy as np
 import polars as pl
 import torch
 
+from models.inputs import NetworkInput
 from pipelines import features as F
 
 
 @dataclass
 class TensorData:
-    """Normalised states, raw actions (m/s²), rewards and terminal flags of N transitions."""
+    """Encoded states, raw actions (m/s²), rewards and terminal flags of N transitions."""
 
-    s: torch.Tensor  # (N, D)
+    s: torch.Tensor  # (N, D') encoded: `inputs.encode` of the raw state
     a: torch.Tensor  # (N, 1)
     r: torch.Tensor  # (N,)
-    s2: torch.Tensor  # (N, D)
+    s2: torch.Tensor  # (N, D')
     terminal: torch.Tensor  # (N,) 1.0 where s' is terminal (no bootstrap); truncation bootstraps
-    features: tuple[str, ...]
-    mean: torch.Tensor  # (D,)
-    std: torch.Tensor  # (D,)
+    inputs: NetworkInput
 
     @property
     def n(self) -> int:
         return self.s.shape[0]
 
+    @property
+    def features(self) -> tuple[str, ...]:
+        return self.inputs.features
 
-def from_transitions(df: pl.DataFrame, features: tuple[str, ...], stats: dict[str, dict[str, float]],
-                     device: str | torch.device = "cpu", reward: str = "r") -> TensorData:
-    """Tensors from an MdpTransitions table; states normalised with the dataset's statistics."""
-    mean = torch.tensor([stats[f]["mean"] for f in features], dtype=torch.float32)
-    std = torch.tensor([stats[f]["std"] for f in features], dtype=torch.float32)
+
+def from_transitions(df: pl.DataFrame, inputs: NetworkInput, device: str | torch.device = "cpu",
+                     reward: str = "r") -> TensorData:
+    """Tensors from an MdpTransitions table; s and s' encoded as the networks read them."""
+    features = list(inputs.features)
 
     def block(cols: list[str]) -> torch.Tensor:
         return torch.from_numpy(df.select(cols).to_numpy().astype(np.float32))
 
-    s = (block(list(features)) - mean) / std
-    s2 = (block([f + F.NEXT_SUFFIX for f in features]) - mean) / std
-    return TensorData(
-        s=s.to(device), a=block(["a"]).to(device), r=block([reward])[:, 0].to(device), s2=s2.to(device),
-        terminal=block(["terminal"])[:, 0].to(device), features=tuple(features),
-        mean=mean.to(device), std=std.to(device),
-    )
+    s = inputs.encode(block(features))
+    s2 = inputs.encode(block([f + F.NEXT_SUFFIX for f in features]))
+    return TensorData(s=s.to(device), a=block(["a"]).to(device), r=block([reward])[:, 0].to(device),
+                      s2=s2.to(device), terminal=block(["terminal"])[:, 0].to(device), inputs=inputs)
 
 
 class Sampler:
@@ -75,7 +76,15 @@ class Sampler:
             done += k
 
 
-def training_split(ds, device: str | torch.device = "cpu") -> TensorData:
-    """The dataset's training split as tensors, with its state features and normalisation."""
+def network_input(ds) -> NetworkInput:
+    """The encoding of a dataset's state features: its training split's support (the manifest's)
+    and the encoded columns' mean and std on that split."""
+    features = tuple(ds.manifest["state_features"])
     rows = ds.transitions.filter(pl.col("split") == "train")
-    return from_transitions(rows, tuple(ds.manifest["state_features"]), ds.stats, device=device)
+    return NetworkInput.fit(features, rows.select(features).to_numpy(), ds.manifest.get("support"))
+
+
+def training_split(ds, device: str | torch.device = "cpu") -> TensorData:
+    """The dataset's training split as tensors, encoded with `network_input(ds)`."""
+    rows = ds.transitions.filter(pl.col("split") == "train")
+    return from_transitions(rows, network_input(ds), device=device)

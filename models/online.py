@@ -23,11 +23,11 @@ action is the one commanded (policy plus noise); the environment's safety shield
 milder one, which is part of the dynamics the critic learns, as in any TD3 environment.
 
 Observations: the environment observes every feature of `pipelines.features.STATE_NAMES`; the
-model sees its `features` columns of the raw observation (`model.act` normalises), as
-`models.evaluate` does. Normalisation: an online model has no dataset of its own, so
-`normalisation` takes the MDP dataset's statistics when given (the online model then reads states
-on the same scale as the offline ones it is compared with), else the observation box's midpoint
-and half width.
+model sees its `features` columns of the raw observation, encoded by its `NetworkInput` (guarded,
+the leader gap encoded, standardised: `models.inputs`), as `models.evaluate` does. An online model
+has no dataset of its own: given the MDP dataset it takes that dataset's encoding (it then reads
+states on the same scale, within the same support, as the offline ones it is compared with), else
+`observation_box_input`.
 """
 
 from __future__ import annotations
@@ -38,6 +38,7 @@ from dataclasses import asdict, dataclass, field
 import numpy as np
 import torch
 
+from models.inputs import NetworkInput
 from models.policy import HALF_RANGE
 from pipelines import features as F
 from pipelines.gym_env import OBS_HIGH, OBS_LOW
@@ -73,23 +74,17 @@ class OnlineHistory:
     buffers: "ReplayBuffers | None" = None
 
 
-def normalisation(features: tuple[str, ...], stats: dict[str, dict[str, float]] | None = None):
-    """(mean, std) tensors for an online model: the MDP dataset's `stats` when given (feature →
-    {mean, std}), else the environment's observation box (midpoint, half width)."""
-    for f in features:
-        if f not in F.STATE_NAMES:
-            raise ValueError(f"feature {f!r} is not a state feature; known: {F.STATE_NAMES}")
-    if stats is not None:
-        missing = [f for f in features if f not in stats]
-        if missing:
-            raise ValueError(f"the dataset statistics lack feature(s) {missing}")
-        mean = [stats[f]["mean"] for f in features]
-        std = [stats[f]["std"] for f in features]
-    else:
-        cols = [F.STATE_NAMES.index(f) for f in features]
-        mean = ((OBS_LOW[cols] + OBS_HIGH[cols]) / 2).tolist()
-        std = ((OBS_HIGH[cols] - OBS_LOW[cols]) / 2).tolist()
-    return torch.tensor(mean, dtype=torch.float32), torch.tensor(std, dtype=torch.float32)
+def observation_box_input(features: tuple[str, ...]) -> NetworkInput:
+    """An online model's input without a dataset: the environment's observation box as its support,
+    standardised by the box's midpoint and half width. With a dataset, use its own encoding
+    (`models.data.network_input`) so the online model reads states as the offline ones do."""
+    unknown = [f for f in features if f not in F.STATE_NAMES]
+    if unknown:
+        raise ValueError(f"feature(s) {unknown} are not state features; known: {F.STATE_NAMES}")
+    cols = [F.STATE_NAMES.index(f) for f in features]
+    low, high = OBS_LOW[cols].astype(float), OBS_HIGH[cols].astype(float)
+    return NetworkInput(tuple(features), tuple(low.tolist()), tuple(high.tolist()), None,
+                        tuple(((low + high) / 2).tolist()), tuple(((high - low) / 2).tolist()))
 
 
 class ReplayBuffers:
@@ -152,7 +147,7 @@ def train_online(model, env, steps: int, start_steps: int, exploration_noise: fl
     history, episodes, updates = OnlineHistory(), [0] * E, 0
 
     def normalised(raw: np.ndarray) -> torch.Tensor:
-        return (torch.as_tensor(raw, device=model.device) - model.mean) / model.std
+        return model.inputs.encode(torch.as_tensor(raw, device=model.device))
 
     def run_episode(e: int) -> None:
         nonlocal updates

@@ -24,8 +24,15 @@ from pipelines.ingest import file_sha256
 from pipelines.paths import DataRoot, code_version  # noqa: F401  (code_version: part of this API)
 
 CARD_FORMAT_VERSION = 1
-#: The E1 safety metrics the promotion gate compares (lower is better).
+#: The E1 safety metrics the promotion gate compares with the alias's holder (lower is better).
 GATE_METRICS = ("near_miss_2s", "near_miss_05s", "collisions")
+#: The driving metrics the gate compares with plain IDM in the same runs: a policy that does not
+#: bring its CAVs to the stop line fails whatever its TTC (a stalled vehicle has no conflicts).
+DRIVING_METRICS = ("reached_line_share", "travel_time_mean")
+#: The candidate's reached_line_share may be at most this far below IDM's ...
+REACHED_MARGIN = 0.02
+#: ... and its zone travel time at most this many times IDM's.
+TRAVEL_TIME_RATIO = 1.5
 ALIASES = ("champion", "challenger")
 _VERSION = re.compile(r"^(?P<algo>[a-z0-9]+)-v(?P<n>\d+)$")
 
@@ -67,7 +74,7 @@ class Registry:
         return json.loads(p.read_text()) if p.exists() else []
 
     def list(self) -> list[dict]:
-        cards = [json.loads(p.read_text()) for p in sorted(self._cards().glob("*.json"))] if self._cards().exists() else []
+        cards = [_read_card(p) for p in sorted(self._cards().glob("*.json"))] if self._cards().exists() else []
         aliases = self.aliases()
         for c in cards:
             c["aliases"] = sorted(a for a, v in aliases.items() if v == c["version"])
@@ -120,8 +127,11 @@ class Registry:
             "sha256": digest, "checkpoint": f"checkpoints/{digest}.pt",
             "created_utc": datetime.now(timezone.utc).isoformat(timespec="seconds"),
             "hyperparameters": model.config.as_dict(), "seeds": list(model.config.seeds),
-            "state_features": list(model.features),
-            "normalisation": {"mean": model.mean.tolist(), "std": model.std.tolist()},
+            "precision": model.precision, "state_features": list(model.features),
+            "network_input": model.inputs.as_dict(), "support": model.inputs.support,
+            "control_zone": dataset_manifest.get("control_zone"),
+            "normalisation": {"columns": list(model.inputs.columns), "mean": list(model.inputs.mean),
+                              "std": list(model.inputs.std)},
             "reward": dataset_manifest.get("mdp_config", {}).get("reward", {}),
             "dataset_id": dataset_manifest.get("dataset_id"), "drops": dataset_manifest.get("drops", {}),
             "mdp_config_hash": dataset_manifest.get("mdp_config_hash"), "profile": profile,
@@ -138,7 +148,7 @@ class Registry:
         if not path.exists():
             known = [c["version"] for c in self.list()] + sorted(self.aliases())
             raise RegistryError(f"no model version or alias {ref!r} in {self.base}; known: {known}")
-        card = json.loads(path.read_text())
+        card = _read_card(path)
         if card.get("format_version") != CARD_FORMAT_VERSION:
             raise RegistryError(f"{path}: card format {card.get('format_version')} is not {CARD_FORMAT_VERSION}")
         return card
@@ -160,38 +170,87 @@ class Registry:
 
         return load_checkpoint(self.checkpoint(ref), device=device)
 
-    def promote(self, version: str, alias: str, candidate: dict, incumbent: dict | None) -> tuple[bool, str]:
-        """Move `alias` to `version` if it is not worse than the alias's current holder on the E1
-        safety metrics (near-miss rates, collisions) measured in the same evaluation."""
+    def promote(self, version: str, alias: str, candidate: dict, incumbent: dict | None, *,
+                idm: dict | None) -> tuple[bool, str]:
+        """Move `alias` to `version` if, measured in the same evaluation, it drives (its
+        reached_line_share at most `REACHED_MARGIN` below plain IDM's `idm` row and its zone travel
+        time at most `TRAVEL_TIME_RATIO` times IDM's), had no collision, and is not worse than the
+        alias's current holder on the E1 safety metrics (near-miss rates, collisions)."""
         if alias not in ALIASES:
             raise RegistryError(f"unknown alias {alias!r}; known: {list(ALIASES)}")
         with self._lock():
-            return self._promote(version, alias, candidate, incumbent)
+            return self._promote(version, alias, candidate, incumbent, idm)
 
-    def _promote(self, version: str, alias: str, candidate: dict, incumbent: dict | None) -> tuple[bool, str]:
+    def _promote(self, version: str, alias: str, candidate: dict, incumbent: dict | None,
+                 idm: dict | None) -> tuple[bool, str]:
         self.card(version)
         current = self.aliases().get(alias)
         if current == version:
             return True, f"{version} already holds {alias}"  # no move, no history entry
         if float(candidate["collisions"]) > 0:
             return False, f"{version} had {int(candidate['collisions'])} collision(s): never given an alias"
+        if idm is None:
+            return False, f"{version}: an evaluation beside plain IDM in the same runs is needed to judge its driving"
+        stalls = driving_shortfalls(candidate, idm)
+        if stalls:
+            return False, f"{version} does not drive: {'; '.join(stalls)}"
         if current is not None:
             if incumbent is None:
                 return False, f"{alias} is {current}: an evaluation of both in the same run is needed"
-            worse = [m for m in GATE_METRICS if float(candidate[m]) > float(incumbent[m]) + 1e-12]
+            worse = [m for m in GATE_METRICS if _num(candidate.get(m)) > _num(incumbent.get(m)) + 1e-12]
             if worse:
                 return False, f"{version} is worse than {current} on {', '.join(worse)}"
-        reason = "no previous holder" if current is None else f"not worse than {current} on {', '.join(GATE_METRICS)}"
+        reason = ("drives like IDM; " + ("no previous holder" if current is None
+                                         else f"not worse than {current} on {', '.join(GATE_METRICS)}"))
         aliases = {**self.aliases(), alias: version}
         write_text_atomic(self._aliases_path(), json.dumps(aliases, indent=2, sort_keys=True))
         # The alias first, then its history: a crash in between loses one history entry, never
         # records a move that did not happen.
         entry = {"alias": alias, "version": version, "previous": current,
                  "utc": datetime.now(timezone.utc).isoformat(timespec="seconds"), "reason": reason,
-                 "candidate": _plain(candidate), "incumbent": _plain(incumbent) if incumbent is not None else None}
+                 "candidate": _plain(candidate), "incumbent": _plain(incumbent) if incumbent is not None else None,
+                 "idm": _plain(idm)}
         history = [*self.promotions(), entry]
         write_text_atomic(self._promotions_path(), json.dumps(history, indent=2, sort_keys=True))
         return True, f"{alias} -> {version}"
+
+
+def driving_shortfalls(candidate: dict, idm: dict) -> list[str]:
+    """What keeps a candidate from counting as a policy that drives, against plain IDM's row from
+    the same runs (empty: it drives). Missing values fail: a policy whose CAVs never reach the
+    stop line has no travel time to compare."""
+    out = []
+    reached, ref = candidate.get("reached_line_share"), idm.get("reached_line_share")
+    if ref is not None and (reached is None or float(reached) < float(ref) - REACHED_MARGIN - 1e-12):
+        out.append(f"reached_line_share {_fmt(reached)} is more than {REACHED_MARGIN:g} below IDM's {_fmt(ref)}")
+    tt, tt_ref = candidate.get("travel_time_mean"), idm.get("travel_time_mean")
+    if tt_ref is not None and (tt is None or float(tt) > TRAVEL_TIME_RATIO * float(tt_ref) + 1e-9):
+        out.append(f"zone travel time {_fmt(tt)} s exceeds {TRAVEL_TIME_RATIO:g}× IDM's {_fmt(tt_ref)} s")
+    return out
+
+
+def _read_card(path: Path) -> dict:
+    """A card file, or a one-line RegistryError naming it when it is not a card (bad JSON, not an object)."""
+    try:
+        card = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, ValueError) as e:
+        raise RegistryError(f"{path}: not a readable model card ({str(e).splitlines()[0]})") from None
+    if (not isinstance(card, dict) or not isinstance(card.get("version"), str) or not _VERSION.match(card["version"])
+            or not isinstance(card.get("algorithm"), str)):
+        raise RegistryError(f"{path}: not a model card (a JSON object with a 'version' such as 'crr-v1' "
+                            "and an 'algorithm')")
+    return card
+
+
+def _num(x) -> float:
+    """A gate metric as a number: a near-miss rate that is undefined (no step closed on a leader) counts as 0."""
+    if x is None or (isinstance(x, float) and math.isnan(x)):
+        return 0.0
+    return float(x)
+
+
+def _fmt(x) -> str:
+    return "none" if x is None else f"{float(x):.3g}"
 
 
 def _plain(metrics: dict) -> dict:

@@ -16,7 +16,8 @@ class TrainingRun:
     model: object
     #: The losses logged during the gradient steps (`Algorithm.fit`'s history).
     history: list[dict] = field(default_factory=list)
-    #: Per epoch and ensemble member: {epoch, step, member, seed, return, ttc_mean, jerk_mean}.
+    #: Per epoch and ensemble member: {epoch, step, member, seed, return, ttc_mean, jerk_mean,
+    #: reached_share, travel_time_mean} (`models.evaluate.policy_returns`).
     evaluation_curve: list[dict] = field(default_factory=list)
     #: Online training only: {member, seed, episode, return, length, env_steps, terminated} per episode.
     online_episodes: list[dict] = field(default_factory=list)
@@ -37,9 +38,12 @@ def epoch_sizes(steps: int, epochs: int) -> list[int]:
     return [base + (1 if i < extra else 0) for i in range(epochs)]
 
 
+EVALUATION_FIELDS = ("return", "ttc_mean", "jerk_mean", "reached_share", "travel_time_mean")
+
+
 def evaluation_rows(model, epoch: int, evals: list[dict]) -> list[dict]:
     return [{"epoch": epoch, "step": model.steps, "member": e["member"], "seed": model.config.seeds[e["member"]],
-             "return": e["return"], "ttc_mean": e["ttc_mean"], "jerk_mean": e["jerk_mean"]} for e in evals]
+             **{k: e[k] for k in EVALUATION_FIELDS}} for e in evals]
 
 
 def train_offline(model, data: TensorData, steps: int, epochs: int, eval_episodes: int, eval_seed: int = 123,
@@ -63,19 +67,20 @@ def train_offline(model, data: TensorData, steps: int, epochs: int, eval_episode
 def train_td3_online(ds, profile, home: str | None = None,
                      progress: Callable[[int, int, list[dict]], None] | None = None,
                      seeds: tuple[int, ...] | None = None) -> TrainingRun:
-    """TD3 online in the SUMO environment for `profile.td3_env_steps` steps per seed, states on the
-    dataset's scale; its curve: the returns of its own training episodes (`online_episodes`) and
+    """TD3 online in the SUMO environment for `profile.td3_env_steps` steps per seed, in the dataset's
+    control zone and reading states as the offline policies do (the dataset's encoding); its curve: the returns of its own training episodes (`online_episodes`) and
     the evaluation episodes after training (`evaluation_curve`, one epoch)."""
-    from models.online import OnlineConfig, normalisation, train_online
+    from models.data import network_input
+    from models.evaluate import training_scenario
+    from models.online import OnlineConfig, train_online
     from models.td3 import TD3, TD3Config
     from pipelines.gym_env import SpeedGuidanceEnv
 
-    features = tuple(ds.manifest["state_features"])
-    mean, std = normalisation(features, ds.stats)
-    model = TD3(TD3Config(seeds=seeds or tuple(range(profile.train_seeds))), features, mean, std)
+    model = TD3(TD3Config(seeds=seeds or tuple(range(profile.train_seeds))), network_input(ds))
     cfg = OnlineConfig(steps=profile.td3_env_steps, start_steps=profile.td3_start_steps,
                        log_every=max(1, profile.td3_env_steps // 50))
-    online = train_online(model, lambda: SpeedGuidanceEnv(home=home), **cfg.as_dict())
+    scenario = training_scenario(model, ds.manifest.get("site"))  # the dataset's control zone
+    online = train_online(model, lambda: SpeedGuidanceEnv(scenario=scenario, home=home), **cfg.as_dict())
     run = TrainingRun(model, history=online.updates, online_episodes=online.episodes, online_config=cfg.as_dict())
     if profile.train_eval_episodes:
         run.evaluation_curve = evaluation_rows(model, 1, policy_returns(model, profile.train_eval_episodes, 123,

@@ -1,6 +1,8 @@
 """Optuna tuning of CRR over the paper's search space (§5.1): actor and critic learning rates,
 batch size, γ and β. The objective is the mean over seeds of the SUMO evaluation return after
-training; intermediate values (after each epoch) feed the pruner. The study lives in a journal
+training, in the environment that hands the ego over where the data begins (the control zone of
+the dataset's support, `models.evaluate`), so a policy that stalls there scores its low-speed
+penalties; intermediate values (after each epoch) feed the pruner. The study lives in a journal
 file under the data root, so running again continues it; `optuna-dashboard <file>` shows it.
 """
 
@@ -12,11 +14,14 @@ from pathlib import Path
 
 import numpy as np
 import optuna
+from optuna.study import MaxTrialsCallback
 from optuna.storages.journal import JournalFileBackend, JournalFileOpenLock, JournalStorage
 
 from models.crr import CRR, CRRConfig
 from models.data import TensorData
 from models.evaluate import policy_returns
+from pipelines.paths import DataRoot
+from pipelines.writer_lock import one_writer
 
 
 @dataclass(frozen=True)
@@ -49,16 +54,27 @@ def journal(path: Path) -> JournalStorage:
 
 def tune(data: TensorData, cfg: TuningConfig, storage_path: Path, study_name: str, home: str | None = None,
          base: CRRConfig = CRRConfig(), callbacks: list | None = None) -> optuna.Study:
-    """Run trials until the study holds `cfg.trials` finished ones (a re-run resumes)."""
+    """Run trials until the study holds `cfg.trials` finished ones (a re-run resumes), under the
+    data root's writer lock (`pipelines.writer_lock`: a second tuner of the same root is refused
+    with who holds it), so a study never holds more than `cfg.trials` finished trials."""
+    with one_writer(DataRoot.resolve(home), f"ilsg tune {study_name}"):
+        return _tune(data, cfg, storage_path, study_name, home, base, callbacks)
+
+
+def _tune(data, cfg, storage_path, study_name, home, base, callbacks) -> optuna.Study:
     # The sampler and pruner are not stored with the study (STACK-NOTES): pass them every time.
     study = optuna.create_study(study_name=study_name, storage=journal(storage_path), direction="maximize",
                                 load_if_exists=True, sampler=optuna.samplers.TPESampler(seed=0),
                                 pruner=optuna.pruners.MedianPruner(n_startup_trials=2, n_warmup_steps=0))
+    # A trial still RUNNING now was left by a process that died (kill -9): no other writer can be
+    # running it while this one holds the lock, and a journal has no heartbeat to expire it.
+    for t in study.get_trials(deepcopy=False, states=(optuna.trial.TrialState.RUNNING,)):
+        study.tell(t.number, state=optuna.trial.TrialState.FAIL)
 
     def objective(trial: optuna.Trial) -> float:
         params = search_space(trial)
         config = dataclasses.replace(base, seeds=tuple(range(cfg.seeds)), **params)
-        model = CRR(config, data.features, data.mean, data.std)
+        model = CRR(config, data.inputs)
         score = float("nan")
         for epoch in range(cfg.epochs):
             model.fit(data, cfg.steps_per_epoch)
@@ -70,7 +86,10 @@ def tune(data: TensorData, cfg: TuningConfig, storage_path: Path, study_name: st
                 raise optuna.TrialPruned()
         return score
 
-    done = sum(t.state in (optuna.trial.TrialState.COMPLETE, optuna.trial.TrialState.PRUNED) for t in study.trials)
+    finished = (optuna.trial.TrialState.COMPLETE, optuna.trial.TrialState.PRUNED)
+    done = sum(t.state in finished for t in study.trials)
     if done < cfg.trials:
-        study.optimize(objective, n_trials=cfg.trials - done, callbacks=callbacks)
+        # The cap is checked after every trial against the storage, not only counted here.
+        cap = MaxTrialsCallback(cfg.trials, states=finished)
+        study.optimize(objective, n_trials=cfg.trials - done, callbacks=[cap, *(callbacks or [])])
     return study

@@ -19,6 +19,10 @@ from pipelines.paths import DataRoot
 from pipelines.synth import SynthConfig, synthesize_drop
 
 
+#: The simulation benchmark's control zone (m before the stop line): longer than the 400 m approach.
+BENCH_ZONE_M = 1000.0
+
+
 def bench_drop(root: DataRoot, minutes: float, seed: int = 1) -> Path:
     """A synthetic drop of that length, made once and kept in the cache for later benchmark runs."""
     drop = root.cache / "bench" / f"bench_{minutes:g}min_s{seed}"
@@ -93,7 +97,9 @@ def bench_sim(root: DataRoot, duration_s: float = 600.0, seed: int = 1) -> dict[
     from pipelines.sumo_network import build_network
 
     site = get_site()
-    scn = ScenarioConfig(duration_s=duration_s, warmup_s=60.0, seed=seed, mpr=1.0)
+    # The control zone is the whole approach here: every CAV is decided for from its departure and
+    # every vehicle-step recorded, the harness's worst case (evaluations hand over at the data's zone).
+    scn = ScenarioConfig(duration_s=duration_s, warmup_s=60.0, seed=seed, mpr=1.0, zone_start_m=BENCH_ZONE_M)
     net = build_network(site, root)
     # Interleaved, best of REPEATS for both timed sides: this machine's timings wander by a third
     # between runs, and interleaving gives both sides the same weather.
@@ -114,12 +120,13 @@ def bench_sim(root: DataRoot, duration_s: float = 600.0, seed: int = 1) -> dict[
     with_mpc = run_episode(site, scn, mpc, root=root)
     # The paper-sized CRR actor (2 x 256); its weights are untrained, its inference cost is the point.
     from models.crr import CRR, CRRConfig
+    from models.inputs import NetworkInput
     from pipelines import features as F
     from pipelines.controllers.policy import PolicyController
 
     with tempfile.TemporaryDirectory(dir=root.cache) as tmp:
-        ckpt = CRR(CRRConfig(), F.STATE_NAMES, np.zeros(len(F.STATE_NAMES)), np.ones(len(F.STATE_NAMES))).save(
-            Path(tmp) / "crr.pt")
+        inputs = NetworkInput.unguarded(F.STATE_NAMES, np.zeros(len(F.STATE_NAMES)), np.ones(len(F.STATE_NAMES)))
+        ckpt = CRR(CRRConfig(), inputs).save(Path(tmp) / "crr.pt")
         with_policy = run_episode(site, scn, PolicyController(ckpt), root=root)
     solves = np.asarray(mpc.solve_times)
     return {"controlled_s": round(controlled, 3), "bare_sumo_s": round(bare, 3),

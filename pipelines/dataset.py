@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import math
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -14,6 +15,8 @@ from pipelines import features as F
 from pipelines.atomic import write_atomic, write_text_atomic
 from pipelines.mdp import MdpConfig, assign_split
 from pipelines.paths import DataRoot
+from pipelines.sites import DEFAULT_SITE, get_site
+from pipelines.support import control_zone, feature_support
 
 DATASET_TABLE = "mdp_dataset"
 
@@ -35,14 +38,20 @@ def normalisation_stats(train: pl.DataFrame) -> dict[str, dict[str, float]]:
     for col in (*F.STATE_NAMES, "a"):
         s = train[col]
         std = float(s.std()) if s.len() > 1 else 0.0
-        out[col] = {"mean": float(s.mean()), "std": std if std > 1e-9 else 1.0,
+        out[col] = {"mean": float(s.mean()), "std": std if std > 1e-9 or std != std else 1.0,
                     "min": float(s.min()), "max": float(s.max())}
+        # A dataset that cannot be normalised cannot be written (issue #11: a speed of 1e308 made std inf).
+        bad = {k: v for k, v in out[col].items() if not math.isfinite(v)}
+        if bad:
+            raise ValueError(f"the training split's statistics of {col!r} are not finite ({bad}): a drop holds "
+                             "values no normalisation survives; the dataset is not written")
     return out
 
 
 def build_dataset(parts: dict[str, pl.DataFrame], drop_hashes: dict[str, dict[str, str]],
-                  cfg: MdpConfig, profile: str) -> Dataset:
-    """Concatenate the drops' transitions, split by episode, and describe the result."""
+                  cfg: MdpConfig, profile: str, site: str = DEFAULT_SITE) -> Dataset:
+    """Concatenate the drops' transitions, split by episode, and describe the result: the manifest
+    records the support the training split has and the control zone it defines (`pipelines.support`)."""
     if not parts:
         raise ValueError("no drop has MDP transitions yet: materialize mdp_transitions for a drop first")
     drops = sorted(parts)
@@ -56,6 +65,8 @@ def build_dataset(parts: dict[str, pl.DataFrame], drop_hashes: dict[str, dict[st
                        sort_keys=True)
     dataset_id = hashlib.sha256(ident.encode()).hexdigest()[:16]
     episodes = df.group_by("split").agg(pl.col("episode_id").n_unique()).iter_rows()
+    stats = normalisation_stats(train)
+    support = feature_support(stats)
     manifest = {
         "dataset_id": dataset_id,
         "drops": {d: drop_hashes.get(d, {}) for d in drops},
@@ -66,8 +77,11 @@ def build_dataset(parts: dict[str, pl.DataFrame], drop_hashes: dict[str, dict[st
         "rows": df.height,
         "episodes": {k: int(v) for k, v in episodes},
         "rows_by_split": {k: int(v) for k, v in df.group_by("split").len().iter_rows()},
+        "site": site,
+        "support": support,
+        "control_zone": control_zone(get_site(site), support),
     }
-    return Dataset(df, normalisation_stats(train), manifest)
+    return Dataset(df, stats, manifest)
 
 
 def variant_table(name: str) -> str:
@@ -85,9 +99,17 @@ def write_dataset(root: DataRoot, ds: Dataset, table: str = DATASET_TABLE) -> Pa
     return path
 
 
+def read_manifest(root: DataRoot, table: str = DATASET_TABLE) -> dict:
+    """The dataset's manifest alone (its id, drops, support and control zone), without its rows."""
+    path = root.lake_table(table) / "manifest.json"
+    if not path.exists():
+        raise FileNotFoundError(f"no MDP dataset at {path.parent}: materialize mdp_dataset first")
+    return json.loads(path.read_text())
+
+
 def read_dataset(root: DataRoot, table: str = DATASET_TABLE) -> Dataset:
     base = root.lake_table(table)
     if not (base / "manifest.json").exists():
         raise FileNotFoundError(f"no MDP dataset at {base}: materialize mdp_dataset first")
-    return Dataset(pl.read_parquet(base / "part-0.parquet"), json.loads((base / "stats.json").read_text()),
+    return Dataset(pl.read_parquet(base / "part-0.parquet", glob=False), json.loads((base / "stats.json").read_text()),
                    json.loads((base / "manifest.json").read_text()))

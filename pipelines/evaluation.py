@@ -22,11 +22,11 @@ from pipelines.controllers import make_controller
 from pipelines.faults import FaultConfig
 from pipelines.paths import DataRoot
 from pipelines.scenario import ScenarioConfig
-from pipelines.simulation import run_episode
-from pipelines.sites import get_site
+from pipelines.simulation import VEHICLE_COLUMNS, run_episode
+from pipelines.sites import DEFAULT_SITE, get_site
 
 STEP_COLUMNS = ["eval_id", "method", "mpr", "volume", "seed", "variant", "fault", "veh_id", "is_cav", "t_s",
-                "lane", "d", "v", "a", "jerk", "gap", "ttc", "time_headway", "phase", "leader_id"]
+                "lane", "d", "v", "a", "jerk", "gap", "ttc", "time_headway", "phase", "leader_id", "controlled", "ood"]
 
 
 @dataclass(frozen=True)
@@ -35,7 +35,7 @@ class EpisodeSpec:
     method: str
     scenario: ScenarioConfig
     fault: FaultConfig = FaultConfig()
-    site: str = "university_alafaya"
+    site: str = DEFAULT_SITE
     #: The name results carry in their `method` column ("crr" for "policy:crr-v3"); default `method`.
     label: str = ""
 
@@ -53,32 +53,40 @@ class EpisodeSpec:
 @dataclass
 class EvaluationResult:
     steps: pl.DataFrame
+    #: One row per vehicle of the study approach per episode (`simulation.VEHICLE_COLUMNS` + keys).
+    vehicles: pl.DataFrame
     episodes: pl.DataFrame
     collisions: pl.DataFrame
+    #: One row per episode: the controller's decisions and time, the episode's window and zone.
     decisions: pl.DataFrame
 
     def summary(self, by: list[str] | None = None) -> pl.DataFrame:
         by = by or ["method", "mpr", "volume", "variant", "fault", "is_cav"]
-        evaluated = float(self.decisions["evaluated_s"].max()) if self.decisions.height else 0.0
-        return metrics.summarize(self.steps, self.collisions, by, evaluated, self.decisions)
+        return metrics.summarize(self.steps, self.vehicles, self.collisions, self.decisions, by)
 
 
 def _run(spec: EpisodeSpec, home: str) -> dict:
     """Worker: one episode, returned as plain tables (picklable)."""
     root = DataRoot.resolve(home)
-    res = run_episode(get_site(spec.site), spec.scenario, make_controller(spec.method, root), spec.fault,
+    site = get_site(spec.site)
+    res = run_episode(site, spec.scenario, make_controller(spec.method, root), spec.fault,
                       root, method=spec.method)
     keys = {"eval_id": spec.eval_id, "method": spec.method_name, "mpr": spec.scenario.mpr,
             "volume": spec.scenario.volume, "seed": spec.scenario.seed, "variant": spec.scenario.variant,
             "fault": spec.fault.name}
     steps = res.steps.with_columns(*[pl.lit(v).alias(k) for k, v in keys.items()]).select(STEP_COLUMNS)
+    vehicles = res.vehicles.with_columns(*[pl.lit(v).alias(k) for k, v in keys.items()]).select(
+        *keys, *VEHICLE_COLUMNS)
     coll = pl.DataFrame(res.collisions, schema={"t_s": pl.Float64, "collider": pl.String, "victim": pl.String,
                                                 "type": pl.String, "lane": pl.String})
     coll = coll.with_columns(*[pl.lit(v).alias(k) for k, v in keys.items()])
+    scn = spec.scenario
     dec = pl.DataFrame([{**keys, "controller": spec.method, "decisions": res.decisions, "decision_time_s": res.decision_time_s,
-                         "wall_s": res.wall_s, "sim_s": res.sim_s,
-                         "evaluated_s": spec.scenario.duration_s - spec.scenario.warmup_s}])
-    return {"steps": steps, "collisions": coll, "decisions": dec}
+                         "wall_s": res.wall_s, "sim_s": res.sim_s, "evaluated_s": scn.duration_s - scn.warmup_s,
+                         "warmup_s": scn.warmup_s, "duration_s": scn.duration_s, "step_s": scn.step_s,
+                         "zone_start_m": res.meta["zone_start_m"], "approach_length_m": res.meta["approach_length_m"],
+                         "free_speed_mps": site.speed_limit_mps, "cycle_s": site.cycle_s}])
+    return {"steps": steps, "vehicles": vehicles, "collisions": coll, "decisions": dec}
 
 
 def evaluate(specs: list[EpisodeSpec], root: DataRoot, workers: int = 1,
@@ -98,17 +106,17 @@ def evaluate(specs: list[EpisodeSpec], root: DataRoot, workers: int = 1,
                 if progress:
                     progress(i, len(specs))
     steps = pl.concat([p["steps"] for p in parts])
+    vehicles = pl.concat([p["vehicles"] for p in parts])
     collisions = pl.concat([p["collisions"] for p in parts], how="diagonal_relaxed")
     decisions = pl.concat([p["decisions"] for p in parts])
-    episodes = metrics.summarize(steps, collisions, [*metrics.KEYS, "is_cav"],
-                                 float(decisions["evaluated_s"].max()), decisions)
-    return EvaluationResult(steps, episodes, collisions, decisions)
+    episodes = metrics.summarize(steps, vehicles, collisions, decisions, [*metrics.KEYS, "is_cav"])
+    return EvaluationResult(steps, vehicles, episodes, collisions, decisions)
 
 
 def write_evaluation(out_dir: Path, result: EvaluationResult) -> dict[str, Path]:
-    """steps.parquet, episodes.parquet, summary.parquet, collisions.parquet, decisions.parquet, atomically each."""
+    """steps, vehicles, episodes, summary, collisions and decisions as parquet, atomically each."""
     out_dir = Path(out_dir)
-    tables = {"steps": result.steps, "episodes": result.episodes, "summary": result.summary(),
+    tables = {"steps": result.steps, "vehicles": result.vehicles, "episodes": result.episodes, "summary": result.summary(),
               "collisions": result.collisions, "decisions": result.decisions}
     paths = {}
     for name, df in tables.items():

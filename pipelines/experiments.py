@@ -44,9 +44,12 @@ def experiment_dir(root: DataRoot, name: str) -> Path:
     return root.lake / "experiments" / name
 
 
-def base_scenario(profile: Profile) -> ScenarioConfig:
-    """Every experiment's episode: the profile's duration and warm-up (E1 and the gate: MPR 1, medium)."""
-    return ScenarioConfig(duration_s=profile.eval_duration_s, warmup_s=profile.eval_warmup_s)
+def base_scenario(profile: Profile, zone_start_m: float | None = None) -> ScenarioConfig:
+    """Every experiment's episode: the profile's duration and warm-up, the control zone of the
+    policies' data (`pipelines.support`; None: the site's field of view), and E1's and the gate's
+    MPR 1 at medium volume. Every method of an experiment is measured over the same zone."""
+    return ScenarioConfig(duration_s=profile.eval_duration_s, warmup_s=profile.eval_warmup_s,
+                          zone_start_m=zone_start_m)
 
 
 def controllers(versions: dict[str, str]) -> dict[str, str]:
@@ -54,18 +57,19 @@ def controllers(versions: dict[str, str]) -> dict[str, str]:
     return {m: (f"policy:{versions[m]}" if m in LEARNED else m) for m in METHODS if m in versions or m not in LEARNED}
 
 
-def e1_specs(profile: Profile, versions: dict[str, str]) -> list[EpisodeSpec]:
-    return scenario_grid(controllers(versions), [1.0], ["medium"], profile.eval_seeds, base_scenario(profile))
+def e1_specs(profile: Profile, versions: dict[str, str], zone_start_m: float | None = None) -> list[EpisodeSpec]:
+    return scenario_grid(controllers(versions), [1.0], ["medium"], profile.eval_seeds,
+                         base_scenario(profile, zone_start_m))
 
 
-def e2_specs(profile: Profile, crr_version: str) -> list[EpisodeSpec]:
+def e2_specs(profile: Profile, crr_version: str, zone_start_m: float | None = None) -> list[EpisodeSpec]:
     return scenario_grid({"crr": f"policy:{crr_version}"}, list(profile.mprs), list(profile.volumes),
-                         profile.eval_seeds, base_scenario(profile))
+                         profile.eval_seeds, base_scenario(profile, zone_start_m))
 
 
-def variant_specs(profile: Profile, variants: dict[str, str]) -> list[EpisodeSpec]:
+def variant_specs(profile: Profile, variants: dict[str, str], zone_start_m: float | None = None) -> list[EpisodeSpec]:
     """E3/E4: one retrained CRR per variant (name → version), the variant in the results' `variant`."""
-    base = base_scenario(profile)
+    base = base_scenario(profile, zone_start_m)
     return [EpisodeSpec(f"policy:{version}", replace(base, seed=s, variant=name), label="crr")
             for name, version in variants.items() for s in range(profile.eval_seeds)]
 
@@ -86,8 +90,8 @@ def faults(profile: Profile) -> dict[str, FaultConfig]:
     return {f.name: f for f in out}
 
 
-def e5_specs(profile: Profile, champion: str) -> list[EpisodeSpec]:
-    base = base_scenario(profile)
+def e5_specs(profile: Profile, champion: str, zone_start_m: float | None = None) -> list[EpisodeSpec]:
+    base = base_scenario(profile, zone_start_m)
     return [EpisodeSpec(f"policy:{champion}", replace(base, seed=s), fault, label="crr")
             for fault in faults(profile).values() for s in range(profile.eval_seeds)]
 

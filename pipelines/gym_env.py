@@ -1,10 +1,14 @@
 """A gymnasium environment on the evaluation scenario, for online RL (TD3, paper Table 3).
 
-One ego CAV departs on a random through lane of the study approach into the scenario's mixed
-traffic; each step is 0.5 s; the observation is the MDP state (`pipelines.features`), the
-action the acceleration, applied through the same safety law as every evaluated controller,
-and the reward comes from `pipelines.rewards`, exactly as in the offline MDP. The episode
-terminates when the ego reaches the stop line and is truncated after `max_steps`.
+One ego CAV departs at 0 m/s on a random through lane of the study approach into the scenario's
+mixed traffic and SUMO's IDM drives it, like any vehicle, until it enters the control zone
+(`ScenarioConfig.zone_start`, the data's support: `pipelines.support`); the episode starts
+there, so the first observation lies where the offline data lies (a human driver entering the
+drone's view at speed). Each step is 0.5 s; the observation is the MDP state
+(`pipelines.features`), the action the acceleration, applied through the same safety law as
+every evaluated controller, and the reward comes from `pipelines.rewards`, exactly as in the
+offline MDP. The episode terminates when the ego reaches the stop line and is truncated after
+`max_steps`.
 libsumo holds one simulation per process: one environment per process.
 """
 
@@ -22,7 +26,7 @@ from pipelines.paths import DataRoot
 from pipelines.rewards import RewardConfig, reward_parts, time_to_collision, total_reward
 from pipelines.scenario import CAV_TYPE, IDM_PARAMS, ScenarioConfig, write_routes
 from pipelines.simulation import SignalProgram, observe, shield_speeds, sumo_command
-from pipelines.sites import get_site
+from pipelines.sites import DEFAULT_SITE, get_site
 from pipelines.demand import approach_lanes
 from pipelines.sumo_network import build_network, load_libsumo
 
@@ -38,13 +42,14 @@ class SpeedGuidanceEnv(gym.Env):
 
     def __init__(self, scenario: ScenarioConfig = ScenarioConfig(mpr=0.0, duration_s=3600.0),
                  reward: RewardConfig = RewardConfig(), max_steps: int = 240, warmup_s: float = 60.0,
-                 home: str | None = None, site: str = "university_alafaya"):
+                 home: str | None = None, site: str = DEFAULT_SITE):
         super().__init__()
         self.observation_space = gym.spaces.Box(OBS_LOW, OBS_HIGH, dtype=np.float32)
         self.action_space = gym.spaces.Box(np.float32(F.ACTION_LOW), np.float32(F.ACTION_HIGH), shape=(1,),
                                            dtype=np.float32)
         self.scenario, self.reward_cfg, self.max_steps, self.warmup_s = scenario, reward, max_steps, warmup_s
         self.site = get_site(site)
+        self.zone_start_m = scenario.zone_start(self.site)
         self.root = DataRoot.resolve(home)
         self._traci = None
         self._tmp: tempfile.TemporaryDirectory | None = None
@@ -83,6 +88,12 @@ class SpeedGuidanceEnv(gym.Env):
     def _on_approach(self) -> bool:
         return EGO in self._traci.vehicle.getIDList() and self._traci.vehicle.getRoadID(EGO) == self.site.study_edge
 
+    def _in_zone(self) -> bool:
+        if not self._on_approach():
+            return False
+        v = self._traci.vehicle
+        return v.getLanePosition(EGO) >= self._traci.lane.getLength(v.getLaneID(EGO)) - self.zone_start_m
+
     # -- gymnasium -----------------------------------------------------------------------------
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
@@ -97,12 +108,14 @@ class SpeedGuidanceEnv(gym.Env):
         lanes = approach_lanes(self.site, self.site.study_edge, "through")
         lane = lanes[int(self.np_random.integers(0, len(lanes)))]
         traci.vehicle.add(EGO, route, typeID=CAV_TYPE, departLane=str(lane), departSpeed="0", departPos="base")
-        for _ in range(200):  # until the ego is inserted (its lane's start may be occupied)
+        # SUMO's IDM drives the ego from its departure (0 m/s, the paper's) to the control zone.
+        for _ in range(int(600 / self.scenario.step_s)):
             traci.simulationStep()
-            if self._on_approach():
+            if self._in_zone():
                 break
         else:
-            raise RuntimeError("the ego vehicle could not be inserted on the study approach")
+            raise RuntimeError(f"the ego vehicle did not reach the control zone ({self.zone_start_m:g} m before the "
+                               "stop line) within 600 s of its departure")
         self._obs, self._facts = self._observe()
         self._a_prev, self._steps = 0.0, 0
         return self._clip(self._obs), {}

@@ -23,7 +23,7 @@ def read_partition(root: DataRoot, table: str, drop_id: str) -> pl.DataFrame:
     path = root.lake_partition(table, drop_id)
     if not path.exists():
         raise FileNotFoundError(f"lake table {table!r} has no partition for drop {drop_id!r} ({path})")
-    return pl.read_parquet(path)
+    return pl.read_parquet(path, glob=False)  # paths are literal (a data root may hold `[`, `*`, `?`)
 
 
 def partitions(root: DataRoot, table: str) -> list[str]:

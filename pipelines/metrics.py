@@ -1,20 +1,49 @@
 """The evaluation metrics, each defined once here (and in the README): per vehicle-step rows in,
 per episode and per (method, scenario) summaries out, for CAVs and HDVs separately.
 
+Every metric is taken over the control zone (`pipelines.support`): the harness records only the
+vehicle-steps between the zone's start and the stop line, after the warm-up, for every method.
+Safety (as the paper's Table 4 defines it):
 - TTC (s): gap / (v − v_leader) while closing on a leader (`rewards.time_to_collision`);
   statistics over the steps where it is defined, values above `TTC_CAP_S` counted as the cap
-  (beyond it there is no conflict to speak of).
+  (beyond it there is no conflict to speak of); `ttc_cap_share` says how many the cap touched.
+- near-miss rates `near_miss_2s`, `near_miss_05s`: share of the steps where TTC is defined (the
+  vehicle closes on a leader) with TTC < 2 s, < 0.5 s — the paper's 30–83 % only make sense so;
+  null where TTC is never defined. The share of *all* steps is kept beside it as
+  `near_miss_2s_all_steps`, `near_miss_05s_all_steps`.
+- time headway (s): gap / v with a leader and v > 0.1 m/s, capped at `HEADWAY_CAP_S`
+  (`time_headway_cap_share`: the share the cap touched).
 - jerk (m/s³): |Δa| / Δt between consecutive steps of a vehicle.
-- time headway (s): gap / v with a leader and v > 0.1 m/s, capped at `HEADWAY_CAP_S`.
-- near-miss rates: share of vehicle-steps with TTC < 2 s and < 0.5 s (paper Table 4).
-- collisions: SUMO's collision events involving a vehicle of the group.
-- emergency braking: vehicle-steps decelerating harder than the IDM's 4.5 m/s².
-- travel time (s): from the first step on the study approach to the stop line, for vehicles
-  that enter the approach after recording starts and reach the line before it ends; stops:
-  times a vehicle comes to v < 0.1 m/s after moving.
-- throughput (veh/h): vehicles reaching the stop line per hour of evaluated time, per episode.
+- collisions: SUMO's collision events involving a vehicle of the group; emergency braking:
+  vehicle-steps decelerating harder than the IDM's 4.5 m/s².
+Driving — metrics a stalled or creeping vehicle cannot win:
+- `reached_line_share`: of the vehicles the demand sent onto the study approach after the
+  warm-up early enough to cross the whole approach at free speed and wait out one full signal
+  cycle before the episode ends (the eligible ones), the share that reached the stop line. The
+  demand's schedule decides, not the zone entry: a vehicle that a stalled queue kept out of the
+  zone (or off the road) counts, and did not reach the line;
+- `stopped_share`: of the same vehicles, the share that stood still (v < 0.1 m/s) in the zone
+  for more than one full cycle at a stretch;
+- `travel_time_mean` (s): time in the zone, from the first step inside it to the last before
+  the stop line, of every vehicle that entered it after the warm-up early enough to cross it at
+  free speed and wait out one cycle before the episode ends; a vehicle still in the zone when
+  the episode ends counts with its time so far (a lower bound), never dropped —
+  `travel_time_censored_share` is their share. (`entered` counts every vehicle that entered the
+  zone after the warm-up, the last seconds' ones too.);
+- stops: times a vehicle comes to v < 0.1 m/s after moving; throughput (veh/h): vehicles
+  reaching the stop line per hour of evaluated time, per episode.
+Controllers:
+- `ood_share`: share of a controller's decisions whose observation had a feature outside the
+  policy's training support (clipped into it before the policy saw it); 0 for methods that were
+  not learned or decide nothing (IDM, GLOSA), by definition;
 - decisions per second: controller decisions per second of controller time.
 Mean, standard deviation and coefficient of variation (CV = std / mean) as in Table 4.
+
+Inputs, as `pipelines.evaluation` writes them: the steps (steps.parquet); `vehicles`
+(vehicles.parquet: per vehicle of the study approach, its scheduled `depart_s`, `inserted_s`,
+`zone_s` when it entered the zone and `line_s` its last step before the stop line, null where it
+never happened); `episodes` (decisions.parquet: one row per episode with `EPISODE_COLUMNS` and the
+controller's `decisions` and `decision_time_s`).
 """
 
 from __future__ import annotations
@@ -25,10 +54,14 @@ TTC_CAP_S = 30.0
 HEADWAY_CAP_S = 10.0
 EMERGENCY_DECEL = 4.5
 STOP_SPEED = 0.1
+NEAR_MISS_S = {"2s": 2.0, "05s": 0.5}
 #: A vehicle whose last step on the approach was this close to the stop line reached it
 #: (at 14 m/s a vehicle covers 7 m per 0.5 s step).
 REACHED_D_M = 7.5
 KEYS = ["eval_id", "method", "mpr", "volume", "seed", "variant", "fault"]
+#: What each episode's row in `episodes` must hold for the driving metrics.
+EPISODE_COLUMNS = ["eval_id", "warmup_s", "duration_s", "step_s", "zone_start_m", "approach_length_m",
+                   "free_speed_mps", "cycle_s", "evaluated_s"]
 
 
 def _stats(expr: pl.Expr, name: str) -> list[pl.Expr]:
@@ -37,50 +70,104 @@ def _stats(expr: pl.Expr, name: str) -> list[pl.Expr]:
     return [mean.alias(f"{name}_mean"), std.alias(f"{name}_std"), (std / mean).alias(f"{name}_cv")]
 
 
-def vehicle_table(steps: pl.DataFrame) -> pl.DataFrame:
-    """One row per vehicle: whether it reached the stop line, its travel time and its stops."""
-    v = pl.col("v").sort_by("t_s")
-    # Still on the approach when the episode ends: not reached. Already on it when recording
-    # began: its travel time is unknown (the part before the warm-up's end was not recorded).
-    bounds = [pl.col("t_s").min().over("eval_id").alias("_start"), pl.col("t_s").max().over("eval_id").alias("_end")]
-    return steps.with_columns(*bounds).group_by([*KEYS, "veh_id", "is_cav"]).agg(
-        ((pl.col("d").min() < REACHED_D_M) & (pl.col("t_s").max() < pl.col("_end").first())).alias("reached"),
-        pl.when(pl.col("t_s").min() > pl.col("_start").first())
-        .then(pl.col("t_s").max() - pl.col("t_s").min()).otherwise(None).alias("travel_time_s"),
-        ((v < STOP_SPEED) & (v.shift(1) >= STOP_SPEED)).sum().alias("stops"),
-    )
+def vehicle_table(steps: pl.DataFrame, vehicles: pl.DataFrame, episodes: pl.DataFrame) -> pl.DataFrame:
+    """One row per vehicle of the study approach: whether it was eligible and reached the stop line,
+    whether it entered the zone after the warm-up and its zone travel time (censored at the
+    episode's end), and its longest standstill in the zone."""
+    window = episodes.select(EPISODE_COLUMNS).unique("eval_id")
+    runs = (steps.select(*KEYS, "veh_id", "t_s", "v").sort(*KEYS, "veh_id", "t_s")
+            .with_columns((pl.col("v") < STOP_SPEED).alias("_still")))
+    # Standstills as runs of consecutive still steps (each recorded step is one decision interval);
+    # stops as the moves from moving to still.
+    runs = runs.with_columns(
+        (pl.col("_still") != pl.col("_still").shift(1)).fill_null(True).cum_sum().over([*KEYS, "veh_id"]).alias("_run"),
+        (pl.col("_still") & ~pl.col("_still").shift(1).fill_null(True)).over([*KEYS, "veh_id"]).alias("_stop"))
+    still = (runs.filter(pl.col("_still")).group_by([*KEYS, "veh_id", "_run"]).agg(pl.len().alias("_n"))
+             .group_by([*KEYS, "veh_id"]).agg(pl.col("_n").max().alias("_longest")))
+    stops = runs.group_by([*KEYS, "veh_id"]).agg(pl.col("_stop").sum().alias("stops"))
+    per = (vehicles.join(window, on="eval_id", how="left").join(still, on=[*KEYS, "veh_id"], how="left")
+           .join(stops, on=[*KEYS, "veh_id"], how="left"))
+    reached = pl.col("line_s").is_not_null()
+    entered = pl.col("zone_s") > pl.col("warmup_s")
+    # Scheduled by the demand after the warm-up, early enough to cross the whole approach at free
+    # speed and wait out one cycle: a vehicle a stalled queue kept out of the zone, or off the
+    # road, still counts — and did not reach the line.
+    eligible = (pl.col("depart_s") > pl.col("warmup_s")) & (
+        pl.col("depart_s") + pl.col("approach_length_m") / pl.col("free_speed_mps") + pl.col("cycle_s")
+        <= pl.col("duration_s"))
+    # Timed in the zone: entered after the warm-up, early enough to cross it at free speed and wait
+    # out one cycle (one that entered in the last seconds could not have finished, whatever it did).
+    timed = entered & (pl.col("zone_s") + pl.col("zone_start_m") / pl.col("free_speed_mps") + pl.col("cycle_s")
+                       <= pl.col("duration_s"))
+    longest = pl.col("_longest").fill_null(0) * pl.col("step_s")
+    return per.with_columns(
+        reached.alias("reached"), (reached & (pl.col("line_s") > pl.col("warmup_s"))).alias("reached_in_window"),
+        entered.fill_null(False).alias("entered"), eligible.alias("eligible"), timed.fill_null(False).alias("timed"),
+        pl.when(timed).then(pl.when(reached).then(pl.col("line_s")).otherwise(pl.col("duration_s"))
+                            - pl.col("zone_s")).otherwise(None).alias("travel_time_s"),
+        (timed & ~reached).fill_null(False).alias("censored"),
+        longest.alias("longest_standstill_s"),
+        (longest > pl.col("cycle_s")).alias("stopped_long"),
+        pl.col("stops").fill_null(0),
+    ).drop("_longest", *[c for c in EPISODE_COLUMNS if c != "eval_id"])
 
 
-def summarize(steps: pl.DataFrame, collisions: pl.DataFrame, by: list[str], evaluated_s: float,
-              decisions: pl.DataFrame | None = None) -> pl.DataFrame:
-    """Metrics per group `by` (e.g. KEYS + is_cav for episodes, method + scenario for a table)."""
+def summarize(steps: pl.DataFrame, vehicles: pl.DataFrame, collisions: pl.DataFrame, episodes: pl.DataFrame,
+              by: list[str]) -> pl.DataFrame:
+    """Metrics per group `by` (e.g. KEYS + is_cav for episodes, method + scenario for a table);
+    `vehicles` and `episodes` are the tables described in the module docstring."""
     ttc = pl.col("ttc").clip(upper_bound=TTC_CAP_S)
     thw = pl.col("time_headway").clip(upper_bound=HEADWAY_CAP_S)
     jerk = pl.col("jerk").abs().drop_nulls()  # a vehicle's first step has no previous acceleration
+    defined = pl.col("ttc").is_not_null().sum()
+    near = [e for k, s in NEAR_MISS_S.items() for e in (
+        pl.when(defined > 0).then((pl.col("ttc") < s).sum() / defined).otherwise(None).alias(f"near_miss_{k}"),
+        ((pl.col("ttc") < s).sum() / pl.len()).alias(f"near_miss_{k}_all_steps"))]
+    controlled = pl.col("controlled").sum()
     per = steps.group_by(by).agg(
         pl.len().alias("vehicle_steps"),
         pl.col("veh_id").n_unique().alias("vehicles"),
         *_stats(ttc.drop_nulls(), "ttc"),
+        pl.when(defined > 0).then((pl.col("ttc") > TTC_CAP_S).sum() / defined).otherwise(None).alias("ttc_cap_share"),
         *_stats(jerk, "jerk"),
         *_stats(thw.drop_nulls(), "time_headway"),
-        ((pl.col("ttc") < 2.0).sum() / pl.len()).alias("near_miss_2s"),
-        ((pl.col("ttc") < 0.5).sum() / pl.len()).alias("near_miss_05s"),
+        (pl.col("time_headway") > HEADWAY_CAP_S).sum().truediv(pl.col("time_headway").count())
+        .alias("time_headway_cap_share"),
+        *near,
         (pl.col("a") < -EMERGENCY_DECEL - 1e-6).sum().alias("emergency_braking"),
+        pl.when(controlled > 0).then((pl.col("ood") & pl.col("controlled")).sum() / controlled)
+        .otherwise(0.0).alias("ood_share"),
     )
-    veh = vehicle_table(steps).group_by(by).agg(
-        pl.col("travel_time_s").filter(pl.col("reached")).mean().alias("travel_time_mean"),
-        pl.col("stops").mean().alias("stops_mean"),
-        pl.col("reached").sum().alias("reached"),
+    veh = vehicle_table(steps, vehicles, episodes).group_by(by).agg(
+        pl.col("entered").sum().alias("entered"),
+        pl.col("eligible").sum().alias("eligible"),
+        pl.col("reached_in_window").sum().alias("reached"),
+        pl.when(pl.col("eligible").sum() > 0)
+        .then((pl.col("reached") & pl.col("eligible")).sum() / pl.col("eligible").sum()).otherwise(None)
+        .alias("reached_line_share"),
+        pl.when(pl.col("eligible").sum() > 0)
+        .then((pl.col("stopped_long") & pl.col("eligible")).sum() / pl.col("eligible").sum()).otherwise(None)
+        .alias("stopped_share"),
+        pl.col("travel_time_s").mean().alias("travel_time_mean"),
+        pl.when(pl.col("timed").sum() > 0).then(pl.col("censored").sum() / pl.col("timed").sum())
+        .otherwise(None).alias("travel_time_censored_share"),
+        pl.col("stops").filter(pl.col("entered")).mean().alias("stops_mean"),
     )
-    episodes = steps.group_by(by).agg(pl.struct(KEYS).n_unique().alias("_episodes"))
-    out = per.join(veh, on=by, how="left").join(episodes, on=by, how="left").with_columns(
-        (pl.col("reached") / (evaluated_s * pl.col("_episodes") / 3600.0)).alias("throughput_veh_per_h"),
-    ).drop("_episodes")
+    # Every group the demand had vehicles for, even one none of whose vehicles ever reached the
+    # zone (a policy that stalled them all upstream): its steps-based metrics are empty.
+    hours = (vehicles.select(*dict.fromkeys([*by, "eval_id"])).unique()
+             .join(episodes.select("eval_id", "evaluated_s").unique("eval_id"), on="eval_id", how="left")
+             .group_by(by).agg((pl.col("evaluated_s").sum() / 3600.0).alias("_hours")))
+    out = (veh.join(per, on=by, how="full", coalesce=True).join(hours, on=by, how="left")
+           .with_columns(pl.col("vehicle_steps").fill_null(0), pl.col("vehicles").fill_null(0),
+                         pl.col("ood_share").fill_null(0.0),
+                         (pl.col("reached") / pl.col("_hours")).alias("throughput_veh_per_h"))
+           .drop("_hours"))
     coll = _collisions(steps, collisions, by)
     out = out.join(coll, on=by, how="left").with_columns(pl.col("collisions").fill_null(0))
-    if decisions is not None and decisions.height:
-        dec_keys = [k for k in by if k in decisions.columns]
-        dec = decisions.group_by(dec_keys).agg(
+    if "decisions" in episodes.columns and episodes.height:
+        dec_keys = [k for k in by if k in episodes.columns]
+        dec = episodes.group_by(dec_keys).agg(
             (pl.col("decisions").sum() / pl.col("decision_time_s").sum()).alias("decisions_per_s"),
             (1000 * pl.col("decision_time_s").sum() / pl.col("decisions").sum()).alias("ms_per_decision"),
         )

@@ -5,7 +5,8 @@ Vehicles arrive on every approach as Poisson processes at `volume` vehicles per 
 lane; on the study approach's through lanes each arrival is a CAV with probability `mpr`.
 Arrival times are uniform over time, hence over the signal cycle; lanes are drawn at random
 among the through lanes; every vehicle departs at `depart_speed` (0 by default, as in the
-paper). HDVs and CAVs share the IDM parameters; CAVs are told apart by their vType.
+paper). HDVs and CAVs share the IDM parameters; CAVs are told apart by their vType. A CAV is
+driven by SUMO's IDM until it enters the control zone (`zone_start_m`), by its controller there.
 """
 
 from __future__ import annotations
@@ -17,6 +18,7 @@ import numpy as np
 
 from pipelines.demand import approach_lanes, poisson_arrivals
 from pipelines.sites import Site
+from pipelines.support import zone_start_m
 
 #: Vehicles per hour per lane on every approach.
 VOLUME_LEVELS = {"low": 100.0, "medium": 200.0, "high": 300.0}
@@ -49,6 +51,9 @@ class ScenarioConfig:
     step_s: float = 0.5
     #: Name of the experiment variant (fault, ablation) the results belong to.
     variant: str = "default"
+    #: Where the controller takes over a CAV, in m before the stop line: the control zone's start
+    #: (`pipelines.support`; before it SUMO's IDM drives the CAV). None: the site's field of view.
+    zone_start_m: float | None = None
 
     @property
     def veh_per_h_per_lane(self) -> float:
@@ -59,6 +64,10 @@ class ScenarioConfig:
         except ValueError:
             raise ValueError(f"unknown volume level {self.volume!r}; known: {', '.join(VOLUME_LEVELS)} "
                              "or a number of vehicles per hour per lane") from None
+
+    def zone_start(self, site: Site) -> float:
+        """The control zone's start on `site` (m before the stop line)."""
+        return float(self.zone_start_m) if self.zone_start_m is not None else zone_start_m(site)
 
     def as_dict(self) -> dict:
         return asdict(self)
@@ -71,8 +80,17 @@ def _vtype(type_id: str, color: str, glosa: bool) -> str:
             f'length="5.0" speedFactor="1.0" speedDev="0" color="{color}" {attrs}>{param}</vType>')
 
 
-def write_routes(path: Path, site: Site, cfg: ScenarioConfig, glosa: bool) -> dict[str, bool]:
-    """The routes file of the scenario; returns {vehicle id: is_cav}."""
+@dataclass(frozen=True)
+class Demand:
+    """Who the routes file sends: every vehicle's kind, and when each vehicle of the study
+    approach is scheduled to depart (whether or not SUMO could insert it then)."""
+
+    kinds: dict[str, bool]
+    study_departures: dict[str, float]
+
+
+def write_routes(path: Path, site: Site, cfg: ScenarioConfig, glosa: bool) -> Demand:
+    """The routes file of the scenario, and the demand it holds."""
     rng = np.random.default_rng(cfg.seed)
     lines = ['<?xml version="1.0" encoding="UTF-8"?>', "<routes>",
              _vtype(HDV_TYPE, "1,1,0", False), _vtype(CAV_TYPE, "0,0.6,1", glosa)]
@@ -87,12 +105,14 @@ def write_routes(path: Path, site: Site, cfg: ScenarioConfig, glosa: bool) -> di
         is_cav = bool(c) and m.approach == site.study_edge and m.turn == "through"
         vehicles.append((round(float(t), 1), m.approach, int(mi), int(lane), is_cav))
     vehicles.sort()
-    kinds = {}
+    kinds, study = {}, {}
     for k, (t, approach, mi, lane, is_cav) in enumerate(vehicles):
         vid = f"{'cav' if is_cav else 'hdv'}{k}"
         kinds[vid] = is_cav
+        if approach == site.study_edge:
+            study[vid] = t
         lines.append(f'    <vehicle id="{vid}" type="{CAV_TYPE if is_cav else HDV_TYPE}" route="r{mi}" '
                      f'depart="{t:.1f}" departLane="{lane}" departSpeed="{cfg.depart_speed}" departPos="base"/>')
     lines.append("</routes>")
     path.write_text("\n".join(lines) + "\n", encoding="utf-8")
-    return kinds
+    return Demand(kinds, study)

@@ -5,6 +5,12 @@ from __future__ import annotations
 import polars as pl
 import pandera.polars as pa
 
+from pipelines import citysim
+
+#: The drop contract's plausibility bounds (`pipelines.citysim`) in the lake's units.
+MAX_SPEED_MPS = citysim.MAX_SPEED_MPH * citysim.MPH_TO_MPS
+MAX_ANGLE = citysim.MAX_ABS_ANGLE_DEG
+
 
 class RawTrajectories(pa.DataFrameModel):
     """One row per frame and tracked vehicle of a drop, in SI units, CitySim frame (y down)."""
@@ -12,7 +18,7 @@ class RawTrajectories(pa.DataFrameModel):
     drop_id: str
     frame: int = pa.Field(ge=0)
     car_id: int
-    t_s: float = pa.Field(ge=0)
+    t_s: float = pa.Field(ge=0, le=citysim.MAX_RECORDING_S)
     center_x_m: float
     center_y_m: float
     head_x_m: float
@@ -27,9 +33,9 @@ class RawTrajectories(pa.DataFrameModel):
     bbox3_y_m: float
     bbox4_x_m: float
     bbox4_y_m: float
-    speed_mps: float = pa.Field(ge=0)
-    heading_deg: float
-    course_deg: float
+    speed_mps: float = pa.Field(ge=0, le=MAX_SPEED_MPS)
+    heading_deg: float = pa.Field(ge=-MAX_ANGLE, le=MAX_ANGLE)
+    course_deg: float = pa.Field(ge=-MAX_ANGLE, le=MAX_ANGLE)
     lane_id: int
 
     class Config:
@@ -42,6 +48,12 @@ class RawTrajectories(pa.DataFrameModel):
     def _finite(cls, data: pa.PolarsData) -> pl.LazyFrame:
         return data.lazyframe.select(pl.col(data.key).is_finite())
 
+    # A track's rows come in the order of its frames: a frame that goes back is a swapped or
+    # shuffled row (the distance to the stop line would go back and forth).
+    @pa.dataframe_check(name="frames_increase_within_a_track")
+    def _monotonic(cls, data: pa.PolarsData) -> pl.LazyFrame:
+        return data.lazyframe.select((pl.col("frame").diff().over("car_id") > 0).fill_null(True))
+
 
 class SignalTiming(pa.DataFrameModel):
     """One row per signal state interval of a signal group, frames inclusive."""
@@ -51,8 +63,8 @@ class SignalTiming(pa.DataFrameModel):
     state: str = pa.Field(isin=["G", "Y", "R"])
     start_frame: int = pa.Field(ge=0)
     end_frame: int = pa.Field(ge=0)
-    start_s: float = pa.Field(ge=0)
-    end_s: float = pa.Field(ge=0)
+    start_s: float = pa.Field(ge=0, le=citysim.MAX_RECORDING_S)
+    end_s: float = pa.Field(ge=0, le=citysim.MAX_RECORDING_S)
 
     class Config:
         strict = True

@@ -7,8 +7,12 @@ a_IDM is the CAV's own SUMO IDM (paper Table 2) response to its leader (`getFoll
 when the light is red, or yellow with room to stop, to the stop line (`getStopSpeed`). The
 speed is set with `setSpeed`; the vehicle keeps SUMO's default speed mode 31 (safe speed,
 maximum acceleration and deceleration, right of way, braking at red), a second layer under
-the law that never lets a CAV drive faster than SUMO's own IDM would. A CAV is released to
-SUMO (`setSpeed(-1)`) once it leaves the study approach.
+the law that never lets a CAV drive faster than SUMO's own IDM would. The controller takes a CAV
+over where it enters the control zone (`ScenarioConfig.zone_start`, the data's support): before
+that SUMO's IDM drives it. A CAV is released to SUMO (`setSpeed(-1)`) once it leaves the study
+approach. Only vehicle-steps inside the zone are recorded, so every method is measured over the
+same stretch; `controlled` marks the steps a controller decided and `ood` those whose observation
+lay outside the policy's training support (`Controller.out_of_support`).
 """
 
 from __future__ import annotations
@@ -33,6 +37,10 @@ from pipelines.spat import SpatTimeline
 from pipelines.sumo_network import SUMO_STATE_LETTER, build_network, load_libsumo, sumo_binary
 
 _I = {name: i for i, name in enumerate(F.STATE_NAMES)}
+#: Per vehicle of the study approach (s of simulation time, null where it never happened): when the
+#: demand scheduled it to depart, when it was on the approach first, when it entered the control
+#: zone, and its last step on the approach before it crossed the stop line.
+VEHICLE_COLUMNS = ("veh_id", "is_cav", "depart_s", "inserted_s", "zone_s", "line_s")
 #: How far ahead a vehicle sees its leader (m): about the drone view's approach.
 LEADER_RANGE_M = 200.0
 
@@ -40,6 +48,8 @@ LEADER_RANGE_M = 200.0
 @dataclass
 class EpisodeResult:
     steps: pl.DataFrame
+    #: One row per vehicle the demand sent onto the study approach: `VEHICLE_COLUMNS`.
+    vehicles: pl.DataFrame
     collisions: list[dict]
     decisions: int
     decision_time_s: float
@@ -217,7 +227,7 @@ def sumo_command(net: Path, routes: Path, scn: ScenarioConfig, glosa: bool = Fal
 def run_episode(site: Site, scn: ScenarioConfig, controller: Controller, faults: FaultConfig = FaultConfig(),
                 root: DataRoot | None = None, method: str | None = None,
                 ssm_file: Path | None = None) -> EpisodeResult:
-    """Simulate one scenario with one controller; every vehicle-step on the study approach after the warm-up.
+    """Simulate one scenario with one controller; every vehicle-step in the control zone after the warm-up.
 
     With `ssm_file`, SUMO's SSM device logs every vehicle's conflicts (TTC) there, the
     reference our TTC is checked against."""
@@ -230,22 +240,27 @@ def run_episode(site: Site, scn: ScenarioConfig, controller: Controller, faults:
     t_wall = time.perf_counter()
     with tempfile.TemporaryDirectory(prefix="ilsg-episode-") as tmp:
         routes = Path(tmp) / "scenario.rou.xml"
-        kinds = write_routes(routes, site, scn, glosa=controller.glosa)
+        demand = write_routes(routes, site, scn, glosa=controller.glosa)
         traci.start(sumo_command(net, routes, scn, glosa=controller.glosa, ssm_file=ssm_file))
         try:
-            result = _loop(traci, site, scn, controller, fault_model, kinds, method)
+            result = _loop(traci, site, scn, controller, fault_model, demand, method)
         finally:
             traci.close()
     result.wall_s = time.perf_counter() - t_wall
-    result.meta = {"method": method, "fault": faults.name, **scn.as_dict()}
+    result.meta = {"method": method, "fault": faults.name, **scn.as_dict(), **result.meta}
     return result
 
 
-def _loop(traci, site, scn, controller, fault_model, kinds, method) -> EpisodeResult:
+def _loop(traci, site, scn, controller, fault_model, demand, method) -> EpisodeResult:
     group = site.group(site.study_signal_group)
+    kinds = demand.kinds
+    zone = scn.zone_start(site)
+    inserted, entered, last_seen, crossed = {}, {}, {}, {}  # vehicle → s
+    active: set[str] = set()  # on the approach at the last step
     program = None
-    rows = {k: [] for k in ("veh_id", "t_s", "lane", "d", "v", "a", "gap", "v_leader", "has_leader", "leader_id",
-                            "phase")}
+    columns = ("veh_id", "t_s", "lane", "d", "v", "a", "gap", "v_leader", "has_leader", "leader_id", "phase",
+               "controlled", "ood")
+    rows = {k: [] for k in columns}
     controlled: set[str] = set()
     collisions: list[dict] = []
     decisions, decision_time = 0, 0.0
@@ -265,7 +280,11 @@ def _loop(traci, site, scn, controller, fault_model, kinds, method) -> EpisodeRe
         on_approach = list(traci.edge.getLastStepVehicleIDs(site.study_edge))
         subs = traci.vehicle.getAllSubscriptionResults()
         alive = set(traci.vehicle.getIDList())  # once per step, not once per vehicle
-        for vid in set(subs) - set(on_approach):  # past the stop line: no longer observed
+        here = set(on_approach)
+        for vid in active - here:  # left the approach (no teleports): over the stop line
+            crossed[vid] = last_seen[vid]
+        active = here
+        for vid in set(subs) - here:  # past the stop line: no longer observed
             if vid in alive:
                 traci.vehicle.unsubscribe(vid)
         for vid in list(controlled):
@@ -282,8 +301,18 @@ def _loop(traci, site, scn, controller, fault_model, kinds, method) -> EpisodeRe
             subs = {**subs, **_query(traci, missing)}
         obs, facts = observe(traci, on_approach, spat, IDM_PARAMS["minGap"], subs)
         letter = program.state(t)
+        # The control zone is the data's support (pipelines.support): upstream of it SUMO's IDM
+        # drives every vehicle, CAVs included; inside it the controller drives the CAVs.
+        in_zone = obs[:, _I["d"]] <= zone
+        for vid, z in zip(on_approach, in_zone.tolist()):
+            inserted.setdefault(vid, t)
+            last_seen[vid] = t
+            if z:
+                entered.setdefault(vid, t)
+        decided = np.zeros(len(on_approach), dtype=bool)
+        ood = np.zeros(len(on_approach), dtype=bool)
         if controller.external:
-            cav_idx = [k for k, vid in enumerate(on_approach) if kinds.get(vid, False)]
+            cav_idx = [k for k, vid in enumerate(on_approach) if in_zone[k] and kinds.get(vid, False)]
             if cav_idx:
                 cav_ids = [on_approach[k] for k in cav_idx]
                 seen = fault_model.apply(cav_ids, obs[cav_idx])
@@ -291,6 +320,8 @@ def _loop(traci, site, scn, controller, fault_model, kinds, method) -> EpisodeRe
                 accel = np.asarray(controller.act(seen, cav_ids), dtype=float)
                 decision_time += time.perf_counter() - t0
                 decisions += len(cav_ids)
+                decided[cav_idx] = True
+                ood[cav_idx] = controller.out_of_support(seen)
                 cav_facts = {k: [facts[k][i] for i in cav_idx] for k in ("leader_id", "gap", "v_leader")}
                 v_cmd, _ = shield_speeds(traci, cav_ids, obs[cav_idx], cav_facts, accel, letter, scn.step_s)
                 controller.applied(cav_ids, (v_cmd - obs[cav_idx, _I["v"]]) / scn.step_s)
@@ -299,19 +330,37 @@ def _loop(traci, site, scn, controller, fault_model, kinds, method) -> EpisodeRe
                     controlled.add(vid)
         if t <= scn.warmup_s:
             continue
-        rows["veh_id"] += on_approach
-        rows["t_s"] += [t] * len(on_approach)
-        rows["lane"] += facts["lane"]
-        rows["d"] += obs[:, 0].tolist()
-        rows["v"] += obs[:, 1].tolist()
-        rows["a"] += facts["a"].tolist()
-        rows["gap"] += facts["gap"].tolist()
-        rows["v_leader"] += facts["v_leader"].tolist()
-        rows["has_leader"] += facts["has_leader"].tolist()
-        rows["leader_id"] += facts["leader_id"]
-        rows["phase"] += [letter] * len(on_approach)
+        # Every method is measured over the same zone: only its vehicle-steps are recorded.
+        keep = np.flatnonzero(in_zone)
+        if keep.size == 0:
+            continue
+        pick = keep.tolist()
+        rows["veh_id"] += [on_approach[k] for k in pick]
+        rows["t_s"] += [t] * len(pick)
+        rows["lane"] += [facts["lane"][k] for k in pick]
+        rows["d"] += obs[keep, _I["d"]].tolist()
+        rows["v"] += obs[keep, _I["v"]].tolist()
+        rows["a"] += facts["a"][keep].tolist()
+        rows["gap"] += facts["gap"][keep].tolist()
+        rows["v_leader"] += facts["v_leader"][keep].tolist()
+        rows["has_leader"] += facts["has_leader"][keep].tolist()
+        rows["leader_id"] += [facts["leader_id"][k] for k in pick]
+        rows["phase"] += [letter] * len(pick)
+        rows["controlled"] += decided[keep].tolist()
+        rows["ood"] += ood[keep].tolist()
     steps_df = _steps_frame(rows, kinds, scn)
-    return EpisodeResult(steps_df, collisions, decisions, decision_time, 0.0, scn.duration_s)
+    ids = list(demand.study_departures)
+    vehicles = pl.DataFrame({
+        "veh_id": pl.Series(ids, dtype=pl.String),
+        "is_cav": pl.Series([kinds[v] for v in ids], dtype=pl.Boolean),
+        "depart_s": pl.Series([demand.study_departures[v] for v in ids], dtype=pl.Float64),
+        "inserted_s": pl.Series([inserted.get(v) for v in ids], dtype=pl.Float64),
+        "zone_s": pl.Series([entered.get(v) for v in ids], dtype=pl.Float64),
+        "line_s": pl.Series([crossed.get(v) for v in ids], dtype=pl.Float64),
+    })
+    approach_m = _lane_length(traci, f"{site.study_edge}_0")
+    return EpisodeResult(steps_df, vehicles, collisions, decisions, decision_time, 0.0, scn.duration_s,
+                         meta={"zone_start_m": zone, "approach_length_m": approach_m})
 
 
 def _steps_frame(rows, kinds, scn: ScenarioConfig) -> pl.DataFrame:
@@ -327,6 +376,8 @@ def _steps_frame(rows, kinds, scn: ScenarioConfig) -> pl.DataFrame:
         "has_leader": pl.Series(rows["has_leader"], dtype=pl.Boolean),
         "leader_id": pl.Series(rows["leader_id"], dtype=pl.String),
         "phase": pl.Series(rows["phase"], dtype=pl.String),
+        "controlled": pl.Series(rows["controlled"], dtype=pl.Boolean),
+        "ood": pl.Series(rows["ood"], dtype=pl.Boolean),
     })
     ttc = time_to_collision(df["has_leader"].to_numpy(), df["gap"].to_numpy(), df["v"].to_numpy(),
                             df["v_leader"].to_numpy())

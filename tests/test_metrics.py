@@ -1,36 +1,133 @@
-"""The metrics follow their definitions on a steps table built by hand."""
+"""The metrics follow their definitions on steps and vehicles tables built by hand."""
 
 import polars as pl
 import pytest
 
 from pipelines import metrics
 
-
-def _episode(method: str, seed: int, vehicles: int = 10) -> pl.DataFrame:
-    rows = []
-    for k in range(vehicles):
-        for step in range(4):  # each vehicle enters at t = 10 + k and reaches the line 1.5 s later
-            rows.append({"eval_id": f"{method}{seed}", "method": method, "mpr": 1.0, "volume": "medium",
-                         "seed": seed, "variant": "default", "fault": "none", "veh_id": f"v{k}", "is_cav": True,
-                         "t_s": 10.0 + k + 0.5 * step, "d": 30.0 - 10 * step, "v": 10.0, "a": 0.0,
-                         "jerk": None if step == 0 else 0.0, "gap": None, "ttc": None, "time_headway": None})
-    rows.append({**rows[0], "veh_id": "late", "t_s": 40.0, "d": 50.0, "jerk": None})  # still there at the end
-    rows.append({**rows[0], "veh_id": "early", "t_s": 10.0, "d": 2.0, "jerk": None})  # there from the start
-    return pl.DataFrame(rows, schema_overrides={c: pl.Float64 for c in ("jerk", "gap", "ttc", "time_headway")})
+#: One episode's window and zone: recording from t = 10 s (warm-up 9.5 s + one step) to 100 s, a
+#: 40 m approach whose last 30 m are the zone, free speed 10 m/s, a 20 s cycle: a vehicle is
+#: eligible when the demand sends it after 9.5 s and by 100 − 4 − 20 = 76 s.
+WINDOW = {"warmup_s": 9.5, "duration_s": 100.0, "step_s": 0.5, "zone_start_m": 30.0, "approach_length_m": 40.0,
+          "free_speed_mps": 10.0, "cycle_s": 20.0, "evaluated_s": 90.5}
+KEYS = {"mpr": 1.0, "volume": "medium", "variant": "default", "fault": "none"}
 
 
-def test_throughput_travel_time_and_jerk():
-    steps = pl.concat([_episode(m, s) for m in ("a", "b") for s in (0, 1)])
+def _row(method, seed, veh, t, d, v=10.0, jerk=0.0, ttc=None, controlled=True, ood=False):
+    return {"eval_id": f"{method}{seed}", "method": method, "seed": seed, **KEYS, "veh_id": veh, "is_cav": True,
+            "t_s": t, "d": d, "v": v, "a": 0.0, "jerk": jerk, "gap": None, "ttc": ttc, "time_headway": None,
+            "controlled": controlled, "ood": ood}
+
+
+def _vehicle(method, seed, veh, depart, zone=None, line=None):
+    return {"eval_id": f"{method}{seed}", "method": method, "seed": seed, **KEYS, "veh_id": veh, "is_cav": True,
+            "depart_s": depart, "inserted_s": depart if zone is not None else None, "zone_s": zone, "line_s": line}
+
+
+def _episode(method: str, seed: int) -> tuple[list[dict], list[dict]]:
+    steps, vehicles = [], []
+    for k in range(10):  # sent at 10 + k, in the zone from 11 + k, over the line 1.5 s later
+        steps += [_row(method, seed, f"v{k}", 11.0 + k + 0.5 * s, 30.0 - 10 * s, jerk=None if s == 0 else 0.0)
+                  for s in range(4)]
+        vehicles.append(_vehicle(method, seed, f"v{k}", 10.0 + k, 11.0 + k, 12.5 + k))
+    steps.append(_row(method, seed, "late", 40.0, 25.0, jerk=None))  # still in the zone at the end: censored
+    vehicles.append(_vehicle(method, seed, "late", 38.0, 40.0))
+    # Sent during the warm-up, in the zone before recording began: not eligible, not entered; its
+    # crossing at 10 s is in the recorded window, so it counts for throughput.
+    steps.append(_row(method, seed, "early", 10.0, 2.0, jerk=None))
+    vehicles.append(_vehicle(method, seed, "early", 5.0, 8.0, 10.0))
+    # Stands still for 25 s (longer than the 20 s cycle) from t = 20, never reaches the line.
+    steps += [_row(method, seed, "stall", 20.0 + 0.5 * s, 20.0, v=0.0, jerk=None if s == 0 else 0.0)
+              for s in range(51)]
+    vehicles.append(_vehicle(method, seed, "stall", 18.0, 20.0))
+    # Sent at 30 s but kept off the zone (behind the stalled one): eligible, never reached the line.
+    vehicles.append(_vehicle(method, seed, "blocked", 30.0))
+    return steps, vehicles
+
+
+def _tables(steps_rows, vehicle_rows):
+    steps = pl.DataFrame(steps_rows or [_row("-", 0, "-", 0.0, 0.0)],
+                         schema_overrides={c: pl.Float64 for c in ("jerk", "gap", "ttc", "time_headway")})
+    steps = steps if steps_rows else steps.clear()
+    vehicles = pl.DataFrame(vehicle_rows, schema_overrides={c: pl.Float64 for c in ("inserted_s", "zone_s", "line_s")})
     coll = pl.DataFrame(schema={k: pl.String for k in ("eval_id", "method", "volume", "variant", "fault",
                                                        "collider", "victim")} | {"t_s": pl.Float64, "mpr": pl.Float64,
                                                                                   "seed": pl.Int64})
-    per_method = metrics.summarize(steps, coll, ["method"], evaluated_s=100.0)
-    per_episode = metrics.summarize(steps, coll, metrics.KEYS, evaluated_s=100.0)
-    # 11 vehicles ("early" too) reach the line in each 100 s episode: 396 veh/h, whatever the grouping.
-    assert per_method["throughput_veh_per_h"].to_list() == pytest.approx([396.0, 396.0])
-    assert per_episode["throughput_veh_per_h"].to_list() == pytest.approx([396.0] * 4)
-    # Travel time 1.5 s; "early" (already there when recording began) and "late" are left out.
-    assert per_method["travel_time_mean"].to_list() == pytest.approx([1.5, 1.5])
+    episodes = pl.DataFrame([{"eval_id": e, **WINDOW} for e in vehicles["eval_id"].unique().to_list()])
+    return steps, vehicles, coll, episodes
+
+
+def _summary(steps_rows, vehicle_rows, by=("method",)) -> pl.DataFrame:
+    return metrics.summarize(*_tables(steps_rows, vehicle_rows), list(by))
+
+
+def _all(pairs):
+    pairs = list(pairs)
+    return [r for p in pairs for r in p[0]], [r for p in pairs for r in p[1]]
+
+
+def test_throughput_zone_travel_time_reached_and_stopped_shares():
+    steps, vehicles = _all(_episode(m, s) for m in ("a", "b") for s in (0, 1))
+    per_method = _summary(steps, vehicles)
+    per_episode = _summary(steps, vehicles, metrics.KEYS)
+    # 11 vehicles ("early" too) cross the line inside each 90.5 s window.
+    assert per_method["throughput_veh_per_h"].to_list() == pytest.approx([11 * 3600 / 90.5] * 2)
+    assert per_episode["throughput_veh_per_h"].to_list() == pytest.approx([11 * 3600 / 90.5] * 4)
+    # Eligible: the ten, "late", "stall" and "blocked"; "early" was sent during the warm-up.
+    assert per_episode["eligible"].to_list() == [13] * 4 and per_episode["entered"].to_list() == [12] * 4
+    assert per_method["reached_line_share"].to_list() == pytest.approx([10 / 13] * 2)
+    assert per_method["stopped_share"].to_list() == pytest.approx([1 / 13] * 2)
+    # Zone travel time of every vehicle that entered after the warm-up (in time to cross); the two
+    # still in the zone at 100 s count with their time so far (60 s and 80 s), not dropped.
+    assert per_method["travel_time_mean"].to_list() == pytest.approx([(10 * 1.5 + 60.0 + 80.0) / 12] * 2)
+    assert per_method["travel_time_censored_share"].to_list() == pytest.approx([2 / 12] * 2)
     # A vehicle's first step has no jerk; the rest are 0.
     assert per_method["jerk_mean"].to_list() == [0.0, 0.0]
     assert per_method["collisions"].to_list() == [0, 0]
+
+
+def test_a_vehicle_sent_too_late_to_cross_is_not_held_against_the_method():
+    steps, vehicles = _episode("a", 0)
+    vehicles.append(_vehicle("a", 0, "last", 80.0, 90.0))  # 80 + 4 + 20 > 100: not eligible
+    steps.append(_row("a", 0, "last", 90.0, 28.0, jerk=None))
+    out = _summary(steps, vehicles).row(0, named=True)
+    assert out["eligible"] == 13 and out["entered"] == 13 and out["reached_line_share"] == pytest.approx(10 / 13)
+    # It entered the zone at 90 s, too late to cross it and wait out a cycle: not timed either.
+    assert out["travel_time_mean"] == pytest.approx((10 * 1.5 + 60.0 + 80.0) / 12)
+
+
+def test_a_stall_that_keeps_every_vehicle_out_of_the_zone_reaches_nothing():
+    """A policy that stops its first CAV at the zone's start blocks the lane: the others never
+    enter the zone, so zone-based metrics see almost nothing — the demand's schedule still counts."""
+    vehicles = [_vehicle("stall", 0, f"v{k}", 10.0 + 5 * k) for k in range(10)]
+    out = _summary([], vehicles).row(0, named=True)
+    assert out["eligible"] == 10 and out["reached_line_share"] == 0.0 and out["vehicle_steps"] == 0
+    assert out["ood_share"] == 0.0 and out["travel_time_mean"] is None
+
+
+def test_near_miss_rates_over_the_steps_where_ttc_is_defined():
+    steps, vehicles = _episode("a", 0)
+    for r, ttc in zip(steps[:8], [1.0, 0.4, 5.0, 40.0, None, None, None, None]):
+        r["ttc"] = ttc
+    out = _summary(steps, vehicles).row(0, named=True)
+    # 4 steps with TTC: two under 2 s, one under 0.5 s; the all-steps shares keep every step.
+    assert out["near_miss_2s"] == pytest.approx(2 / 4) and out["near_miss_05s"] == pytest.approx(1 / 4)
+    assert out["near_miss_2s_all_steps"] == pytest.approx(2 / len(steps))
+    assert out["ttc_cap_share"] == pytest.approx(1 / 4)  # 40 s is above the 30 s cap
+    assert out["ttc_mean"] == pytest.approx((1.0 + 0.4 + 5.0 + 30.0) / 4)
+    # Without any TTC-defined step the rates are undefined, not 0 %.
+    out = _summary(*_episode("b", 0)).row(0, named=True)
+    assert out["near_miss_2s"] is None and out["near_miss_2s_all_steps"] == 0.0
+
+
+def test_ood_share_is_the_share_of_decisions_out_of_support():
+    steps, vehicles = _episode("a", 0)
+    for r in steps[:6]:
+        r["ood"] = True
+    steps[0]["controlled"] = False  # a step nobody decided does not count, even flagged
+    out = _summary(steps, vehicles).row(0, named=True)
+    assert out["ood_share"] == pytest.approx(5 / (len(steps) - 1))
+    # A method that decides nothing (IDM, GLOSA) has no decision out of support.
+    for r in steps:
+        r["controlled"], r["ood"] = False, False
+    assert _summary(steps, vehicles)["ood_share"].to_list() == [0.0]

@@ -31,7 +31,7 @@ def relabel(res: EvaluationResult, column: str, mapping: dict[str, str], **fixed
     def f(df: pl.DataFrame) -> pl.DataFrame:
         return df.with_columns(pl.col("method").replace_strict(mapping).alias(column),
                                *[pl.lit(v).alias(k) for k, v in fixed.items()])
-    return EvaluationResult(f(res.steps), f(res.episodes), f(res.collisions), f(res.decisions))
+    return EvaluationResult(f(res.steps), f(res.vehicles), f(res.episodes), f(res.collisions), f(res.decisions))
 
 
 def write_experiment(base: Path, name: str, res: EvaluationResult, **run) -> Path:
@@ -213,7 +213,7 @@ def test_thin_inputs_are_reported_as_gaps_not_errors(experiments, tmp_path):
     thin = tmp_path / "e1_thin"
     thin.mkdir()
     no_ttc = pl.col("method") == "bc"
-    for name in ("steps", "episodes", "collisions", "decisions"):
+    for name in ("steps", "vehicles", "episodes", "collisions", "decisions"):
         df = pl.read_parquet(e1 / f"{name}.parquet").filter(pl.col("seed") == 0)
         if name == "steps":
             df = df.with_columns(pl.when(no_ttc).then(None).otherwise(pl.col("ttc")).alias("ttc"))
@@ -234,7 +234,7 @@ def test_thin_inputs_are_reported_as_gaps_not_errors(experiments, tmp_path):
 
     e2 = tmp_path / "e2_one_volume"
     e2.mkdir()
-    for name in ("steps", "episodes", "collisions", "decisions"):
+    for name in ("steps", "vehicles", "episodes", "collisions", "decisions"):
         pl.read_parquet(experiments["e2"] / f"{name}.parquet").filter(pl.col("volume") == "low").write_parquet(
             e2 / f"{name}.parquet")
     s2 = report_e2(e2, out / "e2")

@@ -91,7 +91,9 @@ def test_parallel_evaluation_equals_serial_and_summaries_follow_their_definition
     ttc = steps["ttc"].drop_nulls().clip(upper_bound=30.0)
     assert cav["ttc_mean"] == pytest.approx(ttc.mean())
     assert cav["ttc_cv"] == pytest.approx(ttc.std() / ttc.mean())
-    assert cav["near_miss_2s"] == pytest.approx((steps["ttc"] < 2).sum() / steps.height)
+    # Near-miss rates over the steps where TTC is defined (the paper's), and over all steps beside them.
+    assert cav["near_miss_2s"] == pytest.approx((steps["ttc"] < 2).sum() / steps["ttc"].count())
+    assert cav["near_miss_2s_all_steps"] == pytest.approx((steps["ttc"] < 2).sum() / steps.height)
     assert cav["jerk_mean"] == pytest.approx(steps["jerk"].abs().mean())
     assert cav["vehicles"] == steps["veh_id"].n_unique()
     assert set(serial.episodes["seed"]) == {1, 2}
@@ -111,3 +113,37 @@ def test_our_ttc_agrees_with_sumos_ssm_device(site, session_root, tmp_path):
     matched = joined.filter(pl.col("ttc_ssm").is_not_null())
     rel = ((matched["ttc"] - matched["ttc_ssm"]).abs() / matched["ttc_ssm"])
     assert rel.max() < 0.01  # measured: median 0.03 %, max 0.3 %
+
+
+def test_the_controller_takes_cavs_over_in_the_zone_and_only_zone_steps_are_recorded(site, session_root):
+    scn = ScenarioConfig(**{**SCN.as_dict(), "zone_start_m": 120.0, "duration_s": 200.0})
+    ep = run_episode(site, scn, make_controller("constant:-1.0"), root=session_root)
+    steps = ep.steps
+    assert steps.height > 0 and steps["d"].max() <= 120.0
+    # Every CAV step in the zone is decided by the controller, no HDV step is.
+    assert steps.filter("controlled")["is_cav"].all() and steps.filter("is_cav")["controlled"].all()
+    # Upstream of the zone IDM drove the CAVs: they enter it at speed, then brake at 1 m/s² as told.
+    veh = ep.vehicles.filter(pl.col("is_cav") & (pl.col("zone_s") > scn.warmup_s))
+    entry = steps.join(veh.select("veh_id", pl.col("zone_s").alias("t_s")), on=["veh_id", "t_s"])
+    assert entry.height > 3 and entry["v"].min() > 5.0
+    assert (ep.vehicles["zone_s"] >= ep.vehicles["inserted_s"]).all()
+    assert (ep.vehicles.drop_nulls("line_s")["line_s"] >= ep.vehicles.drop_nulls("line_s")["zone_s"]).all()
+
+
+def test_a_policy_clips_states_outside_its_support_and_the_harness_counts_them(site, session_root, tmp_path):
+    from models.crr import CRR, CRRConfig
+    from models.inputs import NetworkInput
+    from pipelines.controllers.policy import PolicyController
+
+    n = len(F.STATE_NAMES)
+    low, high = [-1e4] * n, [1e4] * n
+    v = F.STATE_NAMES.index("v")
+    low[v], high[v] = 8.0, 14.0  # a policy that has only seen vehicles moving at 8–14 m/s
+    inputs = NetworkInput(tuple(F.STATE_NAMES), tuple(low), tuple(high), None, (0.0,) * n, (1.0,) * n)
+    path = CRR(CRRConfig(seeds=(0,), hidden=(16,)), inputs).save(tmp_path / "narrow.pt")
+    ep = run_episode(site, SCN, PolicyController(path), root=session_root)
+    decided = ep.steps.filter("controlled")
+    outside = (decided["v"] < 8.0) | (decided["v"] > 14.0)
+    assert outside.any() and not outside.all()
+    assert decided["ood"].to_list() == outside.to_list()
+    assert not ep.steps.filter(~pl.col("controlled"))["ood"].any()

@@ -1,5 +1,12 @@
 """Querying the warehouse: canned queries in `warehouse/queries/*.sql` and free SQL, always over a
-read-only connection (a query can never write, and never holds the file for long)."""
+read-only connection (a query can never write, and never holds the file for long).
+
+Read-only by construction, not by a list of forbidden words: the database is opened read-only,
+with DuckDB's external access off (no file is read or written but the warehouse itself: no `COPY
+... TO`, `EXPORT DATABASE`, `ATTACH`, `read_csv`, `INSTALL` or `LOAD`), extensions neither
+installed nor loaded on their own, no spilling to a temporary folder, and the configuration locked
+so that no statement can change any of that (`SET`, `RESET`, `PRAGMA`).
+"""
 
 from __future__ import annotations
 
@@ -19,8 +26,8 @@ QUERIES_DIR = Path(__file__).resolve().parent / "queries"
 
 
 #: The columns of `method_comparison` worth a glance (the main job prints them, the asset previews them).
-E1_COLUMNS = ("method", "seeds", "ttc_mean", "ttc_mean_lo", "ttc_mean_hi", "jerk_mean", "time_headway_mean",
-              "near_miss_2s", "near_miss_05s", "collisions", "travel_time_mean")
+E1_COLUMNS = ("method", "seeds", "reached_line_share", "travel_time_mean", "ood_share", "ttc_mean", "ttc_mean_lo",
+              "ttc_mean_hi", "jerk_mean", "time_headway_mean", "near_miss_2s", "near_miss_05s", "collisions")
 
 
 class WarehouseError(RuntimeError):
@@ -47,16 +54,34 @@ def canned(name: str) -> Path:
     return path
 
 
+#: The settings of every query connection (see the module's docstring); `lock_configuration` last in
+#: meaning: after it, no statement changes a setting.
+READ_ONLY_CONFIG = {
+    "enable_external_access": False,
+    "autoinstall_known_extensions": False,
+    "autoload_known_extensions": False,
+    "allow_community_extensions": False,
+    "allow_unsigned_extensions": False,
+    "allow_persistent_secrets": False,
+    "temp_directory": "",
+    "lock_configuration": True,
+}
+_REFUSED = ("Permission Error", "configuration has been locked", "read-only mode", "disabled through configuration",
+            "disabled by configuration")
+
+
 def connect_read_only(db: Path | DataRoot) -> duckdb.DuckDBPyConnection:
     path = db.warehouse if isinstance(db, DataRoot) else Path(db)
     if not path.exists():
         raise WarehouseError(f"no warehouse at {path} yet: materialize the `warehouse` asset first "
                              "(Dagster UI, or `ilsg run`)")
     try:
-        return duckdb.connect(str(path), read_only=True)
+        return duckdb.connect(str(path), read_only=True, config=dict(READ_ONLY_CONFIG))
     except duckdb.IOException as e:
         # DuckDB: while the warehouse asset writes, no other process can open the file.
         raise WarehouseError(f"cannot open {path} (is the warehouse being loaded right now? try again): {e}") from e
+    except duckdb.Error as e:
+        raise WarehouseError(f"cannot open {path} read-only: {e}") from e
 
 
 @dataclass(frozen=True)
@@ -125,7 +150,11 @@ def execute(query: str | Path, db: Path | DataRoot) -> Result:
         json_cols = tuple(c for c, t in zip(rel.columns, rel.types) if str(t) == "JSON")
         return Result(rel.pl(), json_cols)
     except duckdb.Error as e:
-        raise WarehouseError(f"{label} failed: {e}") from e
+        text = str(e).strip() or type(e).__name__
+        if any(word in text for word in _REFUSED):
+            text += (" — `ilsg sql` is read-only: it cannot write, read other files, attach databases, "
+                     "install or load extensions, or change settings")
+        raise WarehouseError(f"{label} failed: {text}") from e
     finally:
         con.close()
 

@@ -14,6 +14,8 @@ from pathlib import Path
 
 import polars as pl
 
+from pipelines import citysim
+from pipelines.ingest import HashCache
 from pipelines.lake import partitions, read_partition
 from pipelines.paths import DataRoot
 
@@ -22,7 +24,7 @@ Rows = pl.DataFrame | list[dict]
 #: The parquet files of an experiment and the warehouse table each goes to.
 EXPERIMENT_TABLES = {"summary": "evaluation_summaries", "episodes": "evaluation_episodes",
                      "decisions": "evaluation_decisions", "collisions": "evaluation_collisions",
-                     "decision_times": "decision_times"}
+                     "vehicles": "evaluation_vehicles", "decision_times": "decision_times"}
 RUN_FILE = "run.json"
 
 
@@ -58,9 +60,27 @@ def _num(value) -> float | None:
 # --- drops and datasets -------------------------------------------------------------------------------
 
 
+def _landing_sha256(root: DataRoot, manifest: dict, cache) -> dict[str, str | None]:
+    """The current sha256 of each file of a drop where it landed (`landing/<drop>/`, else the folder
+    its manifest says it was read from): file key (`trajectories_csv`) -> hash, None when it is gone."""
+    folder = root.landing / manifest["drop_id"]
+    if not folder.is_dir() and manifest.get("source_dir"):
+        folder = Path(manifest["source_dir"])
+    out = {}
+    for name in citysim.DROP_FILES:
+        path = folder / name
+        try:
+            out[name.replace(".", "_")] = cache.sha256(path) if path.is_file() else None
+        except OSError:
+            out[name.replace(".", "_")] = None
+    return out
+
+
 def drops(root: DataRoot) -> dict[str, Rows]:
-    """lake/drop_manifest: a row per drop, and its `sha256_<file>` columns as rows of drop_files."""
+    """lake/drop_manifest: a row per drop, and its `sha256_<file>` columns as rows of drop_files,
+    each beside the landing file's sha256 now (`landing_sha256`: what the lineage compares)."""
     rows, files = [], []
+    cache = HashCache.of(root)  # read, never saved here: a file the ingest hashed is not read again
     for drop_id in partitions(root, "drop_manifest"):
         m = read_partition(root, "drop_manifest", drop_id).row(0, named=True)
         rows.append({"drop_id": m["drop_id"], "site": m.get("site"), "fps": m.get("fps"),
@@ -69,7 +89,9 @@ def drops(root: DataRoot) -> dict[str, Rows]:
                      "duration_s": m.get("duration_s"), "trajectory_rows": m.get("rows"),
                      "vehicles": m.get("vehicles"),
                      "manifest_path": str(root.lake_partition("drop_manifest", drop_id))})
-        files += [{"drop_id": m["drop_id"], "file": k.removeprefix("sha256_"), "sha256": v}
+        landing = _landing_sha256(root, m, cache)
+        files += [{"drop_id": m["drop_id"], "file": k.removeprefix("sha256_"), "sha256": v,
+                   "landing_sha256": landing.get(k.removeprefix("sha256_"))}
                   for k, v in sorted(m.items()) if k.startswith("sha256_") and v is not None]
     return {"drops": rows, "drop_files": files}
 
@@ -207,7 +229,8 @@ def experiments(root: DataRoot, notes: list[str] | None = None) -> dict[str, Row
             "scenario": to_json(run.get("scenario")), "run": to_json(run), "path": str(exp_dir),
             "tables": to_json(sorted(p.name for p in tables.values())),
         })
-        frames = {stem: pl.read_parquet(p).with_columns(pl.lit(name).alias("experiment")) for stem, p in tables.items()}
+        frames = {stem: pl.read_parquet(p, glob=False).with_columns(pl.lit(name).alias("experiment"))
+                  for stem, p in tables.items()}
         for stem, df in frames.items():
             out[EXPERIMENT_TABLES[stem]].append(df)
         out["evaluation_models"] += _models(name, run, frames.get("decisions"))

@@ -5,7 +5,6 @@ from __future__ import annotations
 import numpy as np
 
 
-
 class Controller:
     """Decides accelerations for a batch of controlled vehicles.
 
@@ -25,6 +24,11 @@ class Controller:
 
     def applied(self, veh_ids: list[str], accel: np.ndarray) -> None:
         """The accelerations the safety law let through this step (a controller with memory uses them)."""
+
+    def out_of_support(self, obs: np.ndarray) -> np.ndarray:
+        """(n,) True where an observation lies outside the states this controller was built for
+        (a learned policy's training support); never for a controller that was not learned."""
+        return np.zeros(len(obs), dtype=bool)
 
 
 class IdmController(Controller):

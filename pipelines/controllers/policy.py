@@ -1,4 +1,6 @@
 """A learned policy as a controller: the checkpoint's own state features and one ensemble member.
+The model guards itself: a state outside its training support is clipped into it before the
+networks see it (`models.inputs`), and `out_of_support` tells the harness which states were.
 
 Episode seed s is driven by member s mod E (unless a member is fixed), so the spread of results
 over evaluation seeds covers the training seeds as well as the traffic."""
@@ -29,3 +31,6 @@ class PolicyController(Controller):
 
     def act(self, obs: np.ndarray, veh_ids: list[str]) -> np.ndarray:
         return self.model.act(obs[:, self.columns], member=self.member)
+
+    def out_of_support(self, obs: np.ndarray) -> np.ndarray:
+        return self.model.out_of_support(obs[:, self.columns])

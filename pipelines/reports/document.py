@@ -77,7 +77,7 @@ class Experiment:
         if not file.exists():
             self.gaps.append(f"{file.name} is missing from {self.path}")
             return None
-        lf = pl.scan_parquet(file)
+        lf = pl.scan_parquet(file, glob=False)  # paths are literal (a data root may hold `[`, `*`, `?`)
         if where is not None:
             lf = lf.filter(where)
         if columns is not None:

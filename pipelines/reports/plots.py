@@ -21,7 +21,8 @@ AXIS_LABELS = {
     "ttc": "TTC [s]", "jerk": "|jerk| [m/s³]", "time_headway": "time headway [s]",
     "ttc_mean": "mean TTC [s]", "jerk_mean": "mean |jerk| [m/s³]", "time_headway_mean": "mean time headway [s]",
     "near_miss_2s": "near-miss rate TTC < 2 s", "near_miss_05s": "near-miss rate TTC < 0.5 s",
-    "return": "average return", "travel_time_mean": "mean travel time [s]",
+    "return": "average return", "travel_time_mean": "mean zone travel time [s]",
+    "reached_share": "episodes reaching the stop line", "reached_line_share": "share reaching the stop line",
 }
 # One colour per method, the same in every figure (tab10, IDM grey as the do-nothing baseline).
 _METHOD_COLOURS = {"crr": "#1f77b4", "bc": "#ff7f0e", "bcq": "#9467bd", "td3": "#8c564b",
@@ -117,10 +118,11 @@ def _signal_runs(signal: pl.DataFrame, step_s: float) -> list[tuple[str, float, 
 
 
 def time_distance_figure(trajectories: dict[str, pl.DataFrame], signals: dict[str, pl.DataFrame], title: str,
-                         step_s: float = 0.5) -> bytes:
+                         step_s: float = 0.5, zone_start_m: float | None = None) -> bytes:
     """Time–distance diagrams (paper Fig. 7): one panel per method, each sampled vehicle's
     positions every step as points coloured by the signal state at that moment, the signal
-    itself as a band at the stop line. Point spacing shows speed."""
+    itself as a band at the stop line, the control zone's start as a dashed line. Point spacing
+    shows speed."""
     from matplotlib.patches import Patch
 
     names = list(trajectories)
@@ -138,6 +140,10 @@ def time_distance_figure(trajectories: dict[str, pl.DataFrame], signals: dict[st
         for state, start, width in band:
             ax.broken_barh([(start, width)], (4.0, 12.0), facecolors=SIGNAL_COLOURS.get(state, "#333333"))
         ax.axhline(0.0, color="black", lw=0.8)
+        if zone_start_m is not None:
+            ax.axhline(-zone_start_m, color="black", lw=0.8, ls="--")
+            ax.annotate("control zone starts", (ax.get_xlim()[0], -zone_start_m), xytext=(4, 3),
+                        textcoords="offset points", fontsize=7)
         ax.set_title(f"{name}: {tr['veh_id'].n_unique()} vehicles")
         ax.set_xlabel("time [s]")
         ax.set_ylabel("position [m] (stop line at 0)")

@@ -20,8 +20,8 @@ from pipelines import metrics
 from pipelines.reports import plots
 from pipelines.reports.document import Builder, Experiment, Section
 from pipelines.reports.paper import PAPER_DECISION_TIME_MS, PAPER_TABLE5, PAPER_TEXT_CRR, PAPER_TEXT_RULE_BASED
-from pipelines.reports.tables import (ci_over_seeds, fmt, fmt_ci, markdown_table, method_table, order_key,
-                                      robustness_table, seed_table, t_quantile_975)
+from pipelines.reports.tables import (DRIVING_METRICS, ci_over_seeds, fmt, fmt_ci, markdown_table, method_table,
+                                      order_key, robustness_table, seed_table, t_quantile_975)
 from pipelines.scenario import VOLUME_LEVELS
 
 #: Time–distance diagrams: how many vehicles of one lane, entering one after another, are drawn.
@@ -48,6 +48,12 @@ def _run_summary(exp: Experiment) -> str:
     if scn:
         # The scenario's own seed is the first one; the experiment runs `seeds` of them.
         text += " Scenario: " + ", ".join(f"{k} {v}" for k, v in scn.items() if k != "seed") + "."
+    zone = r.get("control_zone") or {}
+    if zone.get("start_m") is not None:
+        text += (f" Control zone: the last {zone['start_m']:.1f} m before the stop line (the data's support; the "
+                 f"drone's field of view reaches {zone.get('site_view_m', float('nan')):.1f} m): before it SUMO's IDM "
+                 "drives every vehicle, inside it the controller drives the CAVs, and every metric is measured "
+                 "there.")
     methods = r.get("methods") or {}
     if methods:
         rows = [[f"`{k}`", f"`{v.get('controller', '–')}`", f"`{v.get('model_version') or '–'}`"]
@@ -85,13 +91,6 @@ def _step_samples(steps: pl.DataFrame, group: str, names: Sequence, b: Builder, 
     return out
 
 
-def _evaluated_s(exp: Experiment, steps: pl.DataFrame) -> float:
-    dec = exp.read("decisions", ["evaluated_s"])
-    if dec is not None and dec.height:
-        return float(dec["evaluated_s"].max())
-    return float(steps["t_s"].max() - steps["t_s"].min()) if steps.height else 0.0
-
-
 def _one_seed_note(table: pl.DataFrame, b: Builder, what: str) -> None:
     thin = table.filter((pl.col("seeds") == 1))
     if thin.height:
@@ -106,7 +105,7 @@ def report_e1(exp_dir: Path, out_dir: Path, report_dir: Path | None = None) -> S
     exp = Experiment.open(exp_dir)
     b = Builder(exp.name, "E1 — method comparison (Fig. 6, Fig. 7, Table 4)", out_dir, report_dir, exp.gaps)
     b.text(_run_summary(exp))
-    b.text("Every controlled vehicle (CAV) of the study approach at every 0.5 s step; the metrics are "
+    b.text("Every controlled vehicle (CAV) in the control zone at every 0.5 s step; the metrics are "
            "those of `pipelines/metrics.py`.")
     steps = exp.read("steps", ["method", "seed", "veh_id", "t_s", "lane", "d", "phase", *_SAFETY],
                      where=pl.col("is_cav"))
@@ -118,11 +117,13 @@ def report_e1(exp_dir: Path, out_dir: Path, report_dir: Path | None = None) -> S
                  "Fig. 6 — empirical cumulative distributions of TTC, |jerk| and time headway per method, "
                  "all CAV steps of all seeds.", "ECDFs of TTC, jerk and time headway")
         traj, sig, seed = _sample_trajectories(steps, names)
-        b.figure("trajectories", plots.time_distance_figure(traj, sig, f"Sampled trajectories (seed {seed})"),
+        zone = (exp.run.get("control_zone") or {}).get("start_m")
+        b.figure("trajectories", plots.time_distance_figure(traj, sig, f"Sampled trajectories (seed {seed})",
+                                                            zone_start_m=zone),
                  f"Fig. 7 — time–distance diagrams: up to {TRAJECTORY_VEHICLES} CAVs of one lane entering one "
                  "after another (the same vehicles in every panel: the seed fixes the demand); each point is a "
                  "0.5 s step coloured by the signal state, so its spacing shows speed; the band at the stop "
-                 "line is the signal.", "time–distance diagrams")
+                 "line is the signal, the dashed line the start of the control zone.", "time–distance diagrams")
     elif steps is not None:
         b.gap("steps.parquet holds no CAV step: no ECDF and no trajectories")
     episodes = exp.read("episodes")
@@ -162,17 +163,20 @@ def _sample_trajectories(steps: pl.DataFrame, names: list[str]) -> tuple[dict, d
     return traj, sig, seed
 
 
-_T4_COLUMNS = [("ttc_mean", "TTC mean [s]", True), ("ttc_std", "TTC std", False), ("ttc_cv", "TTC CV", False),
+_T4_COLUMNS = [("reached_line_share", "reached line", True), ("travel_time_mean", "zone travel time [s]", True),
+               ("stopped_share", "stopped > 1 cycle", False), ("ood_share", "out of support", True),
+               ("ttc_mean", "TTC mean [s]", True), ("ttc_std", "TTC std", False), ("ttc_cv", "TTC CV", False),
                ("jerk_mean", "jerk mean [m/s³]", True), ("jerk_std", "jerk std", False), ("jerk_cv", "jerk CV", False),
                ("time_headway_mean", "TH mean [s]", True), ("time_headway_std", "TH std", False),
                ("time_headway_cv", "TH CV", False), ("near_miss_2s", "near-miss TTC<2 s", True),
-               ("near_miss_05s", "near-miss TTC<0.5 s", True), ("collisions", "collisions / episode", True),
-               ("travel_time_mean", "travel time [s]", True)]
+               ("near_miss_05s", "near-miss TTC<0.5 s", True), ("collisions", "collisions / episode", True)]
+#: Shares shown as percentages.
+_PERCENT = ("near_miss", "reached_line_share", "stopped_share", "ood_share", "_cap_share", "censored_share")
 
 
 def _t4_format(m: str) -> tuple[int, bool]:
     """(digits, as percent) as the paper prints the column: CVs with 2 decimals, rates in %."""
-    return (2, False) if m.endswith("_cv") else (3, m.startswith("near_miss"))
+    return (2, False) if m.endswith("_cv") else (3, any(p in m for p in _PERCENT))
 
 
 def _table4_markdown(table: pl.DataFrame) -> str:
@@ -185,8 +189,10 @@ def _table4_markdown(table: pl.DataFrame) -> str:
         if r.get("paper_ttc_mean") is not None:
             rows.append([r["method"], "paper", "–", *[fmt(r.get(f"paper_{m}"), *_t4_format(m)) for m, _, _ in _T4_COLUMNS]])
     return ("**Table 4 — ours (mean over seeds [95 % t-interval]) beside the paper's values.** "
-            "Intervals are shown for the means, near-miss rates, collisions and travel time; the CSV holds "
-            "them for the standard deviations and CVs too.\n\n" + markdown_table(header, rows))
+            "The first four columns say whether a method drives at all — read them first: a vehicle that "
+            "stalls has no conflicts, so its safety columns look excellent. Intervals are shown for the means, "
+            "rates, collisions and travel time; the CSV holds them for every column, with the near-miss rates "
+            "over all steps and the shares the TTC cap touched.\n\n" + markdown_table(header, rows))
 
 
 def _table4_notes() -> str:
@@ -194,8 +200,15 @@ def _table4_notes() -> str:
         "How to read Table 4: each seed's value is the mean over that seed's episodes of the per-episode "
         "metric (E1 runs one episode per seed); the table shows the mean over seeds and mean ± t(0.975, n−1)·s/√n "
         "over the n seeds (bounds empty with one seed; lower bounds clipped at 0). Standard deviations and "
-        "CVs are within an episode, then averaged over seeds. Near-miss rates are shares of all CAV steps "
-        "(the paper does not say its denominator). The paper's values (its Table 4) come from its own network, "
+        "CVs are within an episode, then averaged over seeds. Every metric is taken in the control zone. "
+        "*Reached line*: of the CAVs that entered the zone after the warm-up early enough to cross it at free "
+        "speed and wait out one signal cycle, the share that reached the stop line; *zone travel time*: the "
+        "time in the zone of every CAV that entered it after the warm-up, a CAV still there at the end "
+        "counting with its time so far; *stopped > 1 cycle*: the share that stood still longer than one "
+        "cycle; *out of support*: the share of decisions with a feature outside the policy's training range "
+        "(clipped into it; 0 for methods that were not learned). Near-miss rates are shares of the steps "
+        f"where TTC is defined (closing on a leader), as the paper's Table 4 must be read; TTC above "
+        f"{metrics.TTC_CAP_S:g} s counts as {metrics.TTC_CAP_S:g} s (`ttc_cap_share` in the CSV). The paper's values (its Table 4) come from its own network, "
         "demand and the real CitySim data, so they are a reference point, not a target. The paper's text "
         f"quotes other CRR figures than its table (mean TTC {PAPER_TEXT_CRR['ttc_mean']} s against "
         f"{PAPER_TEXT_RULE_BASED['ttc_mean']} s for the rule-based method, jerk {PAPER_TEXT_CRR['jerk_mean']} "
@@ -220,16 +233,18 @@ def report_e2(exp_dir: Path, out_dir: Path, report_dir: Path | None = None) -> S
     exp = Experiment.open(exp_dir)
     b = Builder(exp.name, "E2 — mixed traffic: MPR × volume, CAV vs HDV (Figs. 8–9)", out_dir, report_dir, exp.gaps)
     b.text(_run_summary(exp))
-    steps = exp.read("steps", [*metrics.KEYS, "veh_id", "is_cav", "t_s", "d", "v", "a", *_SAFETY])
+    steps = exp.read("steps", [*metrics.KEYS, "veh_id", "is_cav", "t_s", "d", "v", "a", "controlled", "ood", *_SAFETY])
     if steps is None or steps.height == 0:
         if steps is not None:
             b.gap("steps.parquet is empty: no curves")
         return b.section()
     collisions = exp.read("collisions")
     collisions = collisions if collisions is not None else pl.DataFrame()
-    evaluated = _evaluated_s(exp, steps)
+    episodes_meta, vehicles = exp.read("decisions"), exp.read("vehicles")
+    if episodes_meta is None or vehicles is None:  # (the read has named the missing file as a gap)
+        return b.section()
     shown = ["ttc_mean", "jerk_mean", "time_headway_mean"]
-    kept = [*shown, "near_miss_2s", "throughput_veh_per_h", "collisions"]
+    kept = [*shown, "near_miss_2s", "throughput_veh_per_h", "collisions", "reached_line_share", "travel_time_mean"]
     mprs = sorted(steps["mpr"].unique().to_list())
     volumes = sorted(steps["volume"].unique().to_list(), key=_volume_key)
     if len(mprs) == 1:
@@ -237,7 +252,7 @@ def report_e2(exp_dir: Path, out_dir: Path, report_dir: Path | None = None) -> S
     if len(volumes) == 1:
         b.gap(f"one volume only ({volumes[0]}): Fig. 8 has a single curve")
 
-    all_veh = metrics.summarize(steps, collisions, ["mpr", "volume", "seed"], evaluated)
+    all_veh = metrics.summarize(steps, vehicles, collisions, episodes_meta, ["mpr", "volume", "seed"])
     rank = {v: i for i, v in enumerate(volumes)}
     fig8 = ci_over_seeds(all_veh, ["mpr", "volume"], kept).sort(
         pl.col("volume").replace_strict(rank, return_dtype=pl.Int64), "mpr")
@@ -248,7 +263,7 @@ def report_e2(exp_dir: Path, out_dir: Path, report_dir: Path | None = None) -> S
              "Fig. 8 — mean TTC, |jerk| and time headway of all vehicles on the study approach against the CAV "
              "market penetration rate, one line per traffic volume (veh/h/lane levels: "
              + ", ".join(f"{k} {v:g}" for k, v in VOLUME_LEVELS.items()) + ").", "metrics over MPR per volume")
-    split = metrics.summarize(steps, collisions, ["mpr", "is_cav", "seed"], evaluated)
+    split = metrics.summarize(steps, vehicles, collisions, episodes_meta, ["mpr", "is_cav", "seed"])
     fig9 = ci_over_seeds(split, ["mpr", "is_cav"], kept).sort("is_cav", "mpr")
     b.figure("cav_hdv", plots.line_panels(fig9, "mpr", "is_cav", shown, "CAVs and HDVs over MPR",
                                           "CAV market penetration rate", lambda c: "CAV" if c else "HDV",
@@ -258,9 +273,10 @@ def report_e2(exp_dir: Path, out_dir: Path, report_dir: Path | None = None) -> S
              "; at MPR 0 there is no CAV, and at MPR 1 the HDVs are the turning vehicles of the approach.", "CAV vs HDV over MPR")
     if not fig9.filter(pl.col("is_cav")).height:
         b.gap("no CAV in any episode: Fig. 9 shows HDVs only")
-    header = ["MPR", "volume", "seeds", "TTC mean [s]", "jerk mean [m/s³]", "TH mean [s]", "near-miss TTC<2 s",
-              "throughput [veh/h]"]
-    rows = [[f"{r['mpr']:g}", r["volume"], r["seeds"], fmt_ci(r, "ttc_mean"), fmt_ci(r, "jerk_mean"),
+    header = ["MPR", "volume", "seeds", "reached line", "zone travel time [s]", "TTC mean [s]", "jerk mean [m/s³]",
+              "TH mean [s]", "near-miss TTC<2 s", "throughput [veh/h]"]
+    rows = [[f"{r['mpr']:g}", r["volume"], r["seeds"], fmt_ci(r, "reached_line_share", 3, True),
+             fmt_ci(r, "travel_time_mean", 1), fmt_ci(r, "ttc_mean"), fmt_ci(r, "jerk_mean"),
              fmt_ci(r, "time_headway_mean"), fmt_ci(r, "near_miss_2s", 3, True), fmt_ci(r, "throughput_veh_per_h", 0)]
             for r in fig8.iter_rows(named=True)]
     b.table("mpr_volume", fig8, "**All vehicles per MPR and volume** (mean over seeds [95 % t-interval]).\n\n"
@@ -306,8 +322,8 @@ def report_e3(exp_dir: Path, out_dir: Path, report_dir: Path | None = None) -> S
         b.gap("no `full` variant: the ablations have nothing to be compared with")
     episodes = exp.read("episodes")
     if episodes is not None:
-        table = seed_table(episodes, ["variant"], ["ttc_mean", "jerk_mean", "time_headway_mean", "near_miss_2s",
-                                                   "collisions"])
+        table = seed_table(episodes, ["variant"], [*DRIVING_METRICS, "ttc_mean", "jerk_mean", "time_headway_mean",
+                                                   "near_miss_2s", "collisions"])
         if quant is not None:
             table = table.join(quant, on="variant", how="left")
         table = table.with_columns(
@@ -320,10 +336,10 @@ def report_e3(exp_dir: Path, out_dir: Path, report_dir: Path | None = None) -> S
         rows = []
         for r in table.iter_rows(named=True):
             rows.append([ABLATION_LABELS.get(r["variant"], r["variant"]), f"`{r['model_version'] or '–'}`", r["seeds"],
-                         *[f"{fmt_ci(r, f'{m}_mean')}; median {_median_iqr(r, m)}" for m in _SAFETY]])
+                         *_driving_cells(r), *[f"{fmt_ci(r, f'{m}_mean')}; median {_median_iqr(r, m)}" for m in _SAFETY]])
         b.table("ablations", table, "**Per variant**: mean over seeds [95 % t-interval]; median (interquartile "
                 "range) over all CAV steps.\n\n" + markdown_table(
-                    ["variant", "model version", "seeds", "TTC [s]", "jerk [m/s³]", "TH [s]"], rows))
+                    ["variant", "model version", "seeds", *_DRIVING_HEADER, "TTC [s]", "jerk [m/s³]", "TH [s]"], rows))
         _one_seed_note(table, b, "E3")
     return b.section()
 
@@ -350,8 +366,8 @@ def report_e4(exp_dir: Path, out_dir: Path, report_dir: Path | None = None) -> S
     episodes = exp.read("episodes")
     if episodes is None:
         return b.section()
-    table = seed_table(episodes, ["variant"], ["ttc_mean", "jerk_mean", "time_headway_mean", "near_miss_2s",
-                                               "collisions"])
+    table = seed_table(episodes, ["variant"], [*DRIVING_METRICS, "ttc_mean", "jerk_mean", "time_headway_mean",
+                                               "near_miss_2s", "collisions"])
     # The paper's weight1 (TTC and jerk) and weight2 (distance) place a cell; w1–w3 are the
     # RewardConfig weights they map to (pipelines.rewards.paper_weights), shown in the table.
     weights = pl.DataFrame([{"variant": k, "weight1": _num(v.get("weight1")), "weight2": _num(v.get("weight2")),
@@ -387,11 +403,11 @@ def report_e4(exp_dir: Path, out_dir: Path, report_dir: Path | None = None) -> S
             "seeds; brighter is better in both.", "reward-weight heat maps")
     rows = [[r["variant"], fmt(r["weight1"], 2), fmt(r["weight2"], 2), fmt(r["w1"], 2), fmt(r["w2"], 2), fmt(r["w3"], 2),
              f"`{r['model_version'] or '–'}`",
-             r["seeds"], fmt_ci(r, "ttc_mean"), fmt_ci(r, "jerk_mean"), fmt_ci(r, "time_headway_mean")]
+             r["seeds"], *_driving_cells(r), fmt_ci(r, "ttc_mean"), fmt_ci(r, "jerk_mean"), fmt_ci(r, "time_headway_mean")]
             for r in table.iter_rows(named=True)]
     b.table("reward_weights", table, "**Per weight variant** (mean over seeds [95 % t-interval]).\n\n" + markdown_table(
         ["variant", "weight1", "weight2", "w1 (distance)", "w2 (jerk)", "w3 (TTC)", "model version", "seeds",
-         "TTC mean [s]", "jerk mean [m/s³]", "TH mean [s]"], rows))
+         *_DRIVING_HEADER, "TTC mean [s]", "jerk mean [m/s³]", "TH mean [s]"], rows))
     _one_seed_note(table, b, "E4")
     return b.section()
 
@@ -441,21 +457,29 @@ def report_e5(exp_dir: Path, out_dir: Path, report_dir: Path | None = None) -> S
         b.gap("no episode with a fault: nothing to compare")
     rows = []
     for r in table.iter_rows(named=True):
-        rows.append([r["method"], r["fault"], "ours", r["seeds"],
+        rows.append([r["method"], r["fault"], "ours", r["seeds"], *_driving_cells(r),
                      *[f"{fmt_ci(r, m)} ({_signed_pct(r.get(f'{m}_change'))})" for m in _T5],
                      fmt_ci(r, "near_miss_2s", 3, True), fmt_ci(r, "collisions", 2)])
         if r.get("paper_ttc_mean") is not None:
-            rows.append([r["method"], r["fault"], f"paper: {r['paper_scenario']}", "–",
+            rows.append([r["method"], r["fault"], f"paper: {r['paper_scenario']}", "–", *["–"] * len(_DRIVING_HEADER),
                          *[f"{fmt(r[f'paper_{m}'])} ({_signed_pct(r[f'paper_{m}_change'])})" for m in _T5], "–", "–"])
     b.table("robustness_table", table, "**Table 5 — ours (mean over seeds [95 % t-interval], change against no fault) beside "
             "the paper's.**\n\n" + markdown_table(
-                ["method", "fault", "source", "seeds", "mean TTC [s]", "mean jerk [m/s³]", "mean TH [s]",
+                ["method", "fault", "source", "seeds", *_DRIVING_HEADER, "mean TTC [s]", "mean jerk [m/s³]", "mean TH [s]",
                  "near-miss TTC<2 s", "collisions / episode"], rows))
     _one_seed_note(table.with_columns(pl.format("{} / {}", "method", "fault").alias("method")), b, "E5")
     missing = [f for f in PAPER_TABLE5 if f not in table["fault"].to_list()]
     if missing:
         b.gap(f"the paper's scenarios not run here: {', '.join(missing)}")
     return b.section()
+
+
+_DRIVING_HEADER = ["reached line", "zone travel time [s]", "out of support"]
+
+
+def _driving_cells(r: dict) -> list[str]:
+    """Whether the policy drives: reached share, zone travel time, out-of-support share."""
+    return [fmt_ci(r, "reached_line_share", 3, True), fmt_ci(r, "travel_time_mean", 1), fmt_ci(r, "ood_share", 3, True)]
 
 
 def _signed_pct(x) -> str:
@@ -509,7 +533,7 @@ def report_e6(exp_dir: Path, out_dir: Path, report_dir: Path | None = None) -> S
 
 # --- training -----------------------------------------------------------------------------
 
-_EVAL_METRICS = ["return", "ttc_mean", "jerk_mean"]
+_EVAL_METRICS = ["return", "ttc_mean", "jerk_mean", "reached_share", "travel_time_mean"]
 
 
 def report_training(cards: list[dict], out_dir: Path, report_dir: Path | None = None) -> Section:
@@ -552,20 +576,26 @@ def report_training(cards: list[dict], out_dir: Path, report_dir: Path | None = 
     if evals:
         data = pl.concat(evals, how="diagonal_relaxed")
         b.figure("training_curves", plots.line_panels(
-            data, "step", "version", _EVAL_METRICS, "Average return, TTC and jerk during training", "gradient step",
+            data, "step", "version", _EVAL_METRICS,
+            "Average return, TTC, jerk, reached share and zone travel time during training", "gradient step",
             band_label="± one standard deviation over seeds and ensemble members",
             series_order=[e["version"][0] for e in evals], palette=_version_colours(cards)),
             "Fig. 5 — average return, mean TTC and mean |jerk| of the policy evaluated after each epoch "
-            "(solid: mean; shaded: ± one standard deviation over the seeds, as in the paper).", "training curves")
+            "(solid: mean; shaded: ± one standard deviation over the seeds, as in the paper), with the share of "
+            "episodes that reach the stop line and the zone travel time beside them (the episodes start where "
+            "the data does, at the control zone): a curve that improves its TTC by not driving shows here.",
+            "training curves")
         single = data.filter(pl.col("runs") < 2)["version"].unique().to_list()
         if single:
             b.gap(f"{', '.join(single)}: one run per epoch, so no band")
         b.table("training_curves", data)
         fin = pl.DataFrame(finals)
         b.table("training_final", fin, "**Last evaluation per model version.**\n\n" + markdown_table(
-            ["version", "algorithm", "step", "runs", "return", "TTC mean [s]", "jerk mean [m/s³]"],
+            ["version", "algorithm", "step", "runs", "return", "TTC mean [s]", "jerk mean [m/s³]", "reached line",
+             "zone travel time [s]"],
             [[f"`{r['version']}`", r["algorithm"], r["step"], r["runs"], fmt(r["return"], 2), fmt(r["ttc_mean"]),
-              fmt(r["jerk_mean"])] for r in fin.iter_rows(named=True)]))
+              fmt(r["jerk_mean"]), fmt(r["reached_share"], 3, True), fmt(r["travel_time_mean"], 1)]
+             for r in fin.iter_rows(named=True)]))
     if losses:
         b.figure("training_losses", plots.loss_panels(losses, "Training losses"),
                  "Training losses per model version over gradient steps (log scale where all are positive).",

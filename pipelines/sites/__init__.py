@@ -159,6 +159,25 @@ class Site:
         return pts
 
     @property
+    def view_distance_m(self) -> float:
+        """How far before the stop line the drone sees the study approach (m): from the stop line's
+        midpoint back against the travel direction to the edge of the field of view. The MDP
+        dataset cannot reach further, so a learned policy cannot be in its support beyond it."""
+        (x1, y1), (x2, y2) = self.study_stop_line_m
+        px, py = (x1 + x2) / 2.0, (y1 + y2) / 2.0
+        ux, uy = self.study_direction_m
+        f = self.frame
+        x_lo, y_hi = f.origin_m
+        x_hi = x_lo + f.width_px * f.ft_per_px * M_PER_FT
+        y_lo = y_hi - f.height_px * f.ft_per_px * M_PER_FT
+        # Walking upstream, p − s·u leaves the rectangle at the smallest s that crosses an edge.
+        limits = []
+        for p, u, lo, hi in ((px, ux, x_lo, x_hi), (py, uy, y_lo, y_hi)):
+            if abs(u) > 1e-12:
+                limits.append(max((p - lo) / u, (p - hi) / u))
+        return float(min(limits))
+
+    @property
     def study_direction_frame(self) -> list[float]:
         dx, dy = self.frame.sumo_direction_to_frame(*self.study_direction_m)
         return [float(dx), float(dy)]

@@ -2,12 +2,14 @@
 
 from __future__ import annotations
 
+import gzip
 import json
 import shutil
 
 import dagster as dg
 import polars as pl
 import pytest
+from click.testing import CliRunner
 
 from ilsg_assets.defs.ingest.assets import raw_drop
 from ilsg_assets.defs.ingest.checks import raw_signal_timing_schema, raw_trajectories_schema
@@ -15,10 +17,12 @@ from ilsg_assets.defs.ingest.partitions import drops_partitions
 from ilsg_assets.defs.ingest.sensors import landing_sensor
 from ilsg_assets.defs.resources import IlsgResource
 from ilsg_assets.definitions import defs
+from ilsg_cli.main import cli as cli_main
 from pipelines import citysim
-from pipelines.ingest import file_sha256
+from pipelines.ingest import file_sha256, lake_hashes
 from pipelines.paths import DataRoot
 from tests.conftest import copy_drop
+from tests.ilsg_assets.writers import hold_lock_elsewhere
 
 
 @pytest.fixture
@@ -54,7 +58,7 @@ def test_sensor_adds_a_partition_once_and_ignores_incomplete_folders(home, small
         shutil.move(home.landing / "tmp" / "drop_b", home.landing / "drop_b")
         third, _ = _evaluate(instance, home, cursor=result.cursor)
         assert [r.partition_key for r in third.run_requests] == ["drop_b"]
-        assert json.loads(third.cursor) == ["drop_a", "drop_b"]
+        assert sorted(json.loads(third.cursor)) == ["drop_a", "drop_b"]
 
 
 def _materialize(instance, root, key):
@@ -113,4 +117,106 @@ def test_sensor_does_not_rerun_a_drop_the_main_job_already_ingested(home, small_
         instance.add_dynamic_partitions(drops_partitions.name, ["drop_a"])
         assert _materialize(instance, home, "drop_a").success
         result, _ = _evaluate(instance, home)
-        assert result.run_requests == [] and json.loads(result.cursor) == ["drop_a"]
+        assert result.run_requests == [] and list(json.loads(result.cursor)) == ["drop_a"]
+
+
+# --- issue #11 -------------------------------------------------------------------------------------
+
+def _skip_text(result) -> str:
+    if isinstance(result, dg.SkipReason):
+        return result.skip_message
+    assert result.skip_reason is not None and not result.run_requests
+    return result.skip_reason.skip_message
+
+
+@pytest.mark.parametrize("name", ["my drop", "caf\u00e9", "a,b[1]"])
+def test_the_sensor_refuses_the_folder_names_the_cli_refuses_and_says_why(home, small_drop, name):
+    copy_drop(small_drop, home.landing, name, max_rows=50)
+    copy_drop(small_drop, home.landing, "fine", max_rows=50)
+    with dg.instance_for_test() as instance:
+        result, _ = _evaluate(instance, home)
+        assert [r.partition_key for r in result.run_requests] == ["fine"]
+        instance.add_dynamic_partitions(drops_partitions.name, ["fine"])
+        again, _ = _evaluate(instance, home, cursor=result.cursor)
+        why = _skip_text(again)
+    cli = CliRunner().invoke(cli_main, ["validate", str(home.landing / name)])
+    assert cli.exit_code == 1
+    # The same message on both routes: the folder, and why its name is not a drop id.
+    refusal = cli.output.strip().removeprefix("invalid drop: ")
+    assert refusal in why and "is not a drop id" in why and "ASCII letters" in why
+
+
+def _replace_trajectories(drop_dir, rows: int) -> str:
+    """Another valid trajectories.csv under the same drop id: its first `rows` rows."""
+    path = drop_dir / citysim.TRAJECTORIES_FILE
+    lines = path.read_text().splitlines()
+    path.write_text("\n".join(lines[: rows + 1]) + "\n")
+    return file_sha256(path)
+
+
+def test_a_changed_drop_is_refused_by_the_asset_and_the_sensor_until_replaced_on_purpose(home, small_drop):
+    drop_dir = copy_drop(small_drop, home.landing, "drop_a", max_rows=300)
+    with dg.instance_for_test() as instance:
+        instance.add_dynamic_partitions(drops_partitions.name, ["drop_a"])
+        assert _materialize(instance, home, "drop_a").success
+        old = lake_hashes(home, "drop_a")["trajectories_csv"]
+        lake_before = home.lake_partition("raw_trajectories", "drop_a").read_bytes()
+        new = _replace_trajectories(drop_dir, 200)
+        # The sensor, on its next tick: the drop, the file, both hashes, what to do.
+        result, _ = _evaluate(instance, home, cursor=json.dumps(["drop_a"]))
+        why = _skip_text(result)
+        assert "'drop_a' changed after it was ingested" in why and citysim.TRAJECTORIES_FILE in why
+        assert old in why and new in why and "ilsg replace-drop drop_a" in why
+        # Materializing it again (the UI, --force) is refused too; the lake keeps the old data.
+        again = _materialize(instance, home, "drop_a")
+        assert not again.success
+        (failure,) = again.get_step_failure_events()
+        message = failure.step_failure_data.user_failure_data.description
+        assert old in message and new in message
+        assert home.lake_partition("raw_trajectories", "drop_a").read_bytes() == lake_before
+        assert "drop_a" in instance.get_dynamic_partitions(drops_partitions.name)  # kept: its data is valid
+        # Replaced on purpose (what `ilsg replace-drop` runs): the new data and hashes in the lake.
+        replaced = dg.materialize([raw_drop, raw_trajectories_schema, raw_signal_timing_schema],
+                                  partition_key="drop_a", instance=instance,
+                                  resources={"ilsg": IlsgResource(home=str(home.home))},
+                                  run_config={"ops": {"raw_drop": {"config": {"replace": True}}}})
+        assert replaced.success
+        assert lake_hashes(home, "drop_a")["trajectories_csv"] == new
+        assert pl.read_parquet(home.lake_partition("raw_trajectories", "drop_a")).height == 200
+        result, _ = _evaluate(instance, home, cursor=json.dumps(["drop_a"]))
+        assert "changed" not in _skip_text(result)
+
+
+def test_a_bad_drop_is_set_aside_and_requested_again_once_fixed(home, small_drop):
+    bad = copy_drop(small_drop, home.landing, "bad", max_rows=100)
+    good_traj = (bad / citysim.TRAJECTORIES_FILE).read_bytes()
+    (bad / citysim.TRAJECTORIES_FILE).write_bytes(gzip.compress(good_traj))
+    with dg.instance_for_test() as instance:
+        result, _ = _evaluate(instance, home)
+        assert [r.run_key for r in result.run_requests] == ["drop:bad"]
+        instance.add_dynamic_partitions(drops_partitions.name, ["bad"])
+        run = _materialize(instance, home, "bad")
+        assert not run.success
+        (failure,) = run.get_step_failure_events()
+        assert "gzip-compressed" in failure.step_failure_data.user_failure_data.description
+        # Set aside: no partition left to hold up the chain over all drops; not requested again as it is.
+        assert "bad" not in instance.get_dynamic_partitions(drops_partitions.name)
+        assert not home.lake.exists() or not any(p.is_file() for p in home.lake.rglob("*"))
+        still, _ = _evaluate(instance, home, cursor=result.cursor)
+        assert isinstance(still, (dg.SkipReason, dg.SensorResult)) and not getattr(still, "run_requests", None)
+        # Fixed: requested again, under a new run key.
+        (bad / citysim.TRAJECTORIES_FILE).write_bytes(good_traj)
+        fixed, _ = _evaluate(instance, home, cursor=result.cursor)
+        (request,) = fixed.run_requests
+        assert request.partition_key == "bad" and request.run_key.startswith("drop:bad:")
+
+
+def test_the_sensor_waits_while_another_process_writes_to_the_data_root(home, small_drop):
+    copy_drop(small_drop, home.landing, "drop_a", max_rows=50)
+    with hold_lock_elsewhere(home, "ilsg run") as pid, dg.instance_for_test() as instance:
+        result, _ = _evaluate(instance, home)
+        text = _skip_text(result)
+        assert "busy" in text and f"pid {pid}" in text and "ilsg run" in text
+    with dg.instance_for_test() as instance:
+        result, _ = _evaluate(instance, home)
+        assert [r.partition_key for r in result.run_requests] == ["drop_a"]

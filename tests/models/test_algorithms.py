@@ -12,11 +12,14 @@ from models.bc import BC, BCConfig
 from models.bcq import BCQ, BCQConfig
 from models.crr import CRR, CRRConfig
 from models.data import TensorData
+from models.inputs import NetworkInput
 from models.td3 import TD3, TD3Config
 from pipelines import features as F
 
 FEATURES = tuple(F.STATE_NAMES)
 D = len(FEATURES)
+#: States already standardised: the bandits' inputs need no support, encoding or scaling.
+INPUTS = NetworkInput.unguarded(FEATURES, np.zeros(D), np.ones(D))
 SMALL = {"hidden": (32, 32), "batch_size": 64}
 ALGORITHMS = [(CRR, CRRConfig(**SMALL)), (BC, BCConfig(**SMALL)), (BCQ, BCQConfig(**SMALL)),
               (TD3, TD3Config(**SMALL))]
@@ -30,12 +33,12 @@ def bandit(n: int = 4000, seed: int = 0, best: float = 1.0, terminal_share: floa
     a = torch.rand(n, 1, generator=g) * (F.ACTION_HIGH - F.ACTION_LOW) + F.ACTION_LOW
     r = -(a[:, 0] - best) ** 2
     terminal = (torch.rand(n, generator=g) < terminal_share).float()
-    return TensorData(s, a, r, torch.randn(n, D, generator=g), terminal, FEATURES, torch.zeros(D), torch.ones(D))
+    return TensorData(s, a, r, torch.randn(n, D, generator=g), terminal, INPUTS)
 
 
 @pytest.mark.parametrize("cls,cfg", ALGORITHMS, ids=lambda x: getattr(x, "name", ""))
 def test_contract_train_save_load_config_and_bounds(cls, cfg, tmp_path):
-    algo = cls(dataclasses.replace(cfg, seeds=(0, 1)), FEATURES, torch.zeros(D), torch.ones(D))
+    algo = cls(dataclasses.replace(cfg, seeds=(0, 1)), INPUTS)
     history = algo.fit(bandit(), steps=20, log_every=10)
     assert history and algo.steps == 20
     states = np.random.default_rng(0).normal(size=(50, D)) * 100
@@ -57,21 +60,21 @@ def test_contract_train_save_load_config_and_bounds(cls, cfg, tmp_path):
 @pytest.mark.parametrize("cls,cfg", ALGORITHMS, ids=lambda x: getattr(x, "name", ""))
 def test_the_ensemble_equals_seeds_trained_alone(cls, cfg):
     data = bandit(seed=3)
-    both = cls(dataclasses.replace(cfg, seeds=(4, 9)), FEATURES, torch.zeros(D), torch.ones(D))
+    both = cls(dataclasses.replace(cfg, seeds=(4, 9)), INPUTS)
     both.fit(data, steps=15)
     states = np.random.default_rng(1).normal(size=(20, D))
     together = both.act(states)
     for k, seed in enumerate((4, 9)):
-        alone = cls(dataclasses.replace(cfg, seeds=(seed,)), FEATURES, torch.zeros(D), torch.ones(D))
+        alone = cls(dataclasses.replace(cfg, seeds=(seed,)), INPUTS)
         alone.fit(data, steps=15)
         np.testing.assert_allclose(alone.act(states, member=0), together[k], atol=1e-5)
 
 
 def test_crr_finds_the_best_action_and_bc_the_average():
     data = bandit(best=1.0)
-    crr = CRR(CRRConfig(**SMALL, actor_lr=1e-3, critic_lr=1e-3), FEATURES, torch.zeros(D), torch.ones(D))
+    crr = CRR(CRRConfig(**SMALL, actor_lr=1e-3, critic_lr=1e-3), INPUTS)
     crr.fit(data, steps=600)
-    bc = BC(BCConfig(**SMALL, lr=1e-3), FEATURES, torch.zeros(D), torch.ones(D))
+    bc = BC(BCConfig(**SMALL, lr=1e-3), INPUTS)
     bc.fit(data, steps=600)
     states = np.random.default_rng(2).normal(size=(200, D))
     a_crr, a_bc = crr.act(states, member=0), bc.act(states, member=0)
@@ -106,7 +109,7 @@ def test_every_field_changes_training(cls, base, changes):
     states = np.random.default_rng(3).normal(size=(30, D))
 
     def trained(cfg):
-        algo = cls(cfg, FEATURES, torch.zeros(D), torch.ones(D))
+        algo = cls(cfg, INPUTS)
         algo.fit(data, steps=8)
         return algo.act(states, member=0)
 

@@ -12,11 +12,12 @@ from models import ALGORITHM_NAMES, algorithm_class
 from models.bc import BC, BCConfig
 from models.bcq import BCQ, BCQConfig
 from models.data import TensorData
-from models.online import OnlineConfig, episode_seed, normalisation, train_online
+from models.inputs import NetworkInput
+from models.online import OnlineConfig, episode_seed, observation_box_input, train_online
 from models.td3 import TD3, TD3Config
 from pipelines import features as F
 from pipelines.gym_env import SpeedGuidanceEnv
-from tests.models.test_algorithms import FEATURES, SMALL, D, bandit
+from tests.models.test_algorithms import INPUTS, SMALL, D, bandit
 
 MIDDLE = (F.ACTION_LOW + F.ACTION_HIGH) / 2
 
@@ -28,8 +29,7 @@ def two_modes(n: int = 4000, seed: int = 0, good: float = 1.0, bad: float = -3.0
     s = torch.randn(n, D, generator=g)
     mode = torch.rand(n, 1, generator=g) < 0.5
     a = (torch.where(mode, good, bad) + 0.2 * torch.randn(n, 1, generator=g)).clamp(F.ACTION_LOW, F.ACTION_HIGH)
-    return TensorData(s, a, -(a[:, 0] - good) ** 2, torch.randn(n, D, generator=g), torch.ones(n), FEATURES,
-                      torch.zeros(D), torch.ones(D))
+    return TensorData(s, a, -(a[:, 0] - good) ** 2, torch.randn(n, D, generator=g), torch.ones(n), INPUTS)
 
 
 def test_both_are_registered_with_the_paper_table_3_defaults():
@@ -43,7 +43,7 @@ def test_both_are_registered_with_the_paper_table_3_defaults():
 
 def test_bcq_acts_deterministically_and_within_its_perturbation_of_the_generator():
     data = two_modes(seed=1)
-    algo = BCQ(BCQConfig(**SMALL, seeds=(0, 1), max_perturbation=0.0), FEATURES, torch.zeros(D), torch.ones(D))
+    algo = BCQ(BCQConfig(**SMALL, seeds=(0, 1), max_perturbation=0.0), INPUTS)
     algo.fit(data, steps=10)
     states = np.random.default_rng(0).normal(size=(40, D))
     np.testing.assert_array_equal(algo.act(states), algo.act(states))
@@ -58,9 +58,9 @@ def test_bcq_acts_deterministically_and_within_its_perturbation_of_the_generator
 
 def test_bcq_picks_the_better_behaviour_where_bc_averages_them():
     data = two_modes(good=1.0, bad=-3.0)
-    bcq = BCQ(BCQConfig(**SMALL), FEATURES, torch.zeros(D), torch.ones(D))
+    bcq = BCQ(BCQConfig(**SMALL), INPUTS)
     bcq.fit(data, steps=1000)
-    bc = BC(BCConfig(**SMALL, lr=1e-3), FEATURES, torch.zeros(D), torch.ones(D))
+    bc = BC(BCConfig(**SMALL, lr=1e-3), INPUTS)
     bc.fit(data, steps=300)
     states = np.random.default_rng(2).normal(size=(200, D))
     a_bcq, a_bc = bcq.act(states, member=0), bc.act(states, member=0)
@@ -71,7 +71,7 @@ def test_bcq_picks_the_better_behaviour_where_bc_averages_them():
 
 def test_td3_offline_finds_the_best_action():
     data = bandit(best=1.0)  # uniform actions over the bounds, reward −(a − 1)²
-    td3 = TD3(TD3Config(**SMALL, actor_lr=1e-3, critic_lr=1e-3), FEATURES, torch.zeros(D), torch.ones(D))
+    td3 = TD3(TD3Config(**SMALL, actor_lr=1e-3, critic_lr=1e-3), INPUTS)
     history = td3.fit(data, steps=2000, log_every=500)
     assert all(np.isfinite(h["actor_loss"]) for h in history[1:])  # the actor learns from step 2 (delay 2)
     a = td3.act(np.random.default_rng(2).normal(size=(200, D)), member=0)
@@ -83,24 +83,26 @@ def test_td3_offline_finds_the_best_action():
 ONLINE_FEATURES = ("d", "v", "t_cur", "t_next", "p_cur", "dd")  # a subset, to exercise the mapping
 
 
-def _online_run(env, stats=None):
-    mean, std = normalisation(ONLINE_FEATURES, stats)
-    model = TD3(TD3Config(hidden=(32, 32), batch_size=32, seeds=(0, 1)), ONLINE_FEATURES, mean, std)
+def _online_run(env, inputs):
+    model = TD3(TD3Config(hidden=(32, 32), batch_size=32, seeds=(0, 1)), inputs)
     history = train_online(model, env, steps=150, start_steps=50, exploration_noise=0.1, log_every=20)
     return model, history
 
 
 def test_td3_trains_online_in_sumo_deterministically_per_seed(session_root):
-    stats = {f: {"mean": 10.0 * i, "std": 1.0 + i} for i, f in enumerate(F.STATE_NAMES)}
+    # A wide support (nothing clipped) and a scale of its own per feature, dd read raw.
+    n = len(ONLINE_FEATURES)
+    inputs = NetworkInput(ONLINE_FEATURES, (-1e4,) * n, (1e4,) * n, None, tuple(10.0 * i for i in range(n)),
+                          tuple(1.0 + i for i in range(n)))
     env = SpeedGuidanceEnv(home=str(session_root.home), max_steps=60)
     try:
-        model, history = _online_run(env, stats)
+        model, history = _online_run(env, inputs)
         # The first observation of member 1's first episode, as the env gives it.
         first_obs, _ = env.reset(seed=episode_seed(1, 0))
     finally:
         env.close()
     # Again, from a factory the loop opens and closes (libsumo: one simulation at a time).
-    again, history2 = _online_run(lambda: SpeedGuidanceEnv(home=str(session_root.home), max_steps=60), stats)
+    again, history2 = _online_run(lambda: SpeedGuidanceEnv(home=str(session_root.home), max_steps=60), inputs)
     # Buffers fill: 150 transitions each; one gradient step per member step past the 50 random ones.
     assert history.buffer_sizes == [150, 150] and model.steps == 100
     assert [e["member"] for e in history.episodes][:4] == [0, 1, 0, 1]  # episodes alternate
@@ -112,10 +114,10 @@ def test_td3_trains_online_in_sumo_deterministically_per_seed(session_root):
         rng = np.random.default_rng([60_000, seed])
         np.testing.assert_allclose(buf.a[e, :50, 0].numpy(), [rng.uniform(F.ACTION_LOW, F.ACTION_HIGH)
                                                               for _ in range(50)], rtol=1e-6)
-    # States are the model's feature columns of the raw observation, normalised with the given stats.
+    # States are the model's feature columns of the raw observation, encoded by its network input.
     cols = [F.STATE_NAMES.index(f) for f in ONLINE_FEATURES]
-    np.testing.assert_allclose((buf.s[1, 0] * model.std + model.mean).numpy(), first_obs[cols], rtol=1e-5, atol=1e-4)
-    np.testing.assert_allclose(model.mean.numpy(), [stats[f]["mean"] for f in ONLINE_FEATURES])
+    mean, std = np.array(inputs.mean), np.array(inputs.std)
+    np.testing.assert_allclose(buf.s[1, 0].numpy() * std + mean, first_obs[cols], rtol=1e-5, atol=1e-4)
     # Deterministic per seed: the same experience, losses and policy.
     assert history.episodes == history2.episodes
     np.testing.assert_equal(history.updates, history2.updates)  # NaN actor loss before the first delayed step
@@ -127,12 +129,10 @@ def test_td3_trains_online_in_sumo_deterministically_per_seed(session_root):
 
 def test_online_loop_sizes_and_inputs_are_checked():
     assert set(OnlineConfig().as_dict()) == {"steps", "start_steps", "exploration_noise", "log_every"}
-    mean, std = normalisation(ONLINE_FEATURES)  # the observation box when no dataset is given
-    assert (std > 0).all()
-    with pytest.raises(ValueError, match="not a state feature"):
-        normalisation(("d", "speed"))
-    with pytest.raises(ValueError, match="lack"):
-        normalisation(("d",), {"v": {"mean": 0.0, "std": 1.0}})
-    model = TD3(TD3Config(**SMALL), ONLINE_FEATURES, mean, std)
+    box = observation_box_input(ONLINE_FEATURES)  # the observation box when no dataset is given
+    assert all(s > 0 for s in box.std) and box.support["d"][0] < 0 < box.support["d"][1]
+    with pytest.raises(ValueError, match="not state features"):
+        observation_box_input(("d", "speed"))
+    model = TD3(TD3Config(**SMALL), box)
     with pytest.raises(ValueError, match="steps"):
         train_online(model, lambda: None, steps=0, start_steps=0, exploration_noise=0.1)

@@ -9,6 +9,7 @@ import pytest
 from click.testing import CliRunner
 
 from models.benchmark import bench_data, bench_train, d3rlpy_missing, standardise, tensor_data
+from models.inputs import NetworkInput
 from pipelines import features as F
 
 TINY = {"seeds": 2, "steps": 3, "repeats": 1, "batch_size": 32, "hidden": (16, 16), "transitions": 2_000}
@@ -75,7 +76,7 @@ def _bandit_crr(**kw):
 
     d = len(F.STATE_NAMES)
     config = CRRConfig(**{"hidden": (32, 32), "batch_size": 64, **kw.pop("config", {})})
-    return CRR(config, tuple(F.STATE_NAMES), np.zeros(d), np.ones(d), **kw)
+    return CRR(config, NetworkInput.unguarded(tuple(F.STATE_NAMES), np.zeros(d), np.ones(d)), **kw)
 
 
 def test_fit_in_parts_trains_as_one_fit():
@@ -104,6 +105,6 @@ def test_an_unsupported_precision_is_refused():
     from models.bc import BC, BCConfig
 
     with pytest.raises(ValueError, match="bf16"):
-        BC(BCConfig(), tuple(F.STATE_NAMES), np.zeros(8), np.ones(8), precision="bf16")
+        BC(BCConfig(), NetworkInput.unguarded(tuple(F.STATE_NAMES), np.zeros(8), np.ones(8)), precision="bf16")
     with pytest.raises(ValueError, match="fp16"):
         _bandit_crr(precision="fp16")

@@ -14,15 +14,30 @@ from models.bc import BC, BCConfig
 from models.registry import Registry, RegistryError
 from pipelines import features as F
 from pipelines.paths import DataRoot
-from tests.models.test_algorithms import FEATURES, bandit
+from tests.models.test_algorithms import FEATURES, INPUTS, bandit
 
+#: Plain IDM's driving in the gate's runs, and a candidate that drives like it.
+IDM = {"reached_line_share": 1.0, "travel_time_mean": 40.0, "near_miss_2s": 0.2, "near_miss_05s": 0.0, "collisions": 0}
+DRIVES = {"reached_line_share": 0.99, "travel_time_mean": 42.0}
 MANIFEST = {"dataset_id": "ds123", "drops": {"d1": {"trajectories_csv": "ab" * 32}}, "mdp_config_hash": "h",
             "mdp_config": {"reward": {"w1": 1.0, "w2": 1.0, "w3": 1.0}}}
 
 
+def _constant_policy(accel: float) -> BC:
+    """A BC whose actor ignores its input and always asks for `accel` m/s²: +2.6 drives as IDM
+    does (the safety law takes min(a, a_IDM)), 0 never accelerates again once it has braked."""
+    from models.policy import unsquash
+
+    m = BC(BCConfig(seeds=(0,), hidden=(16,), batch_size=32), INPUTS)
+    last = m.actor.layers[-1]
+    with torch.no_grad():
+        last.weight.zero_()
+        last.bias.fill_(float(unsquash(torch.tensor(accel))))
+    return m
+
+
 def _model(seed=0, steps=5):
-    m = BC(BCConfig(seeds=(seed,), hidden=(16,), batch_size=32), FEATURES, torch.zeros(len(FEATURES)),
-           torch.ones(len(FEATURES)))
+    m = BC(BCConfig(seeds=(seed,), hidden=(16,), batch_size=32), INPUTS)
     return m, m.fit(bandit(n=500), steps=steps, log_every=1)
 
 
@@ -36,6 +51,7 @@ def test_register_list_load_and_lineage(tmp_path):
     assert card["dataset_id"] == "ds123" and card["drops"]["d1"]["trajectories_csv"] == "ab" * 32
     assert card["state_features"] == list(FEATURES) and card["seeds"] == [0] and len(card["training_curve"]) == 5
     assert card["reward"]["w1"] == 1.0 and card["code_version"] and card["format_version"] == 1
+    assert card["precision"] == "fp32" and card["network_input"]["features"] == list(FEATURES)
     path = reg.checkpoint("bc-v1")
     assert path.name == f"{card['sha256']}.pt"
     states = np.random.default_rng(0).normal(size=(10, len(FEATURES)))
@@ -62,13 +78,15 @@ def test_the_gate_moves_the_champion_only_when_not_worse(tmp_path):
     reg = Registry(DataRoot(tmp_path))
     for seed in range(3):
         reg.register(_model(seed)[0], dataset_manifest=MANIFEST, history=[], profile="smoke")
-    safe = {"near_miss_2s": 0.01, "near_miss_05s": 0.0, "collisions": 0}
-    assert reg.promote("bc-v1", "champion", safe, None) == (True, "champion -> bc-v1")
-    ok, why = reg.promote("bc-v2", "champion", {**safe, "collisions": 1}, safe)
+    safe = {"near_miss_2s": 0.01, "near_miss_05s": 0.0, "collisions": 0, **DRIVES}
+    assert reg.promote("bc-v1", "champion", safe, None, idm=IDM) == (True, "champion -> bc-v1")
+    ok, why = reg.promote("bc-v2", "champion", {**safe, "collisions": 1}, safe, idm=IDM)
     assert not ok and "collision" in why and reg.aliases()["champion"] == "bc-v1"
-    ok, why = reg.promote("bc-v2", "champion", safe, None)
+    ok, why = reg.promote("bc-v2", "champion", safe, None, idm=IDM)
     assert not ok and "same run" in why
-    assert reg.promote("bc-v3", "champion", {**safe, "near_miss_2s": 0.005}, safe)[0]
+    ok, why = reg.promote("bc-v2", "champion", safe, safe, idm=None)
+    assert not ok and "beside plain IDM" in why
+    assert reg.promote("bc-v3", "champion", {**safe, "near_miss_2s": 0.005}, safe, idm=IDM)[0]
     assert reg.aliases()["champion"] == "bc-v3" and reg.card("champion")["version"] == "bc-v3"
     assert [c["aliases"] for c in reg.list()] == [[], [], ["champion"]]
 
@@ -77,13 +95,14 @@ def test_models_cli_and_policy_by_version(tmp_path, monkeypatch, session_root):
     home = tmp_path / "home"
     monkeypatch.setenv("ILSG_HOME", str(home))
     reg = Registry(DataRoot(home))
-    reg.register(_model()[0], dataset_manifest=MANIFEST, history=[], profile="smoke")
+    reg.register(_constant_policy(2.59), dataset_manifest=MANIFEST, history=[], profile="smoke")
     listed = json.loads(CliRunner().invoke(cli, ["models", "list", "--json"]).output)
     assert [r["version"] for r in listed] == ["bc-v1"]
     shown = CliRunner().invoke(cli, ["models", "show", "bc-v1"])
     assert shown.exit_code == 0 and json.loads(shown.output)["dataset_id"] == "ds123"
     assert CliRunner().invoke(cli, ["models", "show", "nope"]).exit_code == 1
-    # The champion is chosen through an evaluation in SUMO (smoke sizes).
+    # The champion is chosen through an evaluation in SUMO beside plain IDM (smoke sizes): a
+    # policy that drives as IDM does passes.
     res = CliRunner().invoke(cli, ["--profile", "smoke", "models", "promote", "bc-v1", "--seeds", "1"])
     assert res.exit_code == 0, res.output
     assert "promoted: champion -> bc-v1" in res.output
@@ -99,15 +118,17 @@ def test_every_promotion_is_kept_in_the_history_with_its_metrics(tmp_path):
     for seed in range(3):
         reg.register(_model(seed)[0], dataset_manifest=MANIFEST, history=[], profile="smoke")
     assert reg.promotions() == []
-    safe = {"method": "bc-v1", "near_miss_2s": 0.01, "near_miss_05s": 0.0, "collisions": 0, "ttc_cv": float("nan")}
-    reg.promote("bc-v1", "champion", safe, None)
-    reg.promote("bc-v2", "champion", {**safe, "collisions": 2}, safe)  # refused: not in the history
-    reg.promote("bc-v3", "champion", {**safe, "near_miss_2s": 0.005}, safe)
-    reg.promote("bc-v2", "challenger", safe, None)
+    safe = {"method": "bc-v1", "near_miss_2s": 0.01, "near_miss_05s": 0.0, "collisions": 0, "ttc_cv": float("nan"),
+            **DRIVES}
+    reg.promote("bc-v1", "champion", safe, None, idm=IDM)
+    reg.promote("bc-v2", "champion", {**safe, "collisions": 2}, safe, idm=IDM)  # refused: not in the history
+    reg.promote("bc-v3", "champion", {**safe, "near_miss_2s": 0.005}, safe, idm=IDM)
+    reg.promote("bc-v2", "challenger", safe, None, idm=IDM)
     hist = reg.promotions()
     assert [(h["alias"], h["version"], h["previous"]) for h in hist] == [
         ("champion", "bc-v1", None), ("champion", "bc-v3", "bc-v1"), ("challenger", "bc-v2", None)]
-    assert hist[0]["reason"] == "no previous holder" and hist[0]["incumbent"] is None
+    assert hist[0]["reason"] == "drives like IDM; no previous holder" and hist[0]["incumbent"] is None
+    assert hist[0]["idm"]["travel_time_mean"] == 40.0
     assert hist[1]["candidate"]["near_miss_2s"] == 0.005 and hist[1]["incumbent"]["near_miss_2s"] == 0.01
     assert "bc-v1" in hist[1]["reason"] and hist[1]["utc"].endswith("+00:00")
     # Strict JSON on disk: a NaN metric is written as null.
@@ -138,9 +159,41 @@ def test_a_version_with_collisions_never_gets_an_alias_and_holding_it_is_no_move
     reg = Registry(DataRoot(tmp_path))
     for seed in range(2):
         reg.register(_model(seed)[0], dataset_manifest=MANIFEST, history=[], profile="smoke")
-    safe = {"near_miss_2s": 0.0, "near_miss_05s": 0.0, "collisions": 0}
-    ok, why = reg.promote("bc-v1", "champion", {**safe, "collisions": 1}, None)
+    safe = {"near_miss_2s": 0.0, "near_miss_05s": 0.0, "collisions": 0, **DRIVES}
+    ok, why = reg.promote("bc-v1", "champion", {**safe, "collisions": 1}, None, idm=IDM)
     assert not ok and "collision" in why and reg.aliases() == {}
-    assert reg.promote("bc-v2", "champion", safe, None)[0]
-    ok, why = reg.promote("bc-v2", "champion", safe, None)
+    assert reg.promote("bc-v2", "champion", safe, None, idm=IDM)[0]
+    ok, why = reg.promote("bc-v2", "champion", safe, None, idm=IDM)
     assert ok and "already holds" in why and len(reg.promotions()) == 1
+
+
+def test_a_policy_that_does_not_drive_gets_no_alias_whatever_its_safety(tmp_path):
+    reg = Registry(DataRoot(tmp_path))
+    reg.register(_model()[0], dataset_manifest=MANIFEST, history=[], profile="smoke")
+    perfect_safety = {"near_miss_2s": None, "near_miss_05s": None, "collisions": 0}  # never closes on anyone
+    ok, why = reg.promote("bc-v1", "champion", {**perfect_safety, "reached_line_share": 0.0, "travel_time_mean": 300.0},
+                          None, idm=IDM)
+    assert not ok and "does not drive" in why and "reached_line_share" in why and "travel time" in why
+    creeps = {**perfect_safety, "reached_line_share": 0.99, "travel_time_mean": 1.6 * IDM["travel_time_mean"]}
+    ok, why = reg.promote("bc-v1", "champion", creeps, None, idm=IDM)
+    assert not ok and "travel time" in why and "reached" not in why
+    short = {**perfect_safety, "reached_line_share": IDM["reached_line_share"] - 0.03, "travel_time_mean": 40.0}
+    assert not reg.promote("bc-v1", "champion", short, None, idm=IDM)[0]
+    assert reg.aliases() == {}
+    assert reg.promote("bc-v1", "champion", {**perfect_safety, **DRIVES}, None, idm=IDM)[0]
+
+
+def test_the_gate_refuses_a_stalled_policy_in_sumo(tmp_path, monkeypatch):
+    """A registered policy that never accelerates (a = 0: once stopped at a red it stays) has no
+    conflict to speak of; the gate's runs beside plain IDM show its CAVs do not reach the line."""
+    from models.gate import run_gate
+    from pipelines.profiles import get_profile
+
+    home = tmp_path / "home"
+    monkeypatch.setenv("ILSG_HOME", str(home))
+    reg = Registry(DataRoot(home))
+    reg.register(_constant_policy(0.0), dataset_manifest=MANIFEST, history=[], profile="smoke")
+    gate = run_gate(DataRoot(home), get_profile("smoke"), "bc-v1", seeds=1)
+    assert not gate.promoted and "does not drive" in gate.reason and reg.aliases() == {}
+    rows = {r["method"]: r for r in gate.summary.iter_rows(named=True)}
+    assert rows["bc-v1"]["reached_line_share"] < 0.1 and rows["idm"]["reached_line_share"] > 0.9

@@ -96,7 +96,7 @@ def wh_root(tmp_path_factory, small_drop) -> dict:
     study = _study(root)
     data = training_split(ds)
     torch.manual_seed(0)
-    crr = CRR(CRRConfig(seeds=(0,), hidden=(16, 16), batch_size=32), data.features, data.mean, data.std)
+    crr = CRR(CRRConfig(seeds=(0,), hidden=(16, 16), batch_size=32), data.inputs)
     crr_history = crr.fit(data, 4, log_every=1)
     reg = Registry(root)
     optuna_lineage = {"study": "crr", "storage": str(root.optuna / "crr.journal"), "trial": study.best_trial.number,
@@ -104,12 +104,14 @@ def wh_root(tmp_path_factory, small_drop) -> dict:
     curve = [{"epoch": 0, "step": 4, "member": 0, "seed": 0, "return": -12.5, "ttc_mean": 9.0, "jerk_mean": 0.7}]
     crr_card = reg.register(crr, dataset_manifest=ds.manifest, history=crr_history, profile="smoke",
                             optuna=optuna_lineage, evaluation_curve=curve)
-    bc = BC(BCConfig(seeds=(0,), hidden=(16,), batch_size=32), data.features, data.mean, data.std)
+    bc = BC(BCConfig(seeds=(0,), hidden=(16,), batch_size=32), data.inputs)
     bc_card = reg.register(bc, dataset_manifest=ds.manifest, history=bc.fit(data, 3, log_every=1), profile="smoke")
     gate_row = {"method": crr_card["version"], "is_cav": True, "near_miss_2s": 0.0, "near_miss_05s": 0.0,
-                "collisions": 0, "ttc_mean": 15.0, "jerk_mean": 0.5}
-    assert reg.promote(crr_card["version"], "champion", gate_row, None)[0]
-    assert reg.promote(bc_card["version"], "challenger", {**gate_row, "method": bc_card["version"]}, None)[0]
+                "collisions": 0, "ttc_mean": 15.0, "jerk_mean": 0.5, "reached_line_share": 1.0, "travel_time_mean": 40.0}
+    idm_row = {**gate_row, "method": "idm"}
+    assert reg.promote(crr_card["version"], "champion", gate_row, None, idm=idm_row)[0]
+    assert reg.promote(bc_card["version"], "challenger", {**gate_row, "method": bc_card["version"]}, None,
+                       idm=idm_row)[0]
 
     crr_v, bc_v = crr_card["version"], bc_card["version"]
     methods = {"crr": f"policy:{crr_v}", "bc": f"policy:{bc_v}", "glosa": "glosa", "idm": "idm"}

@@ -63,10 +63,9 @@ def test_a_reload_reflects_a_changed_source(loaded, tmp_path):
     shutil.copytree(loaded["root"].registry, root.registry)
     before = load_warehouse(root, "smoke")
     reg = Registry(root)
-    assert reg.promote(loaded["bc"]["version"], "champion", {"near_miss_2s": 0.0, "near_miss_05s": 0.0,
-                                                             "collisions": 0}, {"near_miss_2s": 0.0,
-                                                                                "near_miss_05s": 0.0,
-                                                                                "collisions": 0})[0]
+    row = {"near_miss_2s": 0.0, "near_miss_05s": 0.0, "collisions": 0, "reached_line_share": 1.0,
+           "travel_time_mean": 40.0}
+    assert reg.promote(loaded["bc"]["version"], "champion", row, row, idm=row)[0]
     after = load_warehouse(root, "smoke")
     assert after["promotions"] == before["promotions"] + 1
     assert {k: v for k, v in after.items() if k not in ("promotions",)} == \

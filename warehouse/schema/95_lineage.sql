@@ -3,9 +3,11 @@
 -- From every evaluation summary row back to what made it: the experiment run's profile and code
 -- version, the controller and model version, the model's checkpoint sha256, profile and code
 -- version, its dataset, its Optuna study and trial, and the drops' files with their sha256 as the
--- model's card recorded them (lake_sha256: the same file's hash in the lake now; drop_file_unchanged
--- says whether they agree). One row per summary row and drop file; a method without a model
--- (idm, glosa, mpc) has one row with the model columns null.
+-- model's card recorded them (drop_sha256), the lake's (lake_sha256) and the landing file's when the
+-- warehouse was loaded (landing_sha256). drop_file_unchanged: the landing file still is what the lake
+-- ingested (false when it changed or is gone); card_matches_lake: the model was trained on the drop
+-- the lake holds now (false for a model trained before `ilsg replace-drop`). One row per summary row
+-- and drop file; a method without a model (idm, glosa, mpc) has one row with the model columns null.
 CREATE OR REPLACE VIEW lineage AS
 WITH rows_models AS (
     SELECT s.experiment, s.method, s.mpr, s.volume, s.variant, s.fault, s.is_cav,
@@ -30,7 +32,9 @@ SELECT r.experiment, r.method, r.mpr, r.volume, r.variant, r.fault, r.is_cav,
        mv.optuna_study, mv.optuna_trial, tt.state AS optuna_trial_state, tt.value AS optuna_trial_value,
        coalesce(tt.params, mv.optuna_params) AS optuna_params,
        md.drop_id, md.file AS drop_file, md.sha256 AS drop_sha256, df.sha256 AS lake_sha256,
-       (df.sha256 = md.sha256) AS drop_file_unchanged
+       df.landing_sha256,
+       CASE WHEN md.drop_id IS NOT NULL THEN coalesce(df.landing_sha256 = df.sha256, false) END AS drop_file_unchanged,
+       (df.sha256 = md.sha256) AS card_matches_lake
 FROM rows_models r
 LEFT JOIN evaluation_runs run ON run.experiment = r.experiment
 LEFT JOIN model_versions mv ON mv.version = r.model_version

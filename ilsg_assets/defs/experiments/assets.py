@@ -74,8 +74,16 @@ def _champion(ilsg: IlsgResource) -> str:
     return champion
 
 
-def _scenario(prof) -> dict:
-    return X.base_scenario(prof).as_dict()
+def _zone(ilsg: IlsgResource) -> dict:
+    """The control zone of the dataset the policies learned from: every method of every
+    experiment is driven and measured there (`pipelines.support`)."""
+    from pipelines.dataset import read_manifest
+
+    return read_manifest(ilsg.root())["control_zone"]
+
+
+def _scenario(prof, zone: dict) -> dict:
+    return X.base_scenario(prof, zone["start_m"]).as_dict()
 
 
 @dg.asset(group_name=GROUP, kinds={"sumo"}, automation_condition=CHAIN, pool="sumo",
@@ -87,8 +95,10 @@ def e1_methods(context: dg.AssetExecutionContext, ilsg: IlsgResource, crr_policy
     versions = {p["algorithm"]: p["version"] for p in (crr_policy, bc_policy, bcq_policy, td3_policy)}
     versions["crr"] = _champion(ilsg)
     methods = X.controllers(versions)
-    result = _evaluate(context, ilsg, X.e1_specs(prof, versions), "E1")
-    run = {"scenario": _scenario(prof), "seeds": prof.eval_seeds, "mprs": [1.0], "volumes": ["medium"],
+    zone = _zone(ilsg)
+    result = _evaluate(context, ilsg, X.e1_specs(prof, versions, zone["start_m"]), "E1")
+    run = {"scenario": _scenario(prof, zone), "control_zone": zone, "seeds": prof.eval_seeds, "mprs": [1.0],
+           "volumes": ["medium"],
            "methods": {m: {"controller": c, "model_version": versions.get(m)} for m, c in methods.items()}}
     return _finish(context, ilsg, "e1_methods", run, result)
 
@@ -96,9 +106,9 @@ def e1_methods(context: dg.AssetExecutionContext, ilsg: IlsgResource, crr_policy
 @dg.asset(group_name=GROUP, kinds={"sumo"}, automation_condition=CHAIN, pool="sumo")
 def e2_mixed_traffic(context: dg.AssetExecutionContext, ilsg: IlsgResource, crr_policy: dict) -> dg.MaterializeResult:
     """E2: CRR over market penetration × volume; CAVs and HDVs apart (Figs. 8–9)."""
-    prof, champion = ilsg.get_profile(), _champion(ilsg)
-    result = _evaluate(context, ilsg, X.e2_specs(prof, champion), "E2")
-    run = {"scenario": _scenario(prof), "seeds": prof.eval_seeds, "mprs": list(prof.mprs),
+    prof, champion, zone = ilsg.get_profile(), _champion(ilsg), _zone(ilsg)
+    result = _evaluate(context, ilsg, X.e2_specs(prof, champion, zone["start_m"]), "E2")
+    run = {"scenario": _scenario(prof, zone), "control_zone": zone, "seeds": prof.eval_seeds, "mprs": list(prof.mprs),
            "volumes": list(prof.volumes),
            "methods": {"crr": {"controller": f"policy:{champion}", "model_version": champion}}}
     return _finish(context, ilsg, "e2_mixed_traffic", run, result)
@@ -139,7 +149,7 @@ def _retrain_variants(context, ilsg: IlsgResource, mdp: MdpResource,
         ds = build_dataset(parts, {d: h for d, (*_, h) in raw.items()}, cfg, prof.name)
         write_dataset(root, ds, variant_table(name))
         data = training_split(ds)
-        model = CRR(CRRConfig(seeds=tuple(range(prof.train_seeds)), **params), data.features, data.mean, data.std)
+        model = CRR(CRRConfig(seeds=tuple(range(prof.train_seeds)), **params), data.inputs)
         run = train_offline(model, data, prof.ablation_train_steps, 1, 0)
         card = reg.register(model, dataset_manifest=ds.manifest, history=run.history, profile=prof.name,
                             optuna=champion.get("optuna"), evaluation_curve=run.evaluation_curve)
@@ -152,11 +162,11 @@ def _retrain_variants(context, ilsg: IlsgResource, mdp: MdpResource,
 def _variant_experiment(context, ilsg: IlsgResource, mdp: MdpResource, name: str,
                         variants: dict[str, dict]) -> dg.MaterializeResult:
     """E3/E4: retrain one CRR per variant, evaluate each, write the experiment."""
-    prof = ilsg.get_profile()
+    prof, zone = ilsg.get_profile(), _zone(ilsg)
     variants = _retrain_variants(context, ilsg, mdp, variants)
-    specs = X.variant_specs(prof, {k: v["model_version"] for k, v in variants.items()})
+    specs = X.variant_specs(prof, {k: v["model_version"] for k, v in variants.items()}, zone["start_m"])
     result = _evaluate(context, ilsg, specs, name.split("_")[0].upper())
-    run = {"scenario": _scenario(prof), "seeds": prof.eval_seeds, "variants": variants,
+    run = {"scenario": _scenario(prof, zone), "control_zone": zone, "seeds": prof.eval_seeds, "variants": variants,
            "train_steps": prof.ablation_train_steps,
            "methods": {"crr": {"controller": "policy:<variant>", "model_version": None}}}
     return _finish(context, ilsg, name, run, result)
@@ -182,9 +192,9 @@ def e4_reward_weights(context: dg.AssetExecutionContext, ilsg: IlsgResource, mdp
 @dg.asset(group_name=GROUP, kinds={"sumo"}, automation_condition=CHAIN, pool="sumo")
 def e5_robustness(context: dg.AssetExecutionContext, ilsg: IlsgResource, crr_policy: dict) -> dg.MaterializeResult:
     """E5: the champion under V2V loss, V2I loss, delay, packet loss and sensor noise (Table 5)."""
-    prof, champion = ilsg.get_profile(), _champion(ilsg)
-    result = _evaluate(context, ilsg, X.e5_specs(prof, champion), "E5")
-    run = {"scenario": _scenario(prof), "seeds": prof.eval_seeds,
+    prof, champion, zone = ilsg.get_profile(), _champion(ilsg), _zone(ilsg)
+    result = _evaluate(context, ilsg, X.e5_specs(prof, champion, zone["start_m"]), "E5")
+    run = {"scenario": _scenario(prof, zone), "control_zone": zone, "seeds": prof.eval_seeds,
            "faults": {name: f.as_dict() for name, f in X.faults(prof).items()},
            "methods": {"crr": {"controller": f"policy:{champion}", "model_version": champion}}}
     return _finish(context, ilsg, "e5_robustness", run, result)
@@ -214,7 +224,7 @@ def e6_decision_time(context: dg.AssetExecutionContext, ilsg: IlsgResource, crr_
                                            pl.col("time_ms").quantile(0.95).alias("p95_ms")).sort("method")
     for r in summary.iter_rows(named=True):
         context.log.info(f"E6 {r['method']}: mean {r['mean_ms']:.3f} ms, p95 {r['p95_ms']:.3f} ms")
-    run = {"decisions": int(len(states)), "dataset_id": ds.dataset_id,
+    run = {"decisions": int(len(states)), "dataset_id": ds.dataset_id, "control_zone": ds.manifest.get("control_zone"),
            "methods": {m: {"controller": c, "model_version": champion if m == "crr" else None}
                        for m, c in methods.items()}}
     return _finish(context, ilsg, "e6_decision_time", run, tables={"decision_times": times})

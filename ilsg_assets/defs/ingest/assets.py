@@ -5,12 +5,27 @@ import dagster as dg
 from ilsg_assets.defs.ingest.partitions import drops_partitions
 from ilsg_assets.defs.metadata import preview, table_schema
 from ilsg_assets.defs.resources import IlsgResource
-from pipelines.ingest import DropError, read_drop
-from pipelines.lake import write_partition
+from pipelines.ingest import DropChangedError, DropError, ingest_drop, lake_hashes
 
 RAW_TRAJECTORIES = dg.AssetKey("raw_trajectories")
 RAW_SIGNAL_TIMING = dg.AssetKey("raw_signal_timing")
 DROP_MANIFEST = dg.AssetKey("drop_manifest")
+
+
+class IngestConfig(dg.Config):
+    """How a drop is ingested."""
+
+    #: Re-ingest a drop whose files changed since it was ingested: its new files and hashes take the
+    #: old ones' place in the lake (what `ilsg replace-drop` does). Without it a changed drop is refused.
+    replace: bool = False
+
+
+def _failure(e: DropError) -> dg.Failure:
+    metadata = {"file": str(e.file), "column": e.column or "", "line": e.line or 0, "value": repr(e.value)}
+    if isinstance(e, DropChangedError):
+        metadata |= {f"sha256 {c.path.name} (lake)": c.lake_sha256 for c in e.changes}
+        metadata |= {f"sha256 {c.path.name} (now)": c.now_sha256 or "(gone)" for c in e.changes}
+    return dg.Failure(description=str(e), metadata=metadata)
 
 
 @dg.multi_asset(
@@ -25,40 +40,44 @@ DROP_MANIFEST = dg.AssetKey("drop_manifest")
     partitions_def=drops_partitions,
     can_subset=False,
 )
-def raw_drop(context: dg.AssetExecutionContext, ilsg: IlsgResource):
-    """Read `landing/<drop>/`, refuse it with a precise error if it is bad, write its lake partitions."""
+def raw_drop(context: dg.AssetExecutionContext, ilsg: IlsgResource, config: IngestConfig):
+    """Read `landing/<drop>/`, refuse it with a precise error if it is bad, write its lake partitions.
+
+    A bad drop never ingested before is set aside: its partition is removed again (the failed run
+    keeps the message), so that it holds up neither the other drops nor the chain over all drops;
+    fixing its files brings it back (the sensor, or the next `ilsg run`). A drop already in the lake
+    whose files changed is refused and keeps its partition and its data.
+    """
     root = ilsg.root()
     drop_id = context.partition_key
-    drop_dir = root.landing / drop_id
     try:
-        drop = read_drop(drop_dir)
+        ingested = ingest_drop(root, drop_id, replace=config.replace)
     except DropError as e:
-        raise dg.Failure(
-            description=str(e),
-            metadata={"file": str(e.file), "column": e.column or "", "line": e.line or 0, "value": repr(e.value)},
-        ) from e
+        if not isinstance(e, DropChangedError) and lake_hashes(root, drop_id) is None:
+            context.instance.delete_dynamic_partition(drops_partitions.name, drop_id)
+            context.log.warning(f"drop {drop_id} set aside (its partition removed) until its files are fixed")
+        raise _failure(e) from e
+    drop = ingested.drop
     traj, signal, meta = drop.trajectories, drop.signal_timing, drop.meta
     context.log.info(f"drop {drop_id}: {traj.height:,} trajectory rows, {traj['car_id'].n_unique():,} vehicles, "
                      f"{signal.height} signal intervals")
-    traj_path = write_partition(root, "raw_trajectories", drop_id, traj)
-    signal_path = write_partition(root, "raw_signal_timing", drop_id, signal)
-    duration_s = float(traj["t_s"].max() - traj["t_s"].min())
-    manifest = meta.manifest_row(drop.sha256, duration_s, traj.height, traj["car_id"].n_unique())
-    manifest_path = write_partition(root, "drop_manifest", drop_id, manifest)
+    if ingested.previous and ingested.previous != {k.replace('.', '_'): v for k, v in drop.sha256.items()}:
+        context.log.warning(f"drop {drop_id} replaced: sha256 before {ingested.previous}, now {drop.sha256}")
     hashes = {f"sha256 {name}": digest for name, digest in drop.sha256.items()}
+    paths = ingested.paths
     yield dg.MaterializeResult(asset_key=RAW_TRAJECTORIES, metadata={
         "dagster/row_count": traj.height,
         "dagster/column_schema": table_schema(traj),
         "vehicles": traj["car_id"].n_unique(),
-        "duration_s": round(duration_s, 2),
-        "path": dg.MetadataValue.path(str(traj_path)),
+        "duration_s": round(ingested.duration_s, 2),
+        "path": dg.MetadataValue.path(str(paths["raw_trajectories"])),
         "preview": preview(traj),
         **hashes,
     })
     yield dg.MaterializeResult(asset_key=RAW_SIGNAL_TIMING, metadata={
         "dagster/row_count": signal.height,
         "signal_groups": ", ".join(sorted(signal["signal_group"].unique())),
-        "path": dg.MetadataValue.path(str(signal_path)),
+        "path": dg.MetadataValue.path(str(paths["raw_signal_timing"])),
         "preview": preview(signal),
         **hashes,
     })
@@ -66,6 +85,7 @@ def raw_drop(context: dg.AssetExecutionContext, ilsg: IlsgResource):
         "site": meta.site, "fps": meta.fps,
         "study_approach": dg.MetadataValue.json(meta.study_approach),
         "study_approach_is_default": meta.study_approach_is_default,
-        "path": dg.MetadataValue.path(str(manifest_path)),
+        "path": dg.MetadataValue.path(str(paths["drop_manifest"])),
+        "replaced": bool(ingested.previous) and config.replace,
         **hashes,
     })

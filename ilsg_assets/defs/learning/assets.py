@@ -33,8 +33,24 @@ def _training_metadata(context, card: dict, root) -> dict:
     curve = card.get("evaluation_curve") or []
     if curve:
         last = [r for r in curve if r["epoch"] == curve[-1]["epoch"]]
-        meta["final_return_mean"] = round(sum(r["return"] for r in last) / len(last), 3)
+        for k in ("return", "reached_share", "travel_time_mean"):
+            values = [r[k] for r in last if r.get(k) is not None]
+            if values:
+                meta[f"final_{k}"] = round(sum(values) / len(values), 3)
     return meta
+
+
+def _curve_summary(rows: list[dict]) -> str:
+    """An epoch's SUMO evaluation in a log line: return, reached share, zone travel time (member means)."""
+    if not rows:
+        return "no SUMO evaluation"
+
+    def mean(k):
+        v = [r[k] for r in rows if r.get(k) is not None]
+        return sum(v) / len(v) if v else float("nan")
+
+    return (f"SUMO return {mean('return'):.2f}, reached {100 * mean('reached_share'):.0f} %, "
+            f"zone travel time {mean('travel_time_mean'):.1f} s")
 
 
 def _train_offline(context, ilsg: IlsgResource, algo: str, params: dict | None = None,
@@ -49,13 +65,12 @@ def _train_offline(context, ilsg: IlsgResource, algo: str, params: dict | None =
     data = training_split(ds)
     cls = algorithm_class(algo)
     config = cls.config_class(seeds=tuple(range(prof.train_seeds)), **(params or {}))
-    model = cls(config, data.features, data.mean, data.std)
+    model = cls(config, data.inputs)
     context.log.info(f"{algo}: {prof.train_steps:,} steps x {len(config.seeds)} seeds on {data.n:,} transitions "
                      f"of dataset {ds.dataset_id}, {prof.train_epochs} epochs with SUMO evaluation")
 
     def progress(epoch, epochs, rows):
-        mean = sum(r["return"] for r in rows) / len(rows) if rows else float("nan")
-        context.log.info(f"{algo} epoch {epoch}/{epochs}: step {model.steps:,}, SUMO return {mean:.2f}")
+        context.log.info(f"{algo} epoch {epoch}/{epochs}: step {model.steps:,}, {_curve_summary(rows)}")
 
     run = train_offline(model, data, prof.train_steps, prof.train_epochs, prof.train_eval_episodes,
                         home=str(root.home), progress=progress)
@@ -147,8 +162,7 @@ def td3_policy(context: dg.AssetExecutionContext, ilsg: IlsgResource) -> dg.Outp
                      f"({prof.td3_start_steps:,} random), then {prof.train_eval_episodes} evaluation episode(s) per seed")
 
     def progress(epoch, epochs, rows):
-        mean = sum(r["return"] for r in rows) / len(rows) if rows else float("nan")
-        context.log.info(f"td3 epoch {epoch}/{epochs}: SUMO return {mean:.2f}")
+        context.log.info(f"td3 epoch {epoch}/{epochs}: {_curve_summary(rows)}")
 
     run = train_td3_online(ds, prof, home=str(root.home), progress=progress)
     card = Registry(root).register(run.model, dataset_manifest=ds.manifest, history=run.history, profile=prof.name,

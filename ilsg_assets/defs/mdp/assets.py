@@ -92,10 +92,13 @@ def mdp_dataset(context: dg.AssetExecutionContext, ilsg: IlsgResource, mdp: MdpR
     if missing:
         context.log.warning(f"drops without MDP transitions yet, left out: {', '.join(missing)}")
     parts = {d: read_partition(root, "mdp_transitions", d) for d in drops}
-    hashes = {}
+    hashes, sites = {}, {}
     for d in drops:
-        hashes[d] = DropMeta.file_hashes(read_partition(root, "drop_manifest", d))
-    ds = build_dataset(parts, hashes, cfg, ilsg.get_profile().name)
+        manifest = read_partition(root, "drop_manifest", d)
+        hashes[d], sites[d] = DropMeta.file_hashes(manifest), str(manifest["site"][0])
+    if len(set(sites.values())) > 1:
+        raise dg.Failure(f"the drops come from different sites ({sites}): one dataset, one intersection")
+    ds = build_dataset(parts, hashes, cfg, ilsg.get_profile().name, *set(sites.values()))
     path = write_dataset(root, ds)
     stats = ["| feature | mean | std | min | max |", "|---|---|---|---|---|"]
     stats += [f"| {k} | {v['mean']:.3f} | {v['std']:.3f} | {v['min']:.3f} | {v['max']:.3f} |" for k, v in ds.stats.items()]
@@ -109,6 +112,8 @@ def mdp_dataset(context: dg.AssetExecutionContext, ilsg: IlsgResource, mdp: MdpR
         "episodes_train": ds.manifest["episodes"].get("train", 0),
         "episodes_validation": ds.manifest["episodes"].get("validation", 0),
         "state_features": ", ".join(ds.manifest["state_features"]),
+        "control_zone_start_m": ds.manifest["control_zone"]["start_m"],
+        "support": dg.MetadataValue.json(ds.manifest["support"]),
         "normalisation": dg.MetadataValue.md("\n".join(stats)),
         "share_with_leader": round(float(ds.transitions["leader_id"].is_not_null().mean()), 4),
         "reward_parts": _reward_table(ds.transitions),
