@@ -21,7 +21,7 @@ import dagster as dg
 
 from ilsg_assets.defs.ingest.partitions import drops_partitions
 from ilsg_assets.instance import fail_orphaned_runs, instance_for, process_tags
-from pipelines.ingest import DropChangedError, HashCache, check_unchanged, lake_hashes, scan_landing
+from pipelines.drops.ingest import DropChangedError, HashCache, check_unchanged, lake_hashes, scan_landing
 from pipelines.paths import DataRoot
 from pipelines.profiles import Profile
 from pipelines.writer_lock import one_writer

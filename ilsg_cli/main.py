@@ -9,8 +9,12 @@ from pathlib import Path
 
 import click
 
+from models import ALGORITHM_NAMES
+from models.registry import ALIASES
+from pipelines.drops.mdp import VARIANTS
 from pipelines.paths import DataRoot
 from pipelines.profiles import PROFILES, get_profile
+from pipelines.sites import DEFAULT_SITE
 
 
 def _progress_bar(desc: str):
@@ -46,10 +50,10 @@ def cli(profile: str | None, home: Path | None) -> None:
 @click.option("--seed", type=int, default=None, help="Random seed (default: the profile's).")
 @click.option("--out", "out", type=click.Path(file_okay=False, path_type=Path), required=True,
               help="Drop folder to write (its name is the drop_id), e.g. .ilsg/landing/mydrop.")
-@click.option("--site", default="university_alafaya", show_default=True, help="Site module in pipelines/sites/.")
+@click.option("--site", default=DEFAULT_SITE, show_default=True, help="Site module in pipelines/sites/.")
 def synth(minutes: float | None, seed: int | None, out: Path, site: str) -> None:
     """Simulate human drivers in SUMO and write a CitySim-format drop."""
-    from pipelines.synth import SynthConfig, synthesize_drop
+    from pipelines.drops.synth import SynthConfig, synthesize_drop
 
     prof = get_profile()
     cfg = SynthConfig(minutes=minutes if minutes is not None else prof.synth_minutes,
@@ -69,7 +73,7 @@ def synth(minutes: float | None, seed: int | None, out: Path, site: str) -> None
 @click.argument("drop_dir", type=click.Path(path_type=Path))
 def validate(drop_dir: Path) -> None:
     """Check a drop folder against the contract; print a summary, or the first problem and exit 1."""
-    from pipelines.ingest import DropError, read_drop
+    from pipelines.drops.ingest import DropError, read_drop
 
     try:
         drop = read_drop(drop_dir)
@@ -94,13 +98,13 @@ def validate(drop_dir: Path) -> None:
               help="Parquet file to write the transitions to.")
 @click.option("--config", "config_file", type=click.Path(exists=True, dir_okay=False, path_type=Path),
               default=None, help="JSON file of MdpConfig fields (e.g. {\"reward\": {\"w1\": 2.0}}).")
-@click.option("--variant", type=click.Choice(["full", "relvel_minus", "spat_minus", "jerk_minus", "slowpen_minus"]),
+@click.option("--variant", type=click.Choice(VARIANTS),
               default="full", show_default=True, help="Ablation of the paper's section 5.4.")
 def mdp(drop_dir: Path, out: Path, config_file: Path | None, variant: str) -> None:
     """Validate a landing-format drop and write its MDP transitions (nothing is written on bad input)."""
     from pipelines.atomic import write_atomic
-    from pipelines.ingest import DropError, read_drop
-    from pipelines.mdp import MdpConfig, MdpError, build_transitions
+    from pipelines.drops.ingest import DropError, read_drop
+    from pipelines.drops.mdp import MdpConfig, MdpError, build_transitions
 
     try:
         cfg = MdpConfig.from_dict(json.loads(config_file.read_text())) if config_file else MdpConfig()
@@ -149,11 +153,11 @@ def eval_cmd(method, mpr, volume, seeds, duration, warmup, workers, v2v_loss, v2
     """Evaluate a method in SUMO over MPR x volume x seeds; write parquet and print the summary."""
     import polars as pl
 
-    from pipelines.evaluation import evaluate, scenario_grid, write_evaluation
-    from pipelines.faults import FaultConfig
-    from pipelines.scenario import ScenarioConfig
+    from pipelines.evaluation.runs import evaluate, scenario_grid, write_evaluation
+    from pipelines.simulation.faults import FaultConfig
+    from pipelines.simulation.scenario import ScenarioConfig
 
-    from pipelines.controllers import make_controller
+    from pipelines.simulation.controllers import make_controller
 
     from models.registry import RegistryError
 
@@ -191,7 +195,7 @@ def eval_cmd(method, mpr, volume, seeds, duration, warmup, workers, v2v_loss, v2
 
 def _dataset_or_exit(root: DataRoot):
     """The lake's MDP dataset, or a clear message and exit 1 when there is none yet."""
-    from pipelines.dataset import read_dataset
+    from pipelines.drops.dataset import read_dataset
 
     try:
         return read_dataset(root)
@@ -201,7 +205,7 @@ def _dataset_or_exit(root: DataRoot):
 
 
 @cli.command()
-@click.option("--algo", type=click.Choice(["crr", "bc", "bcq", "td3"]), required=True)
+@click.option("--algo", type=click.Choice(ALGORITHM_NAMES), required=True)
 @click.option("--steps", type=int, default=None,
               help="Gradient steps (td3: SUMO steps per seed, online); default: the profile's.")
 @click.option("--epochs", type=int, default=None,
@@ -217,75 +221,60 @@ def _dataset_or_exit(root: DataRoot):
 def train(algo: str, steps: int | None, epochs: int | None, no_eval: bool, seeds: str | None, batch_size: int,
           out: Path | None, register: bool, study_name: str | None) -> None:
     """Train an algorithm on the MDP dataset in the lake (the training split; td3 online in SUMO)."""
-    import dataclasses
+    from pipelines.learning import recipe
 
-    from models import algorithm_class
-    from models.data import training_split
-
-    prof = get_profile()
-    root = DataRoot.resolve()
+    prof, root = get_profile(), DataRoot.resolve()
     ds = _dataset_or_exit(root)
-    data = training_split(ds)
-    features = data.features
     seed_list = tuple(int(x) for x in seeds.split(",")) if seeds else tuple(range(prof.train_seeds))
-    cls = algorithm_class(algo)
-    config = cls.config_class(seeds=seed_list, batch_size=batch_size)
     if out is None and not register:
         click.echo("nothing to keep the model in: give --out FILE.pt and/or --register", err=True)
         sys.exit(2)
-    optuna_lineage = None
+    params, lineage = {"batch_size": batch_size}, None
     if study_name:
-        import optuna
-
-        from models.tuning import journal
-
         if algo != "crr":
             click.echo("--from-study tunes CRR only", err=True)
             sys.exit(2)
-        storage_path = root.optuna / f"{study_name}.journal"
-        if not storage_path.exists():
-            click.echo(f"no study {study_name!r} at {storage_path} (ilsg tune first)", err=True)
-            sys.exit(1)
-        study = optuna.load_study(study_name=study_name, storage=journal(storage_path))
-        config = dataclasses.replace(config, **study.best_params)
-        optuna_lineage = {"study": study_name, "storage": str(storage_path), "trial": study.best_trial.number,
-                          "value": study.best_value, "params": study.best_params}
+        study, storage = _study_or_exit(root, study_name)
+        params, lineage = {**params, **study.best_params}, recipe.study_lineage(study, study_name, storage)
+    episodes = 0 if no_eval else None
     if algo == "td3":
-        from models.training import train_td3_online
-
-        tprof = dataclasses.replace(prof, td3_env_steps=steps or prof.td3_env_steps,
-                                    train_eval_episodes=0 if no_eval else prof.train_eval_episodes)
-        n = tprof.td3_env_steps
+        n = steps or prof.td3_env_steps
         click.echo(f"td3 online: {n} SUMO steps per seed ...", err=True)
-        run = train_td3_online(ds, tprof, home=str(root.home), seeds=seed_list)
+        run, card = recipe.online_version(root, prof, ds, steps=n, eval_episodes=episodes, seeds=seed_list,
+                                          register=register)
     else:
-        from models.training import train_offline
-
-        model = cls(config, data.inputs)
         n = steps or prof.train_steps
-        n_epochs = epochs or prof.train_epochs
         bar, update = _progress_bar(f"train {algo}")
         bar.unit = "epoch"
         try:
-            run = train_offline(model, data, n, n_epochs, 0 if no_eval else prof.train_eval_episodes,
-                                home=str(root.home), progress=lambda k, total, rows: update(k, total))
+            run, card = recipe.offline_version(root, prof, ds, algo, params=params, optuna=lineage, steps=n,
+                                               epochs=epochs, eval_episodes=episodes, seeds=seed_list,
+                                               register=register, progress=lambda k, total, rows: update(k, total))
         finally:
             bar.close()
-    model, history = run.model, run.history
     summary = {"algorithm": algo, "steps": n, "seeds": list(seed_list), "dataset_id": ds.dataset_id,
-               "train_rows": data.n, "features": list(features), "last": history[-1] if history else {},
+               "train_rows": ds.manifest["rows_by_split"].get("train"), "features": list(run.model.features),
+               "last": run.history[-1] if run.history else {},
                "evaluation": run.evaluation_curve[-len(seed_list):] if run.evaluation_curve else []}
     if out is not None:
-        summary["out"] = str(model.save(out))
-    if register:
-        from models.registry import Registry
-
-        card = Registry(root).register(model, dataset_manifest=ds.manifest, history=history, profile=prof.name,
-                                       optuna=optuna_lineage, evaluation_curve=run.evaluation_curve,
-                                       evaluation=run.card_evaluation())
-        summary["version"] = card["version"]
-        summary["sha256"] = card["sha256"]
+        summary["out"] = str(run.model.save(out))
+    if card is not None:
+        summary |= {"version": card["version"], "sha256": card["sha256"]}
     click.echo(json.dumps(summary, indent=2))
+
+
+def _study_or_exit(root: DataRoot, name: str):
+    """A study of the data root by its name, and its journal; exit 1 when there is none."""
+    import optuna
+
+    from models.tuning import journal
+    from pipelines.learning.recipe import study_path
+
+    path = study_path(root, name)
+    if not path.exists():
+        click.echo(f"no study {name!r} at {path} (ilsg tune first)", err=True)
+        sys.exit(1)
+    return optuna.load_study(study_name=name, storage=journal(path)), path
 
 
 @cli.command()
@@ -293,24 +282,19 @@ def train(algo: str, steps: int | None, epochs: int | None, no_eval: bool, seeds
 @click.option("--study", "study_name", default="crr", show_default=True, help="Study name (its journal file too).")
 def tune(trials: int | None, study_name: str) -> None:
     """Tune CRR with Optuna on the lake's MDP dataset; the study resumes from $ILSG_HOME/optuna/NAME.journal."""
-    from models.data import training_split
-    from models.tuning import TuningConfig, tune as run_tuning
-
-    prof, root = get_profile(), DataRoot.resolve()
-    data = training_split(_dataset_or_exit(root))
-    cfg = TuningConfig(trials=trials or prof.tune_trials, seeds=prof.train_seeds, epochs=prof.tune_epochs,
-                       steps_per_epoch=prof.tune_steps_per_epoch, eval_episodes=prof.tune_eval_episodes)
-    path = root.optuna / f"{study_name}.journal"
+    from pipelines.learning.recipe import study_path, tune_crr
     from pipelines.writer_lock import DataRootBusy
 
+    prof, root = get_profile(), DataRoot.resolve()
+    ds = _dataset_or_exit(root)
     try:
-        study = run_tuning(data, cfg, path, study_name, home=str(root.home))
+        study = tune_crr(root, prof, ds, study_name, trials=trials)
     except DataRootBusy as e:
         click.echo(f"ilsg tune: {e}", err=True)
         sys.exit(1)
-    click.echo(json.dumps({"study": study_name, "storage": str(path), "trials": len(study.trials),
-                           "best_value": study.best_value, "best_params": study.best_params,
-                           "best_trial": study.best_trial.number}, indent=2))
+    click.echo(json.dumps({"study": study_name, "storage": str(study_path(root, study_name)),
+                           "trials": len(study.trials), "best_value": study.best_value,
+                           "best_params": study.best_params, "best_trial": study.best_trial.number}, indent=2))
 
 
 @cli.group()
@@ -356,12 +340,12 @@ def models_show(ref: str) -> None:
 
 @models.command("promote")
 @click.argument("version")
-@click.option("--alias", type=click.Choice(["champion", "challenger"]), default="champion", show_default=True)
+@click.option("--alias", type=click.Choice(ALIASES), default="champion", show_default=True)
 @click.option("--seeds", type=int, default=None, help="Evaluation seeds (default: the profile's).")
 def models_promote(version: str, alias: str, seeds: int | None) -> None:
     """Evaluate VERSION and the alias's holder in the same SUMO runs; move the alias only if VERSION
     is not worse on near-miss rates and collisions."""
-    from models.gate import run_gate
+    from pipelines.evaluation.promotion import run_gate
     from models.registry import RegistryError
 
     root, prof = DataRoot.resolve(), get_profile()
@@ -380,8 +364,8 @@ def models_promote(version: str, alias: str, seeds: int | None) -> None:
 
 def _print_e1(root: DataRoot) -> None:
     """E1's method table (Table 4's columns) from the warehouse, if it was built, and whether its
-    learned policies drive (`pipelines.acceptance`)."""
-    from pipelines.acceptance import drive_checks, passed, render
+    learned policies drive (`pipelines.evaluation.acceptance`)."""
+    from pipelines.evaluation.acceptance import drive_checks, passed, render
     from warehouse.query import E1_COLUMNS, WarehouseError, canned, run_query
 
     try:
@@ -410,7 +394,7 @@ def _print_e1(root: DataRoot) -> None:
 def drive_check(as_json: bool) -> None:
     """Whether E1's learned policies drive: reached share, zone travel time against IDM's, collisions,
     out-of-support share, CRR's jerk and near-miss rate against IDM's; exit 1 when one fails."""
-    from pipelines.acceptance import drive_checks, passed, render
+    from pipelines.evaluation.acceptance import drive_checks, passed, render
     from warehouse.query import WarehouseError, canned, run_query
 
     try:
@@ -429,7 +413,7 @@ def run(force: bool) -> None:
     """The main job: materialize the whole asset graph for every drop in landing/ (synthetic drop if empty)."""
     from ilsg_assets.definitions import defs
     from ilsg_assets.main_job import ALL_DROPS, run_main_job
-    from pipelines.synth import SynthConfig, synthesize_drop
+    from pipelines.drops.synth import SynthConfig, synthesize_drop
     from pipelines.writer_lock import DataRootBusy
 
     root, prof = DataRoot.resolve(), get_profile()
@@ -510,11 +494,11 @@ def ui(port: int, host: str) -> None:
 
 
 @cli.command("site")
-@click.option("--site", default="university_alafaya", show_default=True)
+@click.option("--site", default=DEFAULT_SITE, show_default=True)
 def site_cmd(site: str) -> None:
     """Build (or reuse) the site's SUMO network and print its facts."""
     from pipelines.sites import get_site
-    from pipelines.sumo_network import build_network
+    from pipelines.sites.network import build_network
 
     s = get_site(site)
     net = build_network(s, DataRoot.resolve())
@@ -528,17 +512,19 @@ def bench() -> None:
     """Benchmarks: each reports a figure next to its reference, measured in the same run."""
 
 
-def _bench_command(name: str, default_minutes: float, doc: str):
-    """A `bench NAME` subcommand: run pipelines.benchmarks.bench_NAME on a synthetic drop, print JSON or a table."""
+def _bench_command(name: str, benchmark: str, default_minutes: float, doc: str):
+    """A `bench NAME` subcommand: run the drop stage's `benchmark` (a function of
+    `pipelines.drops.benchmark`) on a synthetic drop, print JSON or a table."""
 
     @bench.command(name, help=doc)
     @click.option("--minutes", type=float, default=default_minutes, show_default=True,
                   help="Length of the synthetic drop.")
     @click.option("--json", "as_json", is_flag=True, help="Print one JSON object.")
     def command(minutes: float, as_json: bool) -> None:
-        from pipelines import benchmarks
+        from pipelines.drops import benchmark as drop_benchmarks
 
-        res = getattr(benchmarks, f"bench_{name}")(DataRoot.resolve(), minutes)
+        run = {"bench_ingest": drop_benchmarks.bench_ingest, "bench_mdp": drop_benchmarks.bench_mdp}[benchmark]
+        res = run(DataRoot.resolve(), minutes)
         if as_json:
             click.echo(json.dumps(res))
         else:
@@ -548,8 +534,8 @@ def _bench_command(name: str, default_minutes: float, doc: str):
     return command
 
 
-_bench_command("ingest", 60.0, "Reading and validating a drop, next to the floor: its CSV read and written as parquet.")
-_bench_command("mdp", 60.0, "The MDP build from a drop's CSV, next to the floor: reading that CSV and writing it as parquet.")
+_bench_command("ingest", "bench_ingest", 60.0, "Reading and validating a drop, next to the floor: its CSV read and written as parquet.")
+_bench_command("mdp", "bench_mdp", 60.0, "The MDP build from a drop's CSV, next to the floor: reading that CSV and writing it as parquet.")
 
 
 @bench.command("sim")
@@ -557,7 +543,7 @@ _bench_command("mdp", 60.0, "The MDP build from a drop's CSV, next to the floor:
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON object.")
 def bench_sim(duration: float, as_json: bool) -> None:
     """A controlled SUMO run (MPC) next to the plain sumo binary on the same scenario; per-decision times."""
-    from pipelines.benchmarks import bench_sim as run_bench
+    from pipelines.simulation.benchmark import bench_sim as run_bench
 
     res = run_bench(DataRoot.resolve(), duration)
     click.echo(json.dumps(res) if as_json else "\n".join(f"{k:>24}: {v}" for k, v in res.items()))
@@ -574,7 +560,7 @@ def bench_sim(duration: float, as_json: bool) -> None:
 def bench_train(seeds: int, steps: int, repeats: int, batch_size: int, hidden: str, no_d3rlpy: bool,
                 as_json: bool) -> None:
     """CRR gradient steps/s per seed (our ensemble, fp32 and bf16) next to d3rlpy's CRR, same data and sizes."""
-    from models.benchmark import bench_train as run_bench
+    from models.training_speed import bench_train as run_bench
 
     res = run_bench(seeds=seeds, steps=steps, repeats=repeats, batch_size=batch_size,
                     hidden=tuple(int(h) for h in hidden.split(",")), d3rlpy=False if no_d3rlpy else None)

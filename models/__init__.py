@@ -1,13 +1,16 @@
-"""Learned policies: ensemble networks, the algorithms — CRR (the paper's), BC, BCQ and TD3
-(its baselines, Table 3) — the offline training loop, online training in SUMO for TD3
-(`models.online`), checkpoints, Optuna tuning and the model registry.
+"""Learned policies: what the networks read (`inputs`), ensemble networks, the algorithms — CRR
+(the paper's), BC, BCQ and TD3 (its baselines, Table 3) — the offline training loop and the online
+one (`online`: TD3 in an environment it is handed), checkpoints, Optuna tuning and the model
+registry. This package imports torch and the shared contracts (`pipelines.features` and the other
+modules at the root of `pipelines`), never a stage: it starts no simulation — evaluation during
+training is a callable passed in (`training.Evaluate`), the environment of online training too.
 """
 
 from __future__ import annotations
 
 from pathlib import Path
 
-ALGORITHM_NAMES = ("crr", "bc", "bcq", "td3")
+from pipelines.methods import LEARNED as ALGORITHM_NAMES  # the learned methods are the algorithms
 
 
 def algorithm_class(name: str):

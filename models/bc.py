@@ -11,7 +11,7 @@ import torch
 
 from models.algorithm import Algorithm, AlgorithmConfig
 from models.ensemble import EnsembleMLP
-from models.policy import squash
+from models.squash import squash
 
 
 @dataclass(frozen=True)

@@ -38,7 +38,7 @@ import torch
 
 from models.algorithm import Algorithm, AlgorithmConfig
 from models.ensemble import EnsembleMLP
-from models.policy import HALF_RANGE, HIGH, LOW, squash
+from models.squash import HALF_RANGE, HIGH, LOW, squash
 
 #: Bounds of the encoder's log σ (the BCQ reference code's), keeping σ from vanishing or exploding.
 _LOG_STD_MIN, _LOG_STD_MAX = -4.0, 15.0

@@ -6,7 +6,7 @@ Losses, per seed (E seeds trained as one ensemble; shapes (E, B, ·)):
 - actor: L_π = −E[ f(A(s, a)) · log π(a|s) ], with the advantage estimated from m sampled policy
   actions A(s, a) = Q(s, a) − (1/m) Σ_k Q(s, a_k), a_k ~ π(·|s), Q = min over the twins, and
   f = min(exp(A / β), weight_cap) ("exp") or 1[A > 0] ("binary"); the weights carry no gradient.
-The actor is a Gaussian squashed into the action bounds (`models.policy`); acting deterministically
+The actor is a Gaussian squashed into the action bounds (`models.squash`); acting deterministically
 uses the squashed mean. Terminal transitions do not bootstrap; truncated ones do (d3rlpy keeps
 terminals and timeouts apart for the same reason).
 With precision "bf16" (`Algorithm.autocast`) the network passes run in bfloat16 (about 1.6× the
@@ -21,7 +21,7 @@ import torch
 
 from models.algorithm import Algorithm, AlgorithmConfig
 from models.ensemble import EnsembleMLP
-from models.policy import LOG_STD_MAX, LOG_STD_MIN, log_prob, squash
+from models.squash import LOG_STD_MAX, LOG_STD_MIN, log_prob, squash
 
 
 @dataclass(frozen=True)

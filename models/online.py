@@ -1,5 +1,5 @@
 """Online training in the SUMO environment (the paper's TD3 baseline): each ensemble member
-collects its own experience in `pipelines.gym_env.SpeedGuidanceEnv` and learns from it.
+collects its own experience in `pipelines.simulation.gym_env.SpeedGuidanceEnv` and learns from it.
 
 The loop follows the TD3 reference code (Fujimoto et al. 2018): uniform random actions for a
 member's first `start_steps` environment steps, then its deterministic action plus Gaussian noise
@@ -24,7 +24,7 @@ milder one, which is part of the dynamics the critic learns, as in any TD3 envir
 
 Observations: the environment observes every feature of `pipelines.features.STATE_NAMES`; the
 model sees its `features` columns of the raw observation, encoded by its `NetworkInput` (guarded,
-the leader gap encoded, standardised: `models.inputs`), as `models.evaluate` does. An online model
+the leader gap encoded, standardised: `models.inputs`), as `pipelines.evaluation.training_episodes` does. An online model
 has no dataset of its own: given the MDP dataset it takes that dataset's encoding (it then reads
 states on the same scale, within the same support, as the offline ones it is compared with), else
 `observation_box_input`.
@@ -39,9 +39,8 @@ import numpy as np
 import torch
 
 from models.inputs import NetworkInput
-from models.policy import HALF_RANGE
+from models.squash import HALF_RANGE
 from pipelines import features as F
-from pipelines.gym_env import OBS_HIGH, OBS_LOW
 
 
 @dataclass(frozen=True)
@@ -82,7 +81,7 @@ def observation_box_input(features: tuple[str, ...]) -> NetworkInput:
     if unknown:
         raise ValueError(f"feature(s) {unknown} are not state features; known: {F.STATE_NAMES}")
     cols = [F.STATE_NAMES.index(f) for f in features]
-    low, high = OBS_LOW[cols].astype(float), OBS_HIGH[cols].astype(float)
+    low, high = np.asarray(F.OBSERVATION_LOW)[cols], np.asarray(F.OBSERVATION_HIGH)[cols]
     return NetworkInput(tuple(features), tuple(low.tolist()), tuple(high.tolist()), None,
                         tuple(((low + high) / 2).tolist()), tuple(((high - low) / 2).tolist()))
 

@@ -20,7 +20,7 @@ from datetime import datetime, timezone
 from pathlib import Path
 
 from pipelines.atomic import write_atomic, write_text_atomic
-from pipelines.ingest import file_sha256
+from pipelines.hashing import file_sha256
 from pipelines.paths import DataRoot, code_version  # noqa: F401  (code_version: part of this API)
 
 CARD_FORMAT_VERSION = 1

@@ -7,7 +7,7 @@ Losses, per seed (E seeds trained as one ensemble; shapes (E, B, ·), H the acti
   σ = policy_noise · H and c = noise_clip · H (TD3's 0.2 and 0.5 on actions in [−1, 1]);
 - actor, every `policy_delay` critic steps: L_π = −E[Q_1(s, π(s))], then Polyak averaging of π'
   and Q' with τ.
-The actor is deterministic, squashed into the action bounds (`models.policy`).
+The actor is deterministic, squashed into the action bounds (`models.squash`).
 
 `update` is one TD3 gradient step on a replay batch, whatever filled it: `models.online.train_online`
 collects the transitions in the SUMO environment (the paper's online TD3 baseline), and
@@ -27,7 +27,7 @@ import torch
 
 from models.algorithm import Algorithm, AlgorithmConfig
 from models.ensemble import EnsembleMLP
-from models.policy import HALF_RANGE, HIGH, LOW, squash
+from models.squash import HALF_RANGE, HIGH, LOW, squash
 
 
 @dataclass(frozen=True)

@@ -1,9 +1,10 @@
 """Optuna tuning of CRR over the paper's search space (§5.1): actor and critic learning rates,
-batch size, γ and β. The objective is the mean over seeds of the SUMO evaluation return after
-training, in the environment that hands the ego over where the data begins (the control zone of
-the dataset's support, `models.evaluate`), so a policy that stalls there scores its low-speed
-penalties; intermediate values (after each epoch) feed the pruner. The study lives in a journal
-file under the data root, so running again continues it; `optuna-dashboard <file>` shows it.
+batch size, γ and β. The objective is the mean over seeds of the evaluation return after each
+epoch (`evaluate`, passed in: the SUMO side gives short episodes in the environment that hands
+the ego over where the data begins, `pipelines.evaluation.training_episodes`, so a policy that
+stalls there scores its low-speed penalties); intermediate values feed the pruner. The study
+lives in a journal file under the data root, so running again continues it;
+`optuna-dashboard <file>` shows it.
 """
 
 from __future__ import annotations
@@ -19,7 +20,7 @@ from optuna.storages.journal import JournalFileBackend, JournalFileOpenLock, Jou
 
 from models.crr import CRR, CRRConfig
 from models.data import TensorData
-from models.evaluate import policy_returns
+from models.training import Evaluate
 from pipelines.paths import DataRoot
 from pipelines.writer_lock import one_writer
 
@@ -32,8 +33,6 @@ class TuningConfig:
     seeds: int
     epochs: int
     steps_per_epoch: int
-    eval_episodes: int
-    eval_seed: int = 123
 
 
 def search_space(trial: optuna.Trial) -> dict:
@@ -52,16 +51,16 @@ def journal(path: Path) -> JournalStorage:
     return JournalStorage(JournalFileBackend(str(path), lock_obj=JournalFileOpenLock(str(path))))
 
 
-def tune(data: TensorData, cfg: TuningConfig, storage_path: Path, study_name: str, home: str | None = None,
-         base: CRRConfig = CRRConfig(), callbacks: list | None = None) -> optuna.Study:
+def tune(data: TensorData, cfg: TuningConfig, storage_path: Path, study_name: str, evaluate: Evaluate,
+         root: DataRoot, base: CRRConfig = CRRConfig(), callbacks: list | None = None) -> optuna.Study:
     """Run trials until the study holds `cfg.trials` finished ones (a re-run resumes), under the
     data root's writer lock (`pipelines.writer_lock`: a second tuner of the same root is refused
     with who holds it), so a study never holds more than `cfg.trials` finished trials."""
-    with one_writer(DataRoot.resolve(home), f"ilsg tune {study_name}"):
-        return _tune(data, cfg, storage_path, study_name, home, base, callbacks)
+    with one_writer(root, f"ilsg tune {study_name}"):
+        return _tune(data, cfg, storage_path, study_name, evaluate, base, callbacks)
 
 
-def _tune(data, cfg, storage_path, study_name, home, base, callbacks) -> optuna.Study:
+def _tune(data, cfg, storage_path, study_name, evaluate, base, callbacks) -> optuna.Study:
     # The sampler and pruner are not stored with the study (STACK-NOTES): pass them every time.
     study = optuna.create_study(study_name=study_name, storage=journal(storage_path), direction="maximize",
                                 load_if_exists=True, sampler=optuna.samplers.TPESampler(seed=0),
@@ -78,7 +77,7 @@ def _tune(data, cfg, storage_path, study_name, home, base, callbacks) -> optuna.
         score = float("nan")
         for epoch in range(cfg.epochs):
             model.fit(data, cfg.steps_per_epoch)
-            evals = policy_returns(model, cfg.eval_episodes, cfg.eval_seed, home=home)
+            evals = evaluate(model)
             score = float(np.mean([e["return"] for e in evals]))
             trial.report(score, epoch)
             trial.set_user_attr(f"epoch{epoch}", evals)

@@ -49,6 +49,10 @@ ACTION_LOW = -4.5
 ACTION_HIGH = 2.6
 #: Decision interval (s): the MDP's 2 Hz grid and the SUMO step (paper §3.2).
 STEP_S = 0.5
+#: Bounds that hold every state a SUMO scenario can produce, in `STATE` order: the gym
+#: environment's observation space, and an online policy's support when it has no dataset.
+OBSERVATION_LOW = (-50.0, 0.0, 0.0, 0.0, 0.0, -20.0, -40.0, -30.0)
+OBSERVATION_HIGH = (500.0, 30.0, 200.0, 200.0, 1.0, 1000.0, 40.0, 30.0)
 
 
 def state_features(relative_motion: bool = True, spat: bool = True) -> tuple[str, ...]:

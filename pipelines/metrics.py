@@ -39,7 +39,7 @@ Controllers:
 - decisions per second: controller decisions per second of controller time.
 Mean, standard deviation and coefficient of variation (CV = std / mean) as in Table 4.
 
-Inputs, as `pipelines.evaluation` writes them: the steps (steps.parquet); `vehicles`
+Inputs, as `pipelines.evaluation.runs` writes them: the steps (steps.parquet); `vehicles`
 (vehicles.parquet: per vehicle of the study approach, its scheduled `depart_s`, `inserted_s`,
 `zone_s` when it entered the zone and `line_s` its last step before the stop line, null where it
 never happened); `episodes` (decisions.parquet: one row per episode with `EPISODE_COLUMNS` and the

@@ -6,6 +6,7 @@ import polars as pl
 import pandera.polars as pa
 
 from pipelines import citysim
+from pipelines import features as F
 
 #: The drop contract's plausibility bounds (`pipelines.citysim`) in the lake's units.
 MAX_SPEED_MPS = citysim.MAX_SPEED_MPH * citysim.MPH_TO_MPS
@@ -100,7 +101,7 @@ class MdpTransitions(pa.DataFrameModel):
     dv: float
     da: float
     leader_id: int = pa.Field(nullable=True)
-    a: float = pa.Field(ge=-4.5, le=2.6)
+    a: float = pa.Field(ge=F.ACTION_LOW, le=F.ACTION_HIGH)
     jerk: float
     ttc: float = pa.Field(nullable=True)
     r_e: float
@@ -180,3 +181,152 @@ class MdpAccounting(pa.DataFrameModel):
     @pa.dataframe_check(name="reason_exactly_when_dropped")
     def _reason(cls, data: pa.PolarsData) -> pl.LazyFrame:
         return data.lazyframe.select(pl.col("kept") == pl.col("reason").is_null())
+
+
+# --- evaluation (pipelines/evaluation/runs.py writes them; the warehouse DDL is checked against them) ---------
+
+class _EpisodeKeys(pa.DataFrameModel):
+    """The keys of one evaluated episode (`metrics.KEYS`)."""
+
+    eval_id: str
+    method: str
+    mpr: float = pa.Field(ge=0, le=1)
+    volume: str
+    seed: int
+    variant: str
+    fault: str
+
+
+class EvaluationSteps(_EpisodeKeys):
+    """One row per vehicle-step in the control zone after the warm-up (`pipelines.simulation.harness`)."""
+
+    veh_id: str
+    is_cav: bool
+    t_s: float
+    lane: int
+    d: float
+    v: float = pa.Field(ge=0)
+    a: float
+    jerk: float = pa.Field(nullable=True)
+    gap: float = pa.Field(nullable=True)
+    ttc: float = pa.Field(nullable=True, ge=0)
+    time_headway: float = pa.Field(nullable=True, ge=0)
+    phase: str = pa.Field(isin=["G", "Y", "R"])
+    leader_id: str = pa.Field(nullable=True)
+    controlled: bool
+    ood: bool
+
+    class Config:
+        strict = True
+
+
+class EvaluationVehicles(_EpisodeKeys):
+    """One row per vehicle the demand sent onto the study approach, per episode (`harness.VEHICLE_COLUMNS`)."""
+
+    veh_id: str
+    is_cav: bool
+    depart_s: float = pa.Field(ge=0)
+    inserted_s: float = pa.Field(nullable=True)
+    zone_s: float = pa.Field(nullable=True)
+    line_s: float = pa.Field(nullable=True)
+
+    class Config:
+        strict = True
+
+
+class _Metrics(pa.DataFrameModel):
+    """What `metrics.summarize` gives per group (the definitions are the metrics module's)."""
+
+    is_cav: bool
+    vehicle_steps: pl.UInt32
+    vehicles: pl.UInt32
+    entered: pl.UInt32 = pa.Field(nullable=True)
+    eligible: pl.UInt32 = pa.Field(nullable=True)
+    reached: pl.UInt32 = pa.Field(nullable=True)
+    reached_line_share: float = pa.Field(nullable=True, ge=0, le=1)
+    stopped_share: float = pa.Field(nullable=True, ge=0, le=1)
+    travel_time_mean: float = pa.Field(nullable=True, ge=0)
+    travel_time_censored_share: float = pa.Field(nullable=True, ge=0, le=1)
+    stops_mean: float = pa.Field(nullable=True, ge=0)
+    ttc_mean: float = pa.Field(nullable=True)
+    ttc_std: float = pa.Field(nullable=True)
+    ttc_cv: float = pa.Field(nullable=True)
+    ttc_cap_share: float = pa.Field(nullable=True, ge=0, le=1)
+    jerk_mean: float = pa.Field(nullable=True)
+    jerk_std: float = pa.Field(nullable=True)
+    jerk_cv: float = pa.Field(nullable=True)
+    time_headway_mean: float = pa.Field(nullable=True)
+    time_headway_std: float = pa.Field(nullable=True)
+    time_headway_cv: float = pa.Field(nullable=True)
+    time_headway_cap_share: float = pa.Field(nullable=True, ge=0, le=1)
+    near_miss_2s: float = pa.Field(nullable=True, ge=0, le=1)
+    near_miss_2s_all_steps: float = pa.Field(nullable=True, ge=0, le=1)
+    near_miss_05s: float = pa.Field(nullable=True, ge=0, le=1)
+    near_miss_05s_all_steps: float = pa.Field(nullable=True, ge=0, le=1)
+    emergency_braking: pl.UInt32 = pa.Field(nullable=True)
+    ood_share: float = pa.Field(ge=0, le=1)
+    throughput_veh_per_h: float = pa.Field(nullable=True, ge=0)
+    collisions: pl.UInt32
+    decisions_per_s: float = pa.Field(nullable=True)
+    ms_per_decision: float = pa.Field(nullable=True)
+
+
+class EvaluationEpisodes(_EpisodeKeys, _Metrics):
+    """The metrics per episode and vehicle class (episodes.parquet)."""
+
+    class Config:
+        strict = True
+
+
+class EvaluationSummary(_Metrics):
+    """The metrics per (method, scenario, vehicle class) over its episodes (summary.parquet)."""
+
+    method: str
+    mpr: float = pa.Field(ge=0, le=1)
+    volume: str
+    variant: str
+    fault: str
+
+    class Config:
+        strict = True
+
+
+class EvaluationDecisions(_EpisodeKeys):
+    """Per episode: the controller, its decisions and time, the episode's window and control zone."""
+
+    controller: str
+    decisions: int = pa.Field(ge=0)
+    decision_time_s: float = pa.Field(ge=0)
+    wall_s: float = pa.Field(ge=0)
+    sim_s: float = pa.Field(gt=0)
+    evaluated_s: float = pa.Field(gt=0)
+    warmup_s: float = pa.Field(ge=0)
+    duration_s: float = pa.Field(gt=0)
+    step_s: float = pa.Field(gt=0)
+    zone_start_m: float = pa.Field(gt=0)
+    approach_length_m: float = pa.Field(gt=0)
+    free_speed_mps: float = pa.Field(gt=0)
+    cycle_s: float = pa.Field(gt=0)
+
+    class Config:
+        strict = True
+
+
+class EvaluationCollisions(_EpisodeKeys):
+    """SUMO's collision events of an episode."""
+
+    t_s: float
+    collider: str
+    victim: str
+    type: str
+    lane: str
+
+    class Config:
+        strict = True
+
+
+#: Each evaluation table (its parquet file's name) and its model.
+EVALUATION_TABLES: dict[str, type[pa.DataFrameModel]] = {
+    "steps": EvaluationSteps, "vehicles": EvaluationVehicles, "episodes": EvaluationEpisodes,
+    "summary": EvaluationSummary, "decisions": EvaluationDecisions, "collisions": EvaluationCollisions,
+}

@@ -12,8 +12,8 @@ import pytest
 from pipelines import citysim
 from pipelines.paths import DataRoot
 from pipelines.sites import get_site
-from pipelines.sumo_network import build_network
-from pipelines.synth import SynthConfig, synthesize_drop
+from pipelines.sites.network import build_network
+from pipelines.drops.synth import SynthConfig, synthesize_drop
 
 #: One minute of recording after a 60 s warm-up: a real SUMO drop that takes a few seconds.
 SMALL = SynthConfig(minutes=1.0, seed=3, warmup_s=60.0)

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 import pipelines.sites as sites
-from pipelines.sumo_network import build_network, load_libsumo, network_key, sumo_binary
+from pipelines.sites.network import build_network, load_libsumo, network_key, sumo_binary
 
 
 def _start(net, *extra):

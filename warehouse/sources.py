@@ -15,8 +15,8 @@ from pathlib import Path
 import polars as pl
 
 from pipelines import citysim
-from pipelines.ingest import HashCache
-from pipelines.lake import partitions, read_partition
+from pipelines.drops.ingest import HashCache
+from pipelines.lake import DROP_MANIFEST
 from pipelines.paths import DataRoot
 
 Rows = pl.DataFrame | list[dict]
@@ -81,14 +81,14 @@ def drops(root: DataRoot) -> dict[str, Rows]:
     each beside the landing file's sha256 now (`landing_sha256`: what the lineage compares)."""
     rows, files = [], []
     cache = HashCache.of(root)  # read, never saved here: a file the ingest hashed is not read again
-    for drop_id in partitions(root, "drop_manifest"):
-        m = read_partition(root, "drop_manifest", drop_id).row(0, named=True)
+    for drop_id in DROP_MANIFEST.partitions(root):
+        m = DROP_MANIFEST.read(root, drop_id).row(0, named=True)
         rows.append({"drop_id": m["drop_id"], "site": m.get("site"), "fps": m.get("fps"),
                      "study_approach": m.get("study_approach_json"),
                      "study_approach_is_default": m.get("study_approach_is_default"),
                      "duration_s": m.get("duration_s"), "trajectory_rows": m.get("rows"),
                      "vehicles": m.get("vehicles"),
-                     "manifest_path": str(root.lake_partition("drop_manifest", drop_id))})
+                     "manifest_path": str(DROP_MANIFEST.path(root, drop_id))})
         landing = _landing_sha256(root, m, cache)
         files += [{"drop_id": m["drop_id"], "file": k.removeprefix("sha256_"), "sha256": v,
                    "landing_sha256": landing.get(k.removeprefix("sha256_"))}

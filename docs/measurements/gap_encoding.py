@@ -22,8 +22,8 @@ from models.data import from_transitions
 from models.inputs import NetworkInput
 from models.registry import Registry
 from models.training import train_offline
-from pipelines.dataset import read_dataset
-from pipelines.evaluation import evaluate, scenario_grid
+from pipelines.drops.dataset import read_dataset
+from pipelines.evaluation.runs import evaluate, scenario_grid
 from pipelines.experiments import base_scenario
 from pipelines.paths import DataRoot
 from pipelines.profiles import get_profile
@@ -46,7 +46,7 @@ def main(home: str) -> None:
                                   gap_clip_m=clip)
         model = CRR(CRRConfig(seeds=tuple(range(prof.train_seeds)), **params), inputs)
         t0 = time.time()
-        train_offline(model, from_transitions(train, inputs), prof.train_steps, 1, 0)
+        train_offline(model, from_transitions(train, inputs), prof.train_steps, 1)
         out[name] = {"dd_std_encoded": inputs.std[features.index("dd")], "train_s": round(time.time() - t0, 1),
                      "path": str(model.save(root.home / f"gap_{name}.pt"))}
     methods = {n: f"policy:{v['path']}" for n, v in out.items()} | {"idm": "idm"}

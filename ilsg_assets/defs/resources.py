@@ -27,7 +27,8 @@ def resources() -> dg.Definitions:
 
 def resources_for(home: str | None = None, profile: str | None = None) -> dict:
     """Every resource the assets use, for one data root and profile (tests, scripts)."""
-    from ilsg_assets.defs.io import JsonIOManager
+    from ilsg_assets.defs.io import dataset_io, json_io
     from ilsg_assets.defs.mdp.resources import MdpResource
 
-    return {"ilsg": IlsgResource(home=home, profile=profile), "mdp": MdpResource(), "json_io": JsonIOManager(home=home)}
+    return {"ilsg": IlsgResource(home=home, profile=profile), "mdp": MdpResource(), "json_io": json_io,
+            "dataset_io": dataset_io}

@@ -1,17 +1,41 @@
-"""The report's figures as PNG bytes (matplotlib, Agg): one function per kind of figure of the
-paper's section 5. Inputs are plain arrays and small tables; reading the experiments is
-`pipelines.reports.sections`' job.
+"""Figures people would rather look at than read, as PNG bytes (matplotlib, Agg): one function
+per kind of figure of the paper's section 5 and the MDP stage's state distributions, saved beside
+the reports and embedded in the assets' metadata (`markdown_image`). Inputs are plain arrays and
+small tables; reading the experiments is their sections' job (`pipelines/experiments/`).
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
 
+import base64
+import io
+
 import numpy as np
 import polars as pl
 
-from pipelines.figures import _pyplot, png_bytes
 from pipelines.reports.tables import METHOD_ORDER
+
+def _pyplot():
+    import matplotlib
+
+    matplotlib.use("Agg")  # no display on servers; chosen when a figure is made, not at import
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def png_bytes(fig) -> bytes:
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=110, bbox_inches="tight")
+    _pyplot().close(fig)
+    return buf.getvalue()
+
+
+def markdown_image(png: bytes, alt: str) -> str:
+    return f"![{alt}](data:image/png;base64,{base64.b64encode(png).decode()})"
+
+
 
 #: Signal states as the time–distance diagrams colour them (steps' `phase` column).
 SIGNAL_COLOURS = {"G": "#2ca02c", "Y": "#f2b701", "R": "#d62728"}
@@ -323,5 +347,28 @@ def loss_panels(curves: dict[str, pl.DataFrame], title: str) -> bytes:
         if losses:
             ax.legend(fontsize=7)
     fig.suptitle(title)
+    fig.tight_layout()
+    return png_bytes(fig)
+
+
+def state_distributions(transitions: pl.DataFrame, features: tuple[str, ...], units: dict[str, str],
+                        title: str) -> bytes:
+    """Histograms of each state feature (leader features only where there is a leader), the action and the reward."""
+    plt = _pyplot()
+    cols = list(features) + ["a", "r"]
+    n = len(cols)
+    ncols = 5
+    nrows = int(np.ceil(n / ncols))
+    fig, axes = plt.subplots(nrows, ncols, figsize=(3.0 * ncols, 2.4 * nrows))
+    for ax, col in zip(np.ravel(axes), cols):
+        values = transitions[col]
+        if col in ("dd", "dv", "da"):  # the no-leader defaults would swamp the histogram
+            values = values.filter(transitions["leader_id"].is_not_null())
+        ax.hist(values.to_numpy(), bins=40, color="#3b6ea5")
+        ax.set_title(f"{col} [{units.get(col, '')}]" if units.get(col) else col, fontsize=9)
+        ax.tick_params(labelsize=7)
+    for ax in np.ravel(axes)[n:]:
+        ax.axis("off")
+    fig.suptitle(title, fontsize=10)
     fig.tight_layout()
     return png_bytes(fig)

@@ -14,7 +14,7 @@ from collections.abc import Sequence
 
 import polars as pl
 
-from pipelines.experiments import METHODS
+from pipelines.methods import METHODS
 from pipelines.reports.paper import PAPER_TABLE4, PAPER_TABLE5
 from pipelines.stats import t_quantile_975
 

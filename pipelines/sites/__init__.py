@@ -19,7 +19,7 @@ M_PER_FT = 0.3048
 M_PER_DEG_LAT = 111_320.0
 
 SITE_NAMES = ("university_alafaya",)
-DEFAULT_SITE = "university_alafaya"
+DEFAULT_SITE = SITE_NAMES[0]
 NETWORK_SOURCES = Path(__file__).parent / "sumo"
 
 

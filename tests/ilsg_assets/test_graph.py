@@ -17,7 +17,8 @@ from ilsg_assets.instance import instance_for, prepare_dagster_home
 from ilsg_assets.defs.resources import IlsgResource
 from ilsg_cli.main import cli
 from models.registry import Registry
-from pipelines.experiments import EXPERIMENTS, METHODS, experiment_dir
+from pipelines.experiments import EXPERIMENTS, experiment_dir
+from pipelines.methods import METHODS
 from pipelines.paths import DataRoot
 from tests.conftest import copy_drop
 
@@ -50,7 +51,7 @@ def test_the_main_job_materializes_the_whole_graph_and_prints_the_e1_table(graph
     assert "E1 — method comparison" in out and str(root.reports / "report.md") in out and str(root.warehouse) in out
     for method in METHODS:
         assert f"│ {method} " in out, method
-    for name in EXPERIMENTS:
+    for name in (e.name for e in EXPERIMENTS):
         run = json.loads((experiment_dir(root, name) / "run.json").read_text())
         assert run["experiment"] == name and run["profile"] == "smoke"
     e1 = json.loads((experiment_dir(root, "e1_methods") / "run.json").read_text())
@@ -95,8 +96,8 @@ def test_a_second_drop_updates_everything_downstream_but_not_the_first_drop(grap
     assert run.success
     # Declarative automation then requests the whole chain downstream, and none of the first drop's partitions.
     evaluation = dg.evaluate_automation_conditions(defs=defs, instance=instance, cursor=before.cursor)
-    for key in ("mdp_dataset", "crr_tuning", "crr_policy", "bc_policy", "bcq_policy", "td3_policy", *EXPERIMENTS,
-                "report", "warehouse"):
+    for key in ("mdp_dataset", "crr_tuning", "crr_policy", "bc_policy", "bcq_policy", "td3_policy", "champion",
+                *(e.name for e in EXPERIMENTS), "report", "warehouse"):
         assert evaluation.get_num_requested(dg.AssetKey(key)) == 1, key
     for key in ("raw_trajectories", "mdp_transitions"):
         assert first not in evaluation.get_requested_partitions(dg.AssetKey(key))

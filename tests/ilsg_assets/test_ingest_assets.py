@@ -19,7 +19,7 @@ from ilsg_assets.defs.resources import IlsgResource
 from ilsg_assets.definitions import defs
 from ilsg_cli.main import cli as cli_main
 from pipelines import citysim
-from pipelines.ingest import file_sha256, lake_hashes
+from pipelines.drops.ingest import file_sha256, lake_hashes
 from pipelines.paths import DataRoot
 from tests.conftest import copy_drop
 from tests.ilsg_assets.writers import hold_lock_elsewhere

@@ -16,7 +16,7 @@ from click.testing import CliRunner
 from ilsg_assets.defs.ingest.assets import raw_drop
 from ilsg_assets.defs.ingest.checks import raw_signal_timing_schema, raw_trajectories_schema
 from ilsg_assets.defs.ingest.partitions import drops_partitions
-from ilsg_assets.defs.ingest.sensors import DROP_ASSETS, drop_job
+from ilsg_assets.defs.ingest.sensors import drop_job
 from ilsg_assets.defs.mdp.assets import mdp_dataset, mdp_transitions
 from ilsg_assets.defs.resources import resources_for
 from ilsg_assets.defs.warehouse.assets import warehouse
@@ -24,7 +24,7 @@ from ilsg_assets.instance import instance_for
 from ilsg_assets.main_job import ALL_DROPS, replace_drop, run_main_job
 from ilsg_cli.main import cli
 from pipelines import citysim
-from pipelines.ingest import file_sha256, lake_hashes
+from pipelines.drops.ingest import file_sha256, lake_hashes
 from pipelines.paths import DataRoot
 from pipelines.profiles import get_profile
 from tests.conftest import copy_drop

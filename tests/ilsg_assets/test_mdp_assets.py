@@ -12,8 +12,8 @@ from ilsg_assets.defs.ingest.partitions import drops_partitions
 from ilsg_assets.defs.mdp.assets import mdp_dataset, mdp_transitions
 from ilsg_assets.defs.mdp.checks import mdp_accounting, mdp_no_nan, mdp_transitions_schema
 from ilsg_assets.defs.mdp.resources import MdpResource
-from ilsg_assets.defs.resources import IlsgResource
-from pipelines.dataset import read_dataset
+from ilsg_assets.defs.resources import resources_for
+from pipelines.drops.dataset import read_dataset
 from pipelines.paths import DataRoot
 from tests.conftest import copy_drop
 
@@ -24,7 +24,7 @@ def test_mdp_assets_build_checked_transitions_and_a_dataset_over_all_drops(tmp_p
     root = DataRoot(tmp_path / "home")
     for name in ("drop_a", "drop_b"):
         copy_drop(small_drop, root.landing, name)
-    resources = {"ilsg": IlsgResource(home=str(root.home), profile="smoke"), "mdp": MdpResource()}
+    resources = resources_for(home=str(root.home), profile="smoke")
     with dg.instance_for_test() as instance:
         instance.add_dynamic_partitions(drops_partitions.name, ["drop_a", "drop_b"])
         for name in ("drop_a", "drop_b"):
@@ -63,7 +63,7 @@ def test_mdp_assets_build_checked_transitions_and_a_dataset_over_all_drops(tmp_p
         md = instance.get_latest_materialization_event(dg.AssetKey("mdp_dataset")).asset_materialization.metadata
         assert md["dataset_id"].value == ds.dataset_id
         # Another variant is another dataset id, recorded with its config.
-        relvel = {"ilsg": resources["ilsg"], "mdp": MdpResource(variant="relvel_minus")}
+        relvel = {**resources, "mdp": MdpResource(variant="relvel_minus")}
         assert dg.materialize([mdp_transitions, mdp_dataset], instance=instance, resources=relvel,
                               selection=["mdp_dataset"]).success
         ds2 = read_dataset(root)

@@ -10,7 +10,6 @@ from click.testing import CliRunner
 from ilsg_cli.main import cli
 from pipelines import citysim
 from pipelines.paths import DataRoot
-from tests.conftest import copy_drop
 
 
 def _json(output: str) -> dict:
@@ -101,9 +100,9 @@ def test_bench_sim_reports_the_harness_next_to_plain_sumo():
 
 
 def test_train_on_the_lake_dataset_then_evaluate_the_policy_in_sumo(small_drop, tmp_path):
-    from pipelines.dataset import build_dataset, write_dataset
-    from pipelines.ingest import read_drop
-    from pipelines.mdp import MdpConfig, build_transitions
+    from pipelines.drops.dataset import build_dataset, write_dataset
+    from pipelines.drops.ingest import read_drop
+    from pipelines.drops.mdp import MdpConfig, build_transitions
 
     home = tmp_path / "home"
     drop = read_drop(small_drop)
@@ -124,9 +123,9 @@ def test_train_on_the_lake_dataset_then_evaluate_the_policy_in_sumo(small_drop, 
 
 
 def test_tune_runs_and_resumes_the_study_on_the_lake_dataset(small_drop, tmp_path):
-    from pipelines.dataset import build_dataset, write_dataset
-    from pipelines.ingest import read_drop
-    from pipelines.mdp import MdpConfig, build_transitions
+    from pipelines.drops.dataset import build_dataset, write_dataset
+    from pipelines.drops.ingest import read_drop
+    from pipelines.drops.mdp import MdpConfig, build_transitions
 
     home = tmp_path / "home"
     drop = read_drop(small_drop)

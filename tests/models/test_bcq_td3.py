@@ -16,7 +16,7 @@ from models.inputs import NetworkInput
 from models.online import OnlineConfig, episode_seed, observation_box_input, train_online
 from models.td3 import TD3, TD3Config
 from pipelines import features as F
-from pipelines.gym_env import SpeedGuidanceEnv
+from pipelines.simulation.gym_env import SpeedGuidanceEnv
 from tests.models.test_algorithms import INPUTS, SMALL, D, bandit
 
 MIDDLE = (F.ACTION_LOW + F.ACTION_HIGH) / 2

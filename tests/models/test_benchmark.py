@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from click.testing import CliRunner
 
-from models.benchmark import bench_data, bench_train, d3rlpy_missing, standardise, tensor_data
+from models.training_speed import bench_data, bench_train, d3rlpy_missing, standardise, tensor_data
 from models.inputs import NetworkInput
 from pipelines import features as F
 
@@ -50,7 +50,7 @@ def test_side_by_side_with_d3rlpy():
 
 
 def test_requiring_d3rlpy_without_it_is_a_clear_error(monkeypatch):
-    import models.benchmark as bench
+    import models.training_speed as bench
 
     monkeypatch.setattr(bench, "d3rlpy_missing", lambda: "d3rlpy is not installed (pip install -e '.[bench]')")
     with pytest.raises(RuntimeError, match=r"\.\[bench\]"):

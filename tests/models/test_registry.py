@@ -7,12 +7,9 @@ import json
 import numpy as np
 import pytest
 import torch
-from click.testing import CliRunner
 
-from ilsg_cli.main import cli
 from models.bc import BC, BCConfig
 from models.registry import Registry, RegistryError
-from pipelines import features as F
 from pipelines.paths import DataRoot
 from tests.models.test_algorithms import FEATURES, INPUTS, bandit
 
@@ -26,7 +23,7 @@ MANIFEST = {"dataset_id": "ds123", "drops": {"d1": {"trajectories_csv": "ab" * 3
 def _constant_policy(accel: float) -> BC:
     """A BC whose actor ignores its input and always asks for `accel` m/s²: +2.6 drives as IDM
     does (the safety law takes min(a, a_IDM)), 0 never accelerates again once it has braked."""
-    from models.policy import unsquash
+    from models.squash import unsquash
 
     m = BC(BCConfig(seeds=(0,), hidden=(16,), batch_size=32), INPUTS)
     last = m.actor.layers[-1]
@@ -89,28 +86,6 @@ def test_the_gate_moves_the_champion_only_when_not_worse(tmp_path):
     assert reg.promote("bc-v3", "champion", {**safe, "near_miss_2s": 0.005}, safe, idm=IDM)[0]
     assert reg.aliases()["champion"] == "bc-v3" and reg.card("champion")["version"] == "bc-v3"
     assert [c["aliases"] for c in reg.list()] == [[], [], ["champion"]]
-
-
-def test_models_cli_and_policy_by_version(tmp_path, monkeypatch, session_root):
-    home = tmp_path / "home"
-    monkeypatch.setenv("ILSG_HOME", str(home))
-    reg = Registry(DataRoot(home))
-    reg.register(_constant_policy(2.59), dataset_manifest=MANIFEST, history=[], profile="smoke")
-    listed = json.loads(CliRunner().invoke(cli, ["models", "list", "--json"]).output)
-    assert [r["version"] for r in listed] == ["bc-v1"]
-    shown = CliRunner().invoke(cli, ["models", "show", "bc-v1"])
-    assert shown.exit_code == 0 and json.loads(shown.output)["dataset_id"] == "ds123"
-    assert CliRunner().invoke(cli, ["models", "show", "nope"]).exit_code == 1
-    # The champion is chosen through an evaluation in SUMO beside plain IDM (smoke sizes): a
-    # policy that drives as IDM does passes.
-    res = CliRunner().invoke(cli, ["--profile", "smoke", "models", "promote", "bc-v1", "--seeds", "1"])
-    assert res.exit_code == 0, res.output
-    assert "promoted: champion -> bc-v1" in res.output
-    from pipelines.controllers import make_controller
-
-    ctrl = make_controller("policy:champion")
-    acts = ctrl.act(np.zeros((3, len(F.STATE_NAMES))), ["a", "b", "c"])
-    assert acts.shape == (3,) and (acts >= F.ACTION_LOW).all() and (acts <= F.ACTION_HIGH).all()
 
 
 def test_every_promotion_is_kept_in_the_history_with_its_metrics(tmp_path):
@@ -181,19 +156,3 @@ def test_a_policy_that_does_not_drive_gets_no_alias_whatever_its_safety(tmp_path
     assert not reg.promote("bc-v1", "champion", short, None, idm=IDM)[0]
     assert reg.aliases() == {}
     assert reg.promote("bc-v1", "champion", {**perfect_safety, **DRIVES}, None, idm=IDM)[0]
-
-
-def test_the_gate_refuses_a_stalled_policy_in_sumo(tmp_path, monkeypatch):
-    """A registered policy that never accelerates (a = 0: once stopped at a red it stays) has no
-    conflict to speak of; the gate's runs beside plain IDM show its CAVs do not reach the line."""
-    from models.gate import run_gate
-    from pipelines.profiles import get_profile
-
-    home = tmp_path / "home"
-    monkeypatch.setenv("ILSG_HOME", str(home))
-    reg = Registry(DataRoot(home))
-    reg.register(_constant_policy(0.0), dataset_manifest=MANIFEST, history=[], profile="smoke")
-    gate = run_gate(DataRoot(home), get_profile("smoke"), "bc-v1", seeds=1)
-    assert not gate.promoted and "does not drive" in gate.reason and reg.aliases() == {}
-    rows = {r["method"]: r for r in gate.summary.iter_rows(named=True)}
-    assert rows["bc-v1"]["reached_line_share"] < 0.1 and rows["idm"]["reached_line_share"] > 0.9

@@ -19,16 +19,18 @@ from models.data import training_split
 from models.registry import Registry
 from models.tuning import journal, search_space
 from pipelines.atomic import write_atomic, write_text_atomic
-from pipelines.controllers import make_controller
-from pipelines.dataset import build_dataset, write_dataset
-from pipelines.experiments import time_decisions, write_experiment
-from pipelines.evaluation import EpisodeSpec, evaluate, scenario_grid
-from pipelines.faults import FaultConfig
-from pipelines.ingest import read_drop
+from pipelines.simulation.controllers import make_controller
+from pipelines.drops.dataset import build_dataset, write_dataset
+from pipelines.experiments.common import Inputs, finish
+from pipelines.experiments.e6_decision_time import time_decisions
+from pipelines.profiles import get_profile
+from pipelines.evaluation.runs import EpisodeSpec, evaluate, scenario_grid
+from pipelines.simulation.faults import FaultConfig
+from pipelines.drops.ingest import read_drop
 from pipelines.lake import write_partition
-from pipelines.mdp import MdpConfig, build_transitions
+from pipelines.drops.mdp import MdpConfig, build_transitions
 from pipelines.paths import DataRoot
-from pipelines.scenario import ScenarioConfig
+from pipelines.simulation.scenario import ScenarioConfig
 
 BASE = ScenarioConfig(duration_s=150.0, warmup_s=30.0)
 SEEDS = 2
@@ -65,12 +67,11 @@ def _study(root: DataRoot) -> optuna.Study:
     return study
 
 
-def _write_experiment(root: DataRoot, name: str, specs: list[EpisodeSpec], run: dict,
+def _write_experiment(inputs: Inputs, name: str, specs: list[EpisodeSpec], run: dict,
                       extra: dict[str, pl.DataFrame] | None = None) -> None:
-    """Through the producer the experiment assets use (`pipelines.experiments.write_experiment`)."""
-    result = evaluate(specs, root) if specs else None
-    write_experiment(root, name, {"profile": "smoke", "scenario": BASE.as_dict(), "seeds": SEEDS, **run},
-                     result, extra)
+    """Through the producer the experiments use (`pipelines.experiments.common.finish`)."""
+    result = evaluate(specs, inputs.root) if specs else None
+    finish(inputs, name, {"scenario": BASE.as_dict(), "seeds": SEEDS, **run}, result, extra)
 
 
 def _decision_times(controllers: dict[str, str], states: np.ndarray) -> pl.DataFrame:
@@ -114,28 +115,29 @@ def wh_root(tmp_path_factory, small_drop) -> dict:
                        idm=idm_row)[0]
 
     crr_v, bc_v = crr_card["version"], bc_card["version"]
+    inputs = Inputs(root, get_profile("smoke"), ds, crr_v, {"bc": bc_v})
     methods = {"crr": f"policy:{crr_v}", "bc": f"policy:{bc_v}", "glosa": "glosa", "idm": "idm"}
     # Workers resolve policy:VERSION in $ILSG_HOME's registry: point it at this root while evaluating.
     with pytest.MonkeyPatch.context() as mp:
         mp.setenv("ILSG_HOME", str(root.home))
-        _write_experiment(root, "e1_methods", scenario_grid(methods, [1.0], ["medium"], SEEDS, BASE), {
+        _write_experiment(inputs, "e1_methods", scenario_grid(methods, [1.0], ["medium"], SEEDS, BASE), {
             "methods": {label: {"controller": c, "model_version": c.removeprefix("policy:") if c.startswith("policy:")
                                 else None} for label, c in methods.items()}})
-        _write_experiment(root, "e2_mixed_traffic",
+        _write_experiment(inputs, "e2_mixed_traffic",
                           scenario_grid({"crr": f"policy:{crr_v}"}, [0.5, 1.0], ["medium"], SEEDS, BASE),
                           {"methods": {"crr": {"controller": f"policy:{crr_v}", "model_version": crr_v}}})
-        _write_experiment(root, "e3_ablations",
+        _write_experiment(inputs, "e3_ablations",
                           [EpisodeSpec(f"policy:{crr_v}", replace(BASE, seed=s, variant="full"), label="crr")
                            for s in range(SEEDS)],
                           {"variants": {"full": {"mdp_variant": "full", "w1": 1.0, "w2": 1.0, "w3": 1.0,
                                                  "model_version": crr_v}}})
         fault_cfgs = {f.name: f for f in (FaultConfig(), FaultConfig(v2v_loss=True))}
-        _write_experiment(root, "e5_robustness",
+        _write_experiment(inputs, "e5_robustness",
                           [EpisodeSpec(f"policy:{crr_v}", BASE, f, label="crr") for f in fault_cfgs.values()],
                           {"methods": {"crr": {"controller": f"policy:{crr_v}", "model_version": crr_v}},
                            "faults": {n: f.as_dict() for n, f in fault_cfgs.items()}})
         states = ds.transitions.select(list(data.features)).head(20).to_numpy()
-        _write_experiment(root, "e6_decision_time", [], {
+        _write_experiment(inputs, "e6_decision_time", [], {
             "methods": {"crr": {"controller": f"policy:{crr_v}", "model_version": crr_v},
                         "mpc": {"controller": "mpc", "model_version": None}}},
             extra={"decision_times": _decision_times({"crr": f"policy:{crr_v}", "mpc": "mpc"}, states)})

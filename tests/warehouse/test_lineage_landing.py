@@ -6,7 +6,7 @@ from __future__ import annotations
 import shutil
 
 from pipelines import citysim
-from pipelines.ingest import file_sha256
+from pipelines.drops.ingest import file_sha256
 from pipelines.paths import DataRoot
 from warehouse.load import load_warehouse
 from warehouse.query import run_query

@@ -5,11 +5,14 @@ import dagster as dg
 from ilsg_assets.defs.ingest.partitions import drops_partitions
 from ilsg_assets.defs.metadata import preview, table_schema
 from ilsg_assets.defs.resources import IlsgResource
-from pipelines.ingest import DropChangedError, DropError, ingest_drop, lake_hashes
+from pipelines.drops.ingest import DropChangedError, DropError, ingest_drop, lake_hashes
 
-RAW_TRAJECTORIES = dg.AssetKey("raw_trajectories")
-RAW_SIGNAL_TIMING = dg.AssetKey("raw_signal_timing")
-DROP_MANIFEST = dg.AssetKey("drop_manifest")
+from pipelines import lake
+
+#: The drop's assets are its lake tables, by the tables' own handles.
+RAW_TRAJECTORIES = dg.AssetKey(lake.RAW_TRAJECTORIES.name)
+RAW_SIGNAL_TIMING = dg.AssetKey(lake.RAW_SIGNAL_TIMING.name)
+DROP_MANIFEST = dg.AssetKey(lake.DROP_MANIFEST.name)
 
 
 class IngestConfig(dg.Config):
@@ -58,26 +61,31 @@ def raw_drop(context: dg.AssetExecutionContext, ilsg: IlsgResource, config: Inge
             context.log.warning(f"drop {drop_id} set aside (its partition removed) until its files are fixed")
         raise _failure(e) from e
     drop = ingested.drop
-    traj, signal, meta = drop.trajectories, drop.signal_timing, drop.meta
-    context.log.info(f"drop {drop_id}: {traj.height:,} trajectory rows, {traj['car_id'].n_unique():,} vehicles, "
-                     f"{signal.height} signal intervals")
+    context.log.info(f"drop {drop_id}: {drop.trajectories.height:,} trajectory rows, "
+                     f"{drop.trajectories['car_id'].n_unique():,} vehicles, {drop.signal_timing.height} signal intervals")
     if ingested.previous and ingested.previous != {k.replace('.', '_'): v for k, v in drop.sha256.items()}:
         context.log.warning(f"drop {drop_id} replaced: sha256 before {ingested.previous}, now {drop.sha256}")
+    yield from _results(ingested, config)
+
+
+def _results(ingested, config: IngestConfig):
+    """The three tables' materializations with their metadata: sizes, schema, preview, paths, hashes."""
+    drop, paths = ingested.drop, ingested.paths
+    traj, signal, meta = drop.trajectories, drop.signal_timing, drop.meta
     hashes = {f"sha256 {name}": digest for name, digest in drop.sha256.items()}
-    paths = ingested.paths
     yield dg.MaterializeResult(asset_key=RAW_TRAJECTORIES, metadata={
         "dagster/row_count": traj.height,
         "dagster/column_schema": table_schema(traj),
         "vehicles": traj["car_id"].n_unique(),
         "duration_s": round(ingested.duration_s, 2),
-        "path": dg.MetadataValue.path(str(paths["raw_trajectories"])),
+        "path": dg.MetadataValue.path(str(paths[lake.RAW_TRAJECTORIES.name])),
         "preview": preview(traj),
         **hashes,
     })
     yield dg.MaterializeResult(asset_key=RAW_SIGNAL_TIMING, metadata={
         "dagster/row_count": signal.height,
         "signal_groups": ", ".join(sorted(signal["signal_group"].unique())),
-        "path": dg.MetadataValue.path(str(paths["raw_signal_timing"])),
+        "path": dg.MetadataValue.path(str(paths[lake.RAW_SIGNAL_TIMING.name])),
         "preview": preview(signal),
         **hashes,
     })
@@ -85,7 +93,7 @@ def raw_drop(context: dg.AssetExecutionContext, ilsg: IlsgResource, config: Inge
         "site": meta.site, "fps": meta.fps,
         "study_approach": dg.MetadataValue.json(meta.study_approach),
         "study_approach_is_default": meta.study_approach_is_default,
-        "path": dg.MetadataValue.path(str(paths["drop_manifest"])),
+        "path": dg.MetadataValue.path(str(paths[lake.DROP_MANIFEST.name])),
         "replaced": bool(ingested.previous) and config.replace,
         **hashes,
     })

@@ -6,13 +6,13 @@ import pandera.polars as pa
 from ilsg_assets.defs.ingest.assets import RAW_SIGNAL_TIMING, RAW_TRAJECTORIES
 from ilsg_assets.defs.ingest.partitions import drops_partitions
 from ilsg_assets.defs.resources import IlsgResource
-from pipelines.lake import read_partition
+from pipelines import lake
 from pipelines.schemas import RawTrajectories, SignalTiming
 
 
-def _validate(model: type[pa.DataFrameModel], table: str, context: dg.AssetCheckExecutionContext,
+def _validate(model: type[pa.DataFrameModel], table: lake.LakeTable, context: dg.AssetCheckExecutionContext,
               ilsg: IlsgResource) -> dg.AssetCheckResult:
-    df = read_partition(ilsg.root(), table, context.partition_key)
+    df = table.read(ilsg.root(), context.partition_key)
     try:
         model.validate(df, lazy=True)
     except pa.errors.SchemaErrors as e:
@@ -27,10 +27,10 @@ def _validate(model: type[pa.DataFrameModel], table: str, context: dg.AssetCheck
 @dg.asset_check(asset=RAW_TRAJECTORIES, blocking=True, partitions_def=drops_partitions,
                 description="The partition satisfies the RawTrajectories pandera model.")
 def raw_trajectories_schema(context: dg.AssetCheckExecutionContext, ilsg: IlsgResource) -> dg.AssetCheckResult:
-    return _validate(RawTrajectories, "raw_trajectories", context, ilsg)
+    return _validate(RawTrajectories, lake.RAW_TRAJECTORIES, context, ilsg)
 
 
 @dg.asset_check(asset=RAW_SIGNAL_TIMING, blocking=True, partitions_def=drops_partitions,
                 description="The partition satisfies the SignalTiming pandera model.")
 def raw_signal_timing_schema(context: dg.AssetCheckExecutionContext, ilsg: IlsgResource) -> dg.AssetCheckResult:
-    return _validate(SignalTiming, "raw_signal_timing", context, ilsg)
+    return _validate(SignalTiming, lake.RAW_SIGNAL_TIMING, context, ilsg)

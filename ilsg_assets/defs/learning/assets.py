@@ -1,43 +1,17 @@
 """Tuning and training: CRR tuned with Optuna then trained, and the baselines BC, BCQ (offline)
-and TD3 (online in SUMO). Each policy asset registers a version with its lineage and passes
-{version, …} on to the experiments; CRR's version becomes the champion only through the gate."""
-
+and TD3 (online in SUMO), each a registered version with its lineage passed on as {version, …};
+the champion, the gate's outcome, is an asset of its own that the experiments take as an input."""
 
 import dagster as dg
 
 from ilsg_assets.defs.automation import CHAIN
 from ilsg_assets.defs.mdp.assets import MDP_DATASET
 from ilsg_assets.defs.resources import IlsgResource
-from pipelines.dataset import read_dataset
+from pipelines.drops.dataset import Dataset
+from pipelines.learning import recipe
 
 GROUP = "learning"
-
-
-def _training_metadata(context, card: dict, root) -> dict:
-    """The card and the training-curve figure (Fig. 5), saved beside the reports too."""
-    from pipelines.figures import markdown_image
-    from pipelines.reports import report_training
-
-    meta = {"version": card["version"], "sha256": card["sha256"], "dataset_id": card["dataset_id"],
-            "steps": card["steps"], "seeds": str(card["seeds"]),
-            "card": dg.MetadataValue.json({k: v for k, v in card.items()
-                                           if k not in ("training_curve", "evaluation_curve")})}
-    try:
-        section = report_training([card], root.reports / "training" / card["version"])
-    except Exception as e:  # a figure must never lose a trained model
-        context.log.warning(f"training figure for {card['version']} failed: {e}")
-        return meta
-    for name, path in section.figures.items():
-        meta[f"figure_{name}"] = dg.MetadataValue.md(markdown_image(path.read_bytes(), name))
-        meta[f"figure_{name}_path"] = dg.MetadataValue.path(str(path))
-    curve = card.get("evaluation_curve") or []
-    if curve:
-        last = [r for r in curve if r["epoch"] == curve[-1]["epoch"]]
-        for k in ("return", "reached_share", "travel_time_mean"):
-            values = [r[k] for r in last if r.get(k) is not None]
-            if values:
-                meta[f"final_{k}"] = round(sum(values) / len(values), 3)
-    return meta
+DATASET = {"mdp_dataset": dg.AssetIn(MDP_DATASET)}
 
 
 def _curve_summary(rows: list[dict]) -> str:
@@ -53,121 +27,142 @@ def _curve_summary(rows: list[dict]) -> str:
             f"zone travel time {mean('travel_time_mean'):.1f} s")
 
 
-def _train_offline(context, ilsg: IlsgResource, algo: str, params: dict | None = None,
-                   optuna: dict | None = None) -> dg.Output:
-    from models import algorithm_class
-    from models.data import training_split
-    from models.registry import Registry
-    from models.training import train_offline
+def _progress(context, algo: str):
+    def progress(epoch: int, epochs: int, rows: list[dict]) -> None:
+        context.log.info(f"{algo} epoch {epoch}/{epochs}: {_curve_summary(rows)}")
 
-    root, prof = ilsg.root(), ilsg.get_profile()
-    ds = read_dataset(root)
-    data = training_split(ds)
-    cls = algorithm_class(algo)
-    config = cls.config_class(seeds=tuple(range(prof.train_seeds)), **(params or {}))
-    model = cls(config, data.inputs)
-    context.log.info(f"{algo}: {prof.train_steps:,} steps x {len(config.seeds)} seeds on {data.n:,} transitions "
-                     f"of dataset {ds.dataset_id}, {prof.train_epochs} epochs with SUMO evaluation")
+    return progress
 
-    def progress(epoch, epochs, rows):
-        context.log.info(f"{algo} epoch {epoch}/{epochs}: step {model.steps:,}, {_curve_summary(rows)}")
 
-    run = train_offline(model, data, prof.train_steps, prof.train_epochs, prof.train_eval_episodes,
-                        home=str(root.home), progress=progress)
-    card = Registry(root).register(model, dataset_manifest=ds.manifest, history=run.history, profile=prof.name,
-                                   optuna=optuna, evaluation_curve=run.evaluation_curve)
+def _training_metadata(context, card: dict, root) -> dict:
+    """The card, the last epoch's evaluation and the training-curve figure (Fig. 5), saved beside the reports."""
+    from pipelines.reports import report_training
+    from pipelines.reports.plots import markdown_image
+
+    meta = {"version": card["version"], "sha256": card["sha256"], "dataset_id": card["dataset_id"],
+            "steps": card["steps"], "seeds": str(card["seeds"]),
+            "card": dg.MetadataValue.json({k: v for k, v in card.items() if k not in ("training_curve", "evaluation_curve")})}
+    curve = card.get("evaluation_curve") or []
+    last = [r for r in curve if r["epoch"] == curve[-1]["epoch"]] if curve else []
+    for k in ("return", "reached_share", "travel_time_mean"):
+        values = [r[k] for r in last if r.get(k) is not None]
+        if values:
+            meta[f"final_{k}"] = round(sum(values) / len(values), 3)
+    try:
+        section = report_training([card], root.reports / "training" / card["version"])
+    except Exception as e:  # a figure must never lose a trained model
+        context.log.warning(f"training figure for {card['version']} failed: {e}")
+        return meta
+    for name, path in section.figures.items():
+        meta[f"figure_{name}"] = dg.MetadataValue.md(markdown_image(path.read_bytes(), name))
+        meta[f"figure_{name}_path"] = dg.MetadataValue.path(str(path))
+    return meta
+
+
+def _version(context, ilsg: IlsgResource, ds: Dataset, algo: str, card: dict) -> dg.Output:
     context.log.info(f"registered {card['version']} ({card['sha256'][:12]})")
     value = {"version": card["version"], "algorithm": algo, "sha256": card["sha256"], "dataset_id": ds.dataset_id}
-    return dg.Output(value, metadata=_training_metadata(context, card, root))
+    return dg.Output(value, metadata=_training_metadata(context, card, ilsg.root()))
 
 
-@dg.asset(deps=[MDP_DATASET], group_name=GROUP, kinds={"optuna", "pytorch"}, io_manager_key="json_io",
+def _offline(context, ilsg: IlsgResource, ds: Dataset, algo: str, params=None, optuna=None) -> dg.Output:
+    prof = ilsg.get_profile()
+    context.log.info(f"{algo}: {prof.train_steps:,} steps x {prof.train_seeds} seeds on dataset {ds.dataset_id}, "
+                     f"{prof.train_epochs} epochs with SUMO evaluation in its control zone")
+    _, card = recipe.offline_version(ilsg.root(), prof, ds, algo, params=params, optuna=optuna,
+                                     progress=_progress(context, algo))
+    return _version(context, ilsg, ds, algo, card)
+
+
+def _trial_table(study) -> str:
+    best = study.best_trial
+    rows = ["| trial | state | value | " + " | ".join(best.params) + " |", "|---" * (3 + len(best.params)) + "|"]
+    for t in study.trials:
+        vals = " | ".join(f"{t.params.get(k):.4g}" if isinstance(t.params.get(k), float) else str(t.params.get(k, ""))
+                          for k in best.params)
+        rows.append(f"| {t.number} | {t.state.name.lower()} | {t.value if t.value is None else round(t.value, 3)} | {vals} |")
+    return "\n".join(rows)
+
+
+@dg.asset(ins=DATASET, group_name=GROUP, kinds={"optuna", "pytorch"}, io_manager_key="json_io",
           automation_condition=CHAIN, pool="sumo")
-def crr_tuning(context: dg.AssetExecutionContext, ilsg: IlsgResource) -> dg.Output:
+def crr_tuning(context: dg.AssetExecutionContext, ilsg: IlsgResource, mdp_dataset: Dataset) -> dg.Output:
     """Optuna over CRR's learning rates, batch size, γ and β; objective the mean SUMO return over seeds.
-    One study per dataset, stored under `optuna/`: re-materializing continues it."""
+    One study per dataset and profile, stored under `optuna/`: re-materializing continues it."""
     import optuna
 
-    from models.data import training_split
-    from models.tuning import TuningConfig, tune
-
     root, prof = ilsg.root(), ilsg.get_profile()
-    ds = read_dataset(root)
-    # One study per dataset and profile: trials of different sizes are not comparable.
-    study_name = f"crr-{ds.dataset_id[:12]}-{prof.name}"
-    storage = root.optuna / f"{study_name}.journal"
-    cfg = TuningConfig(trials=prof.tune_trials, seeds=prof.train_seeds, epochs=prof.tune_epochs,
-                       steps_per_epoch=prof.tune_steps_per_epoch, eval_episodes=prof.tune_eval_episodes)
+    name = recipe.study_name(mdp_dataset, prof)
 
     def log_trial(study: optuna.Study, trial: optuna.trial.FrozenTrial) -> None:
         done = sum(t.state.is_finished() for t in study.trials)
         context.log.info(f"trial {trial.number} {trial.state.name.lower()} value={trial.value} "
-                         f"({done}/{cfg.trials}) params={trial.params}")
+                         f"({done}/{prof.tune_trials}) params={trial.params}")
 
-    study = tune(training_split(ds), cfg, storage, study_name, home=str(root.home), callbacks=[log_trial])
+    study = recipe.tune_crr(root, prof, mdp_dataset, name, callbacks=[log_trial])
+    storage = recipe.study_path(root, name)
     if not any(t.state == optuna.trial.TrialState.COMPLETE for t in study.trials):
-        states = sorted({t.state.name.lower() for t in study.trials})
-        raise dg.Failure(f"study {study_name} ({storage}) has no completed trial among {len(study.trials)} "
-                         f"({', '.join(states)}): nothing to train CRR from")
-    best = study.best_trial
-    rows = ["| trial | state | value | " + " | ".join(best.params) + " |", "|---" * (3 + len(best.params)) + "|"]
-    for t in study.trials:
-        vals = " | ".join(f"{t.params.get(k, ''):.4g}" if isinstance(t.params.get(k), float) else str(t.params.get(k, ""))
-                          for k in best.params)
-        rows.append(f"| {t.number} | {t.state.name.lower()} | {t.value if t.value is None else round(t.value, 3)} | {vals} |")
-    value = {"study": study_name, "storage": str(storage), "trial": best.number, "value": best.value,
-             "params": best.params, "dataset_id": ds.dataset_id, "trials": len(study.trials)}
+        raise dg.Failure(f"study {name} ({storage}) has no completed trial among {len(study.trials)}: "
+                         "nothing to train CRR from")
+    value = {**recipe.study_lineage(study, name, storage), "dataset_id": mdp_dataset.dataset_id,
+             "trials": len(study.trials)}
     return dg.Output(value, metadata={
-        "study": study_name, "best_trial": best.number, "best_value": round(best.value, 4),
-        "best_params": dg.MetadataValue.json(best.params), "trials": len(study.trials),
-        "trial_table": dg.MetadataValue.md("\n".join(rows)),
-        "storage": dg.MetadataValue.path(str(storage)),
-        "dashboard": f"optuna-dashboard {storage}",
-    })
+        "study": name, "best_trial": study.best_trial.number, "best_value": round(study.best_value, 4),
+        "best_params": dg.MetadataValue.json(study.best_params), "trials": len(study.trials),
+        "trial_table": dg.MetadataValue.md(_trial_table(study)), "storage": dg.MetadataValue.path(str(storage)),
+        "dashboard": f"optuna-dashboard {storage}"})
 
 
-@dg.asset(deps=[MDP_DATASET], group_name=GROUP, kinds={"pytorch"}, io_manager_key="json_io",
-          automation_condition=CHAIN, pool="sumo")
-def crr_policy(context: dg.AssetExecutionContext, ilsg: IlsgResource, crr_tuning: dict) -> dg.Output:
+@dg.asset(ins=DATASET, group_name=GROUP, kinds={"pytorch"}, io_manager_key="json_io", automation_condition=CHAIN,
+          pool="sumo")
+def crr_policy(context: dg.AssetExecutionContext, ilsg: IlsgResource, mdp_dataset: Dataset,
+               crr_tuning: dict) -> dg.Output:
     """CRR trained with the study's best hyperparameters (Table 3 for the rest), registered with its
-    Optuna trial in the lineage; the `champion_gate` check decides whether it becomes the champion."""
+    Optuna trial in the lineage; the `champion` asset decides whether it becomes the champion."""
     optuna = {k: crr_tuning[k] for k in ("study", "storage", "trial", "value", "params")}
-    return _train_offline(context, ilsg, "crr", crr_tuning["params"], optuna)
+    return _offline(context, ilsg, mdp_dataset, "crr", crr_tuning["params"], optuna)
 
 
-@dg.asset(deps=[MDP_DATASET], group_name=GROUP, kinds={"pytorch"}, io_manager_key="json_io",
-          automation_condition=CHAIN, pool="sumo")
-def bc_policy(context: dg.AssetExecutionContext, ilsg: IlsgResource) -> dg.Output:
+@dg.asset(ins=DATASET, group_name=GROUP, kinds={"pytorch"}, io_manager_key="json_io", automation_condition=CHAIN,
+          pool="sumo")
+def bc_policy(context: dg.AssetExecutionContext, ilsg: IlsgResource, mdp_dataset: Dataset) -> dg.Output:
     """Behaviour cloning of the drivers' actions (Table 3)."""
-    return _train_offline(context, ilsg, "bc")
+    return _offline(context, ilsg, mdp_dataset, "bc")
 
 
-@dg.asset(deps=[MDP_DATASET], group_name=GROUP, kinds={"pytorch"}, io_manager_key="json_io",
-          automation_condition=CHAIN, pool="sumo")
-def bcq_policy(context: dg.AssetExecutionContext, ilsg: IlsgResource) -> dg.Output:
+@dg.asset(ins=DATASET, group_name=GROUP, kinds={"pytorch"}, io_manager_key="json_io", automation_condition=CHAIN,
+          pool="sumo")
+def bcq_policy(context: dg.AssetExecutionContext, ilsg: IlsgResource, mdp_dataset: Dataset) -> dg.Output:
     """BCQ (Fujimoto et al. 2019) on the same dataset (Table 3)."""
-    return _train_offline(context, ilsg, "bcq")
+    return _offline(context, ilsg, mdp_dataset, "bcq")
 
 
-@dg.asset(deps=[MDP_DATASET], group_name=GROUP, kinds={"pytorch", "sumo"}, io_manager_key="json_io",
+@dg.asset(ins=DATASET, group_name=GROUP, kinds={"pytorch", "sumo"}, io_manager_key="json_io",
           automation_condition=CHAIN, pool="sumo")
-def td3_policy(context: dg.AssetExecutionContext, ilsg: IlsgResource) -> dg.Output:
-    """TD3 trained online in the SUMO environment (Table 3), states normalised like the dataset's."""
-    from models.registry import Registry
-    from models.training import train_td3_online
-
-    root, prof = ilsg.root(), ilsg.get_profile()
-    ds = read_dataset(root)
+def td3_policy(context: dg.AssetExecutionContext, ilsg: IlsgResource, mdp_dataset: Dataset) -> dg.Output:
+    """TD3 trained online in the SUMO environment (Table 3), in the dataset's control zone, reading
+    states through the dataset's encoding."""
+    prof = ilsg.get_profile()
     context.log.info(f"td3: {prof.td3_env_steps:,} SUMO steps x {prof.train_seeds} seeds online "
                      f"({prof.td3_start_steps:,} random), then {prof.train_eval_episodes} evaluation episode(s) per seed")
+    _, card = recipe.online_version(ilsg.root(), prof, mdp_dataset, progress=_progress(context, "td3"))
+    return _version(context, ilsg, mdp_dataset, "td3", card)
 
-    def progress(epoch, epochs, rows):
-        context.log.info(f"td3 epoch {epoch}/{epochs}: {_curve_summary(rows)}")
 
-    run = train_td3_online(ds, prof, home=str(root.home), progress=progress)
-    card = Registry(root).register(run.model, dataset_manifest=ds.manifest, history=run.history, profile=prof.name,
-                                   evaluation_curve=run.evaluation_curve,
-                                   evaluation=run.card_evaluation())
-    context.log.info(f"registered {card['version']} ({card['sha256'][:12]})")
-    value = {"version": card["version"], "algorithm": "td3", "sha256": card["sha256"], "dataset_id": ds.dataset_id}
-    return dg.Output(value, metadata=_training_metadata(context, card, root))
+@dg.asset(group_name=GROUP, kinds={"sumo"}, io_manager_key="json_io", automation_condition=CHAIN, pool="sumo")
+def champion(context: dg.AssetExecutionContext, ilsg: IlsgResource, crr_policy: dict) -> dg.Output:
+    """The promotion gate's outcome: the new CRR becomes the champion only if it drives like IDM and is
+    not worse than the current champion on E1's safety metrics in the same SUMO runs; the experiments
+    evaluate whoever holds the alias after it. Fails — blocking everything downstream — when no CRR
+    holds it at all (the first one collided or did not drive)."""
+    from pipelines.evaluation.promotion import run_gate
+
+    gate = run_gate(ilsg.root(), ilsg.get_profile(), crr_policy["version"], "champion")
+    holder = gate.candidate if gate.promoted else gate.incumbent
+    context.log.info(f"gate: {gate.reason}; champion {holder}")
+    if holder is None:
+        raise dg.Failure(f"no champion: {gate.reason}", metadata={"comparison": dg.MetadataValue.md(gate.table())})
+    value = {"version": holder, "candidate": gate.candidate, "promoted": gate.promoted, "reason": gate.reason,
+             "previous": gate.incumbent}
+    return dg.Output(value, metadata={"champion": holder, "candidate": gate.candidate, "promoted": gate.promoted,
+                                      "reason": gate.reason, "comparison": dg.MetadataValue.md(gate.table())})

@@ -11,13 +11,13 @@ from ilsg_assets.defs.metadata import preview, table_schema
 from ilsg_assets.defs.resources import IlsgResource
 from pipelines import features as F
 from pipelines.atomic import write_atomic
-from pipelines.dataset import build_dataset, write_dataset
-from pipelines.figures import markdown_image, state_distributions
-from pipelines.ingest import DropMeta
-from pipelines.lake import partitions, read_partition, write_partition
-from pipelines.mdp import build_transitions
+from pipelines.drops.dataset import dataset_over_drops
+from pipelines.reports.plots import markdown_image, state_distributions
+from pipelines.drops.ingest import DropMeta
+from pipelines import lake
+from pipelines.drops.mdp import build_transitions
 
-MDP_TRANSITIONS = dg.AssetKey("mdp_transitions")
+MDP_TRANSITIONS = dg.AssetKey(lake.MDP_TRANSITIONS.name)
 MDP_DATASET = dg.AssetKey("mdp_dataset")
 UNITS = {f.name: f.unit for f in F.STATE} | {"a": "m/s^2", "r": ""}
 
@@ -33,6 +33,17 @@ def _reward_table(df: pl.DataFrame) -> dg.MetadataValue:
     return dg.MetadataValue.md("\n".join(lines))
 
 
+def _state_figure(root, drop: str, t) -> dict:
+    """The state distributions of the drop's transitions, saved under reports/mdp/<drop>/ and embedded."""
+    if not t.height:
+        return {}
+    png = state_distributions(t, F.STATE_NAMES, UNITS, f"drop {drop}: state, action and reward")
+    figure = root.reports / "mdp" / drop / "state_distributions.png"
+    write_atomic(figure, lambda tmp: tmp.write_bytes(png))
+    return {"state_distributions": dg.MetadataValue.md(markdown_image(png, "state distributions")),
+            "figure": dg.MetadataValue.path(str(figure))}
+
+
 @dg.asset(
     partitions_def=drops_partitions,
     deps=[RAW_TRAJECTORIES, RAW_SIGNAL_TIMING, DROP_MANIFEST],
@@ -42,24 +53,17 @@ def _reward_table(df: pl.DataFrame) -> dg.MetadataValue:
 def mdp_transitions(context: dg.AssetExecutionContext, ilsg: IlsgResource, mdp: MdpResource) -> dg.MaterializeResult:
     """The drop's (s, a, r, s') rows at 2 Hz for the study approach; every vehicle kept or dropped with a reason."""
     root, drop, cfg = ilsg.root(), context.partition_key, mdp.config()
-    meta = DropMeta.from_manifest(read_partition(root, "drop_manifest", drop))
-    raw = read_partition(root, "raw_trajectories", drop)
-    build = build_transitions(raw, read_partition(root, "raw_signal_timing", drop), meta, cfg)
+    meta = DropMeta.from_manifest(lake.DROP_MANIFEST.read(root, drop))
+    raw = lake.RAW_TRAJECTORIES.read(root, drop)
+    build = build_transitions(raw, lake.RAW_SIGNAL_TIMING.read(root, drop), meta, cfg)
     t = build.transitions
-    path = write_partition(root, "mdp_transitions", drop, t)
-    write_partition(root, "mdp_accounting", drop, build.accounting)
+    path = lake.MDP_TRANSITIONS.write(root, drop, t)
+    lake.MDP_ACCOUNTING.write(root, drop, build.accounting)
     episodes = t["episode_id"].n_unique()
     context.log.info(f"drop {drop}: {raw['car_id'].n_unique():,} vehicles -> {episodes:,} episodes, "
                      f"{t.height:,} transitions; dropped {build.drop_counts}; "
                      f"signal repaired {build.spat.repaired_s:.1f} s in {build.spat.gaps} gaps")
-    figure_md = {}
-    if t.height:
-        png = state_distributions(t, F.STATE_NAMES, UNITS, f"drop {drop}: state, action and reward")
-        figure = root.reports / "mdp" / drop / "state_distributions.png"
-        write_atomic(figure, lambda tmp: tmp.write_bytes(png))
-        figure_md = {"state_distributions": dg.MetadataValue.md(markdown_image(png, "state distributions")),
-                     "figure": dg.MetadataValue.path(str(figure))}
-    else:
+    if not t.height:
         context.log.warning(f"drop {drop} gives no episode on the study approach {meta.study_approach}")
     return dg.MaterializeResult(metadata={
         "dagster/row_count": t.height,
@@ -76,35 +80,16 @@ def mdp_transitions(context: dg.AssetExecutionContext, ilsg: IlsgResource, mdp: 
         "reward_parts": _reward_table(t),
         "mdp_config": dg.MetadataValue.json(cfg.as_dict()),
         "mdp_config_hash": cfg.config_hash(),
-        **figure_md,
+        **_state_figure(root, drop, t),
         "path": dg.MetadataValue.path(str(path)),
         "preview": preview(t.select("episode_id", "step", *F.STATE_NAMES, "a", "r", "terminal", "truncated")),
     })
 
 
-@dg.asset(deps=[MDP_TRANSITIONS], group_name="mdp", kinds={"polars", "parquet"}, automation_condition=CHAIN)
-def mdp_dataset(context: dg.AssetExecutionContext, ilsg: IlsgResource, mdp: MdpResource) -> dg.MaterializeResult:
-    """Every drop's transitions, split into train and validation by episode, with normalisation statistics."""
-    root, cfg = ilsg.root(), mdp.config()
-    registered = set(context.instance.get_dynamic_partitions(drops_partitions.name))
-    drops = [d for d in partitions(root, "mdp_transitions") if d in registered]
-    missing = sorted(registered - set(drops))
-    if missing:
-        context.log.warning(f"drops without MDP transitions yet, left out: {', '.join(missing)}")
-    parts = {d: read_partition(root, "mdp_transitions", d) for d in drops}
-    hashes, sites = {}, {}
-    for d in drops:
-        manifest = read_partition(root, "drop_manifest", d)
-        hashes[d], sites[d] = DropMeta.file_hashes(manifest), str(manifest["site"][0])
-    if len(set(sites.values())) > 1:
-        raise dg.Failure(f"the drops come from different sites ({sites}): one dataset, one intersection")
-    ds = build_dataset(parts, hashes, cfg, ilsg.get_profile().name, *set(sites.values()))
-    path = write_dataset(root, ds)
+def _dataset_metadata(ds, drops: list[str], missing: list[str]) -> dict:
     stats = ["| feature | mean | std | min | max |", "|---|---|---|---|---|"]
     stats += [f"| {k} | {v['mean']:.3f} | {v['std']:.3f} | {v['min']:.3f} | {v['max']:.3f} |" for k, v in ds.stats.items()]
-    context.log.info(f"dataset {ds.dataset_id}: {len(drops)} drops, {ds.transitions.height:,} transitions, "
-                     f"episodes {ds.manifest['episodes']}")
-    return dg.MaterializeResult(metadata={
+    return {
         "dagster/row_count": ds.transitions.height,
         "dataset_id": ds.dataset_id,
         "drops": ", ".join(drops),
@@ -117,6 +102,25 @@ def mdp_dataset(context: dg.AssetExecutionContext, ilsg: IlsgResource, mdp: MdpR
         "normalisation": dg.MetadataValue.md("\n".join(stats)),
         "share_with_leader": round(float(ds.transitions["leader_id"].is_not_null().mean()), 4),
         "reward_parts": _reward_table(ds.transitions),
-        "mdp_config_hash": cfg.config_hash(),
-        "path": dg.MetadataValue.path(str(path)),
-    })
+        "mdp_config_hash": ds.manifest["mdp_config_hash"],
+    }
+
+
+@dg.asset(deps=[MDP_TRANSITIONS], group_name="mdp", kinds={"polars", "parquet"}, automation_condition=CHAIN,
+          io_manager_key="dataset_io")
+def mdp_dataset(context: dg.AssetExecutionContext, ilsg: IlsgResource, mdp: MdpResource) -> dg.Output:
+    """Every drop's transitions, split into train and validation by episode, with normalisation
+    statistics, the support the training split covers and the control zone it defines."""
+    root = ilsg.root()
+    registered = set(context.instance.get_dynamic_partitions(drops_partitions.name))
+    drops = [d for d in lake.MDP_TRANSITIONS.partitions(root) if d in registered]
+    missing = sorted(registered - set(drops))
+    if missing:
+        context.log.warning(f"drops without MDP transitions yet, left out: {', '.join(missing)}")
+    try:
+        ds = dataset_over_drops(root, drops, mdp.config(), ilsg.get_profile().name)
+    except ValueError as e:
+        raise dg.Failure(str(e)) from e
+    context.log.info(f"dataset {ds.dataset_id}: {len(drops)} drops, {ds.transitions.height:,} transitions, "
+                     f"episodes {ds.manifest['episodes']}, control zone {ds.manifest['control_zone']['start_m']:.1f} m")
+    return dg.Output(ds, metadata=_dataset_metadata(ds, drops, missing))

@@ -7,14 +7,14 @@ import polars as pl
 from ilsg_assets.defs.ingest.partitions import drops_partitions
 from ilsg_assets.defs.mdp.assets import MDP_TRANSITIONS
 from ilsg_assets.defs.resources import IlsgResource
-from pipelines.lake import read_partition
+from pipelines import lake
 from pipelines.schemas import MdpTransitions
 
 
 @dg.asset_check(asset=MDP_TRANSITIONS, blocking=True, partitions_def=drops_partitions,
                 description="The partition satisfies the MdpTransitions pandera model.")
 def mdp_transitions_schema(context: dg.AssetCheckExecutionContext, ilsg: IlsgResource) -> dg.AssetCheckResult:
-    df = read_partition(ilsg.root(), "mdp_transitions", context.partition_key)
+    df = lake.MDP_TRANSITIONS.read(ilsg.root(), context.partition_key)
     try:
         MdpTransitions.validate(df, lazy=True)
     except pa.errors.SchemaErrors as e:
@@ -27,9 +27,9 @@ def mdp_transitions_schema(context: dg.AssetCheckExecutionContext, ilsg: IlsgRes
                 description="Every vehicle of the raw drop is kept as an episode or dropped with a reason.")
 def mdp_accounting(context: dg.AssetCheckExecutionContext, ilsg: IlsgResource) -> dg.AssetCheckResult:
     root, drop = ilsg.root(), context.partition_key
-    vehicles = set(read_partition(root, "raw_trajectories", drop)["car_id"].unique())
-    acc = read_partition(root, "mdp_accounting", drop)
-    episodes = set(read_partition(root, "mdp_transitions", drop)["car_id"].unique())
+    vehicles = set(lake.RAW_TRAJECTORIES.read(root, drop)["car_id"].unique())
+    acc = lake.MDP_ACCOUNTING.read(root, drop)
+    episodes = set(lake.MDP_TRANSITIONS.read(root, drop)["car_id"].unique())
     kept = set(acc.filter(pl.col("kept"))["car_id"])
     unaccounted = vehicles - set(acc["car_id"])
     passed = not unaccounted and kept == episodes and acc["reason"].is_null().sum() == len(kept)
@@ -43,7 +43,7 @@ def mdp_accounting(context: dg.AssetCheckExecutionContext, ilsg: IlsgResource) -
 @dg.asset_check(asset=MDP_TRANSITIONS, blocking=True, partitions_def=drops_partitions,
                 description="No NaN in any float column (TTC is null, never NaN, where there is no conflict).")
 def mdp_no_nan(context: dg.AssetCheckExecutionContext, ilsg: IlsgResource) -> dg.AssetCheckResult:
-    df = read_partition(ilsg.root(), "mdp_transitions", context.partition_key)
+    df = lake.MDP_TRANSITIONS.read(ilsg.root(), context.partition_key)
     floats = [c for c, t in df.schema.items() if t.is_float()]
     nan = {c: int(n) for c, n in zip(floats, df.select(pl.col(floats).is_nan().sum()).row(0)) if n}
     return dg.AssetCheckResult(passed=not nan, metadata={"columns_with_nan": dg.MetadataValue.json(nan)})

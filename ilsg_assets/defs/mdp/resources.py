@@ -4,7 +4,7 @@ import dataclasses
 
 import dagster as dg
 
-from pipelines.mdp import VARIANTS, MdpConfig
+from pipelines.drops.mdp import VARIANTS, MdpConfig
 
 
 class MdpResource(dg.ConfigurableResource):

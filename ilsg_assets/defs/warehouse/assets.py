@@ -7,13 +7,14 @@ from dagster_duckdb import DuckDBResource
 from ilsg_assets.defs.automation import CHAIN
 from ilsg_assets.defs.metadata import preview
 from ilsg_assets.defs.resources import IlsgResource
-from pipelines.experiments import EXPERIMENTS, POLICY_ASSETS
+from pipelines.experiments import EXPERIMENTS
+from pipelines.methods import LEARNED
 from warehouse.load import load_warehouse
 from warehouse.query import E1_COLUMNS, canned, run_query
 
 #: What the warehouse reads. Listed as keys, not imported definitions: the warehouse depends on
 #: their outputs in the data root, and an upstream asset not defined (yet) is still a valid dependency.
-UPSTREAM = ("mdp_dataset", "crr_tuning", *POLICY_ASSETS, *EXPERIMENTS)
+UPSTREAM = ("mdp_dataset", "crr_tuning", *(f"{m}_policy" for m in LEARNED), "champion", *(e.name for e in EXPERIMENTS))
 
 
 @dg.asset(deps=[dg.AssetKey(k) for k in UPSTREAM], group_name="warehouse", kinds={"duckdb"},

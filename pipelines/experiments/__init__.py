@@ -1,0 +1,26 @@
+"""The paper's section 5 as experiments, one module each: its SUMO runs (sized by the profile, on
+the inputs the graph hands it) and its report section.
+
+- `e1_methods`: every method at MPR 1, medium volume (Table 4, Figs. 6–7).
+- `e2_mixed_traffic`: the champion over MPR × volume; CAVs and HDVs apart (Figs. 8–9).
+- `e3_ablations`: CRR retrained on each ablated MDP (Fig. 10).
+- `e4_reward_weights`: CRR retrained over the weight1 × weight2 grid (Fig. 11).
+- `e5_robustness`: the champion under each communication and sensor fault (Table 5).
+- `e6_decision_time`: CRR against MPC over sampled decisions (§5.2.1).
+
+To add an experiment: a module with its `EXPERIMENT` (`common.Experiment`: name, title, `run`,
+`report`), listed in `EXPERIMENTS` below, and an asset in `ilsg_assets/defs/experiments/assets.py`
+that hands it its inputs.
+"""
+
+from pipelines.experiments import (e1_methods, e2_mixed_traffic, e3_ablations, e4_reward_weights, e5_robustness,
+                                   e6_decision_time)
+from pipelines.experiments.common import Experiment, Inputs, Outcome, experiment_dir, read_run
+
+#: In the paper's order; the report shows them so.
+EXPERIMENTS: tuple[Experiment, ...] = (e1_methods.EXPERIMENT, e2_mixed_traffic.EXPERIMENT, e3_ablations.EXPERIMENT,
+                                       e4_reward_weights.EXPERIMENT, e5_robustness.EXPERIMENT,
+                                       e6_decision_time.EXPERIMENT)
+BY_NAME = {e.name: e for e in EXPERIMENTS}
+
+__all__ = ["EXPERIMENTS", "BY_NAME", "Experiment", "Inputs", "Outcome", "experiment_dir", "read_run"]

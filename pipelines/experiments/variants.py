@@ -1,0 +1,72 @@
+"""What E3 (ablations) and E4 (reward weights) share: a CRR retrained per variant of the MDP —
+the dataset's own drops rebuilt under the variant's config from their raw lake partitions, the
+champion's hyperparameters, the one training recipe — each registered as its own version with
+its variant dataset, then all evaluated in the same SUMO runs."""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import replace
+
+from models.registry import Registry
+from pipelines.drops.dataset import build_dataset, variant_table, write_dataset
+from pipelines.drops.ingest import DropMeta
+from pipelines.drops.mdp import build_transitions
+from pipelines.evaluation.runs import EpisodeSpec
+from pipelines.experiments.common import Inputs, Outcome, finish, run_episodes
+from pipelines.lake import DROP_MANIFEST, RAW_SIGNAL_TIMING, RAW_TRAJECTORIES
+from pipelines.learning.recipe import offline_version
+from pipelines.reports.document import Experiment as Results
+
+
+def _raw_drops(inputs: Inputs) -> dict[str, tuple]:
+    """The dataset's drops as their raw tables, meta and file hashes (read once for every variant)."""
+    out = {}
+    for d in sorted(inputs.dataset.manifest["drops"]):
+        manifest = DROP_MANIFEST.read(inputs.root, d)
+        out[d] = (RAW_TRAJECTORIES.read(inputs.root, d), RAW_SIGNAL_TIMING.read(inputs.root, d),
+                  DropMeta.from_manifest(manifest), DropMeta.file_hashes(manifest))
+    return out
+
+
+def retrain(inputs: Inputs, variants: dict[str, dict]) -> dict[str, dict]:
+    """One CRR per variant (name → {mdp_variant, w1, w2, w3, …}); returns the variants with their
+    `model_version` and `dataset_id`."""
+    prof, base_cfg = inputs.profile, inputs.mdp
+    champion = Registry(inputs.root).card(inputs.champion)
+    params = {k: v for k, v in champion["hyperparameters"].items() if k not in ("seeds", "device")}
+    params["hidden"] = tuple(params["hidden"])
+    raw, out = _raw_drops(inputs), {}
+    for i, (name, v) in enumerate(variants.items(), 1):
+        reward = replace(base_cfg.reward, w1=v["w1"], w2=v["w2"], w3=v["w3"])
+        cfg = dataclasses.replace(base_cfg, reward=reward).variant(v["mdp_variant"])
+        parts = {d: build_transitions(t, s, meta, cfg).transitions for d, (t, s, meta, _) in raw.items()}
+        ds = build_dataset(parts, {d: h for d, (*_, h) in raw.items()}, cfg, prof.name,
+                           inputs.dataset.manifest.get("site"))
+        write_dataset(inputs.root, ds, variant_table(name))
+        _, card = offline_version(inputs.root, prof, ds, "crr", params=params, optuna=champion.get("optuna"),
+                                  steps=prof.ablation_train_steps, epochs=1, eval_episodes=0)
+        out[name] = {**v, "model_version": card["version"], "dataset_id": ds.dataset_id}
+        inputs.log(f"[{i}/{len(variants)}] variant {name}: features {','.join(ds.manifest['state_features'])} "
+                   f"-> {card['version']}")
+    return out
+
+
+def specs(inputs: Inputs, variants: dict[str, dict]) -> list[EpisodeSpec]:
+    """One retrained CRR per variant, the variant in the results' `variant` column."""
+    base = inputs.scenario()
+    return [EpisodeSpec(f"policy:{v['model_version']}", replace(base, seed=s, variant=name), label="crr")
+            for name, v in variants.items() for s in range(inputs.profile.eval_seeds)]
+
+
+def run_variants(inputs: Inputs, name: str, variants: dict[str, dict]) -> Outcome:
+    """Retrain every variant, evaluate them all in the same runs, write the experiment."""
+    trained = retrain(inputs, variants)
+    result = run_episodes(inputs, specs(inputs, trained), name.split("_")[0].upper())
+    return finish(inputs, name, {"variants": trained, "train_steps": inputs.profile.ablation_train_steps,
+                                 "methods": {"crr": {"controller": "policy:<variant>", "model_version": None}}},
+                  result)
+
+
+def variants_info(exp: Results) -> dict[str, dict]:
+    return exp.run.get("variants") or {}

@@ -1,0 +1,260 @@
+"""Reports from small real SUMO evaluations: every figure a valid PNG, every link resolving,
+Tables 4 and 5 with their intervals and the paper's values, thin inputs stated, not fatal."""
+
+from __future__ import annotations
+
+import json
+import re
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import polars as pl
+import pytest
+from PIL import Image
+
+from pipelines.evaluation.runs import EvaluationResult, evaluate, scenario_grid, write_evaluation
+from pipelines.experiments import (e1_methods, e2_mixed_traffic, e3_ablations, e4_reward_weights, e5_robustness,
+                                   e6_decision_time)
+from pipelines.reports import (PAPER_TABLE4, PAPER_TABLE5, TABLE4_METRICS, method_table, report_training,
+                               robustness_table, t_quantile_975, write_report)
+
+report_e1, report_e2, report_e3 = e1_methods.report, e2_mixed_traffic.report, e3_ablations.report
+report_e4, report_e5, report_e6 = e4_reward_weights.report, e5_robustness.report, e6_decision_time.report
+from pipelines.simulation.scenario import ScenarioConfig
+
+SCN = ScenarioConfig(volume="medium", mpr=1.0, duration_s=170.0, warmup_s=30.0)
+#: Stand-ins that need no trained model, under the labels the experiments use.
+E1_METHODS = {"crr": "constant:0.5", "bc": "glosa", "idm": "idm"}
+PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+_LINK = re.compile(r"!?\[[^\]]*\]\(([^)]+)\)")
+
+
+def relabel(res: EvaluationResult, column: str, mapping: dict[str, str], **fixed) -> EvaluationResult:
+    """The same runs under other experiment labels (e.g. methods as ablation variants)."""
+    def f(df: pl.DataFrame) -> pl.DataFrame:
+        return df.with_columns(pl.col("method").replace_strict(mapping).alias(column),
+                               *[pl.lit(v).alias(k) for k, v in fixed.items()])
+    return EvaluationResult(f(res.steps), f(res.vehicles), f(res.episodes), f(res.collisions), f(res.decisions))
+
+
+def write_experiment(base: Path, name: str, res: EvaluationResult, **run) -> Path:
+    out = base / name
+    write_evaluation(out, res)
+    (out / "run.json").write_text(json.dumps({"experiment": name, "profile": "smoke", "code_version": "test",
+                                              "created_utc": "2025-01-01T00:00:00+00:00",
+                                              "scenario": SCN.as_dict(), **run}))
+    return out
+
+
+def cards() -> list[dict]:
+    rng = np.random.default_rng(0)
+    evaluation = [{"epoch": e, "step": 200 * (e + 1), "member": m, "seed": m, "return": -50 + 10 * e + rng.normal(),
+                   "ttc_mean": 5 + e + rng.normal(), "jerk_mean": 1.0 / (e + 1) + 0.1 * rng.random()}
+                  for e in range(5) for m in range(3)]
+    losses = [{"step": s, "critic_loss": 10.0 / s, "actor_loss": 1.0 + 1.0 / s} for s in range(1, 1001, 50)]
+    return [
+        {"algorithm": "crr", "version": "crr-v1", "training_curve": losses, "evaluation_curve": evaluation},
+        {"algorithm": "bc", "version": "bc-v1", "training_curve": [{"step": s, "loss": 1.0 / s} for s in range(1, 500, 50)],
+         "evaluation_curve": [r for r in evaluation if r["member"] == 0]},
+        {"algorithm": "bc", "version": "bc-v2", "training_curve": []},
+    ]
+
+
+@pytest.fixture(scope="module")
+def experiments(session_root, tmp_path_factory) -> dict[str, Path]:
+    """E1 from three stand-in methods × 2 seeds, E2 from MPR × volume × 2 seeds (both real SUMO);
+    E3–E5 the E1 runs under ablation, weight and fault labels; E6 sampled decision times."""
+    base = tmp_path_factory.mktemp("experiments")
+    e1 = evaluate(scenario_grid(E1_METHODS, [1.0], ["medium"], 2, SCN), session_root)
+    e2 = evaluate(scenario_grid({"crr": "constant:0.5"}, [0.0, 0.5, 1.0], ["low", "medium"], 2,
+                                replace(SCN, duration_s=150.0)), session_root)
+    methods = {k: {"controller": v, "model_version": None} for k, v in E1_METHODS.items()}
+    out = {
+        "e1": write_experiment(base, "e1_methods", e1, seeds=2, methods=methods),
+        "e2": write_experiment(base, "e2_mixed_traffic", e2, seeds=2, methods={"crr": methods["crr"]}),
+        "e3": write_experiment(base, "e3_ablations", relabel(e1, "variant", {"crr": "full", "bc": "spat_minus",
+                                                                             "idm": "jerk_minus"}, method="crr"),
+                               seeds=2, variants={v: {"mdp_variant": v, "w1": 1, "w2": 1, "w3": 1,
+                                                      "model_version": f"crr-{v}"}
+                                                  for v in ("full", "spat_minus", "jerk_minus")}),
+        "e4": write_experiment(base, "e4_reward_weights", relabel(e1, "variant", {"crr": "w1_1_w2_1", "bc": "w1_2_w2_1",
+                                                                                 "idm": "w1_1_w2_2"}, method="crr"),
+                               seeds=2, variants={"w1_1_w2_1": {"weight1": 1, "weight2": 1}, "w1_2_w2_1": {"weight1": 2, "weight2": 1},
+                                                  "w1_1_w2_2": {"weight1": 1, "weight2": 2}}),
+        "e5": write_experiment(base, "e5_robustness", relabel(e1, "fault", {"crr": "none", "bc": "v2v_loss",
+                                                                           "idm": "v2i_loss"}, method="crr"),
+                               seeds=2, faults={"none": {}, "v2v_loss": {"v2v_loss": True}, "v2i_loss": {"v2i_loss": True}}),
+    }
+    e6 = base / "e6_decision_time"
+    e6.mkdir()
+    rng = np.random.default_rng(1)
+    pl.DataFrame({"method": ["crr"] * 300 + ["mpc"] * 300, "decision": list(range(300)) * 2,
+                  "time_ms": np.concatenate([rng.lognormal(0.0, 0.3, 300), rng.lognormal(1.4, 0.3, 300)])}
+                 ).write_parquet(e6 / "decision_times.parquet")
+    (e6 / "run.json").write_text(json.dumps({"experiment": "e6_decision_time", "profile": "smoke"}))
+    out["e6"] = e6
+    return out
+
+
+@pytest.fixture(scope="module")
+def sections(experiments, tmp_path_factory):
+    out = tmp_path_factory.mktemp("reports")
+    made = {key: fn(experiments[key], out / experiments[key].name)
+            for key, fn in [("e1", report_e1), ("e2", report_e2), ("e3", report_e3), ("e4", report_e4),
+                            ("e5", report_e5), ("e6", report_e6)]}
+    made["training"] = report_training(cards(), out / "training")
+    return out, made
+
+
+def assert_png(path: Path) -> None:
+    assert path.exists(), path
+    assert path.read_bytes()[:8] == PNG_SIGNATURE, path
+    with Image.open(path) as im:
+        im.verify()
+    with Image.open(path) as im:
+        assert im.format == "PNG" and im.size[0] > 300 and im.size[1] > 200, (path, im.size)
+
+
+def assert_links_resolve(markdown: str, base: Path) -> list[Path]:
+    targets = [m for m in _LINK.findall(markdown) if not m.startswith(("#", "data:", "http"))]
+    for t in targets:
+        assert (base / t).exists(), f"link {t} does not resolve under {base}"
+    return [base / t for t in targets]
+
+
+EXPECTED_FIGURES = {"e1": {"ecdf", "trajectories"}, "e2": {"mpr_volume", "cav_hdv"}, "e3": {"ablation_boxes"},
+                    "e4": {"reward_weights"}, "e5": {"robustness"}, "e6": {"decision_time"},
+                    "training": {"training_curves", "training_losses"}}
+
+
+def test_every_report_writes_its_figures_as_valid_pngs_and_its_links_resolve(sections):
+    out, made = sections
+    for key, section in made.items():
+        assert set(section.figures) == EXPECTED_FIGURES[key], key
+        for path in section.figures.values():
+            assert_png(path)
+            assert path.parent == out / section.key
+        linked = assert_links_resolve(section.markdown, out)
+        assert set(section.figures.values()) <= set(linked), key
+    report = write_report(list(made.values()), out, {"profile": "smoke", "code_version": "test"})
+    text = report.read_text()
+    assert all(f"## {s.title}" in text and f"(#{s.key})" in text for s in made.values())
+    assert len(assert_links_resolve(text, out)) >= sum(len(s.figures) for s in made.values())
+    # Written into another folder, the links are rewritten to still reach the figures.
+    elsewhere = write_report(list(made.values()), out / "copy", {})
+    assert_links_resolve(elsewhere.read_text(), out / "copy")
+
+
+def test_sections_embed_their_figures_for_the_dagster_ui(sections):
+    _, made = sections
+    inline = made["e1"].markdown_inline()
+    assert inline.count("](data:image/png;base64,") == len(made["e1"].figures)
+    assert ".png)" not in inline
+
+
+def test_method_table_has_table4_columns_intervals_and_the_papers_values(sections, experiments):
+    episodes = pl.read_parquet(experiments["e1"] / "episodes.parquet")
+    table = method_table(episodes)
+    for m in TABLE4_METRICS:
+        assert {m, f"{m}_lo", f"{m}_hi"} <= set(table.columns)
+    ours = table.filter(pl.col("seeds") > 0)
+    assert sorted(ours["method"]) == ["bc", "crr", "idm"] and (ours["seeds"] == 2).all()
+    for m in ("ttc_mean", "jerk_mean", "time_headway_mean", "near_miss_2s", "travel_time_mean"):
+        assert ours[m].null_count() == 0, m
+        assert (ours[f"{m}_lo"] <= ours[m]).all() and (ours[m] <= ours[f"{m}_hi"]).all(), m
+    # The interval is the t-interval over the two seeds' episode values (CAV rows).
+    crr = episodes.filter((pl.col("method") == "crr") & pl.col("is_cav")).sort("seed")["ttc_mean"].to_numpy()
+    row = table.filter(pl.col("method") == "crr").row(0, named=True)
+    half = 12.7062 * crr.std(ddof=1) / np.sqrt(2)
+    assert row["ttc_mean"] == pytest.approx(crr.mean())
+    assert row["ttc_mean_hi"] == pytest.approx(crr.mean() + half)
+    assert row["ttc_mean_lo"] == pytest.approx(max(crr.mean() - half, 0.0))
+    # The paper's values beside ours, and its methods we did not run kept for reference.
+    assert row["paper_ttc_mean"] == 7.046 and row["paper_jerk_mean"] == 0.602 and row["paper_near_miss_2s"] == 0.4943
+    assert table.filter(pl.col("method") == "idm")["paper_ttc_mean"].to_list() == [None]
+    assert {"bcq", "td3", "mpc"} <= set(table.filter(pl.col("seeds") == 0)["method"])
+    md = sections[1]["e1"].markdown
+    assert "7.046" in md and "49.43 %" in md and "paper" in md
+
+
+def test_paper_tables_are_transcribed_from_the_paper():
+    assert PAPER_TABLE4["glosa"] == {"ttc_mean": 1.873, "ttc_std": 4.420, "ttc_cv": 2.36, "jerk_mean": 1.168,
+                                     "jerk_std": 1.971, "jerk_cv": 1.69, "time_headway_mean": 2.802,
+                                     "time_headway_std": 5.681, "time_headway_cv": 2.03, "near_miss_2s": 0.8317,
+                                     "near_miss_05s": 0.3376}
+    assert set(PAPER_TABLE4) == {"bc", "bcq", "crr", "glosa", "mpc", "td3"}
+    # The printed CVs are the printed std / mean, to the two decimals the paper gives.
+    for row in PAPER_TABLE4.values():
+        for m in ("ttc", "jerk", "time_headway"):
+            assert row[f"{m}_cv"] == pytest.approx(row[f"{m}_std"] / row[f"{m}_mean"], abs=0.006)
+    assert PAPER_TABLE5["v2i_loss"]["ttc_mean"] == 7.739 and PAPER_TABLE5["v2v_loss"]["time_headway_mean"] == 1.646
+    assert {k: PAPER_TABLE5["none"][k] for k in ("ttc_mean", "jerk_mean", "time_headway_mean")} == \
+        {k: PAPER_TABLE4["crr"][k] for k in ("ttc_mean", "jerk_mean", "time_headway_mean")}
+
+
+def test_robustness_table_gives_the_change_against_no_fault_beside_table5(sections, experiments):
+    episodes = pl.read_parquet(experiments["e5"] / "episodes.parquet")
+    table = robustness_table(episodes)
+    assert table["fault"].to_list() == ["none", "v2i_loss", "v2v_loss"]
+    none = table.filter(pl.col("fault") == "none").row(0, named=True)
+    assert none["ttc_mean_change"] == pytest.approx(0.0) and none["paper_ttc_mean"] == 7.046
+    v2v = table.filter(pl.col("fault") == "v2v_loss").row(0, named=True)
+    cav = episodes.filter(pl.col("is_cav")).sort("seed")
+    f = cav.filter(pl.col("fault") == "v2v_loss")["jerk_mean"].to_numpy()
+    b = cav.filter(pl.col("fault") == "none")["jerk_mean"].to_numpy()
+    assert v2v["jerk_mean_change"] == pytest.approx(np.mean((f - b) / b))
+    assert v2v["jerk_mean_change_lo"] <= v2v["jerk_mean_change"] <= v2v["jerk_mean_change_hi"]
+    assert v2v["paper_ttc_mean"] == 7.299 and v2v["paper_scenario"] == "CRR without V2V"
+    assert v2v["paper_ttc_mean_change"] == pytest.approx((7.299 - 7.046) / 7.046)
+    md = sections[1]["e5"].markdown
+    assert "CRR without SPaT" in md and "7.739" in md
+
+
+def test_thin_inputs_are_reported_as_gaps_not_errors(experiments, tmp_path):
+    """One seed, a method that never has a TTC, one volume, a missing weight cell, no cards."""
+    e1 = experiments["e1"]
+    thin = tmp_path / "e1_thin"
+    thin.mkdir()
+    no_ttc = pl.col("method") == "bc"
+    for name in ("steps", "vehicles", "episodes", "collisions", "decisions"):
+        df = pl.read_parquet(e1 / f"{name}.parquet").filter(pl.col("seed") == 0)
+        if name == "steps":
+            df = df.with_columns(pl.when(no_ttc).then(None).otherwise(pl.col("ttc")).alias("ttc"))
+        if name == "episodes":
+            df = df.with_columns(pl.when(no_ttc).then(None).otherwise(pl.col(c)).alias(c)
+                                 for c in ("ttc_mean", "ttc_std", "ttc_cv"))
+        df.write_parquet(thin / f"{name}.parquet")
+    out = tmp_path / "reports"
+    s1 = report_e1(thin, out / "e1_thin")  # and no run.json
+    table = s1.tables["method_table"].filter(pl.col("seeds") > 0)
+    assert (table["seeds"] == 1).all() and table["ttc_mean_lo"].null_count() == table.height
+    assert table.filter(pl.col("method") == "bc")["ttc_mean"].to_list() == [None]
+    gaps = " ".join(s1.gaps)
+    assert "one seed" in gaps and "`bc` has no ttc values" in gaps and "run.json is missing" in gaps
+    assert "**Gaps**" in s1.markdown
+    for p in s1.figures.values():
+        assert_png(p)
+
+    e2 = tmp_path / "e2_one_volume"
+    e2.mkdir()
+    for name in ("steps", "vehicles", "episodes", "collisions", "decisions"):
+        pl.read_parquet(experiments["e2"] / f"{name}.parquet").filter(pl.col("volume") == "low").write_parquet(
+            e2 / f"{name}.parquet")
+    s2 = report_e2(e2, out / "e2")
+    assert any("one volume only" in g for g in s2.gaps) and set(s2.figures) == {"mpr_volume", "cav_hdv"}
+
+    s4 = report_e4(experiments["e4"], out / "e4")
+    assert any("cells have no result" in g for g in s4.gaps)  # (w1 2, w2 2) was not run
+    empty = report_training([], out / "training")
+    assert empty.figures == {} and "no model card" in empty.markdown
+    s_train = report_training(cards(), out / "training")
+    assert any("bc-v2" in g and "no evaluation curve" in g for g in s_train.gaps)
+    assert any("bc-v1" in g and "no band" in g for g in s_train.gaps)
+
+
+def test_t_quantiles_match_the_tables():
+    for df, t in [(1, 12.706), (4, 2.776), (10, 2.228), (30, 2.042), (40, 2.021), (60, 2.000), (120, 1.980)]:
+        assert t_quantile_975(df) == pytest.approx(t, abs=6e-4)
+    with pytest.raises(ValueError):
+        t_quantile_975(0)
