@@ -264,17 +264,16 @@ def train(algo: str, steps: int | None, epochs: int | None, no_eval: bool, seeds
 
 
 def _study_or_exit(root: DataRoot, name: str):
-    """A study of the data root by its name, and its journal; exit 1 when there is none."""
+    """A study of the data root by its name, and where it is; exit 1 when there is none."""
     import optuna
 
-    from models.tuning import journal
-    from pipelines.learning.recipe import study_path
+    from pipelines.learning.studies import StudyStore
 
-    path = study_path(root, name)
-    if not path.exists():
-        click.echo(f"no study {name!r} at {path} (ilsg tune first)", err=True)
+    store = StudyStore(root)
+    if not store.exists(name):
+        click.echo(f"no study {name!r} at {store.location(name)} (ilsg tune first)", err=True)
         sys.exit(1)
-    return optuna.load_study(study_name=name, storage=journal(path)), path
+    return optuna.load_study(study_name=name, storage=store.storage(name)), store.location(name)
 
 
 @cli.command()

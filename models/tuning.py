@@ -2,21 +2,18 @@
 batch size, γ and β. The objective is the mean over seeds of the evaluation return after each
 epoch (`evaluate`, passed in: the SUMO side gives short episodes in the environment that hands
 the ego over where the data begins, `pipelines.evaluation.training_episodes`, so a policy that
-stalls there scores its low-speed penalties); intermediate values feed the pruner. The study
-lives in a journal file under the data root, so running again continues it;
-`optuna-dashboard <file>` shows it.
+stalls there scores its low-speed penalties); intermediate values feed the pruner. The study's
+storage is passed in too (`pipelines.learning.studies`): running again continues it.
 """
 
 from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
 import optuna
 from optuna.study import MaxTrialsCallback
-from optuna.storages.journal import JournalFileBackend, JournalFileOpenLock, JournalStorage
 
 from models.crr import CRR, CRRConfig
 from models.data import TensorData
@@ -46,23 +43,18 @@ def search_space(trial: optuna.Trial) -> dict:
     }
 
 
-def journal(path: Path) -> JournalStorage:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    return JournalStorage(JournalFileBackend(str(path), lock_obj=JournalFileOpenLock(str(path))))
-
-
-def tune(data: TensorData, cfg: TuningConfig, storage_path: Path, study_name: str, evaluate: Evaluate,
+def tune(data: TensorData, cfg: TuningConfig, storage, study_name: str, evaluate: Evaluate,
          root: DataRoot, base: CRRConfig = CRRConfig(), callbacks: list | None = None) -> optuna.Study:
     """Run trials until the study holds `cfg.trials` finished ones (a re-run resumes), under the
     data root's writer lock (`pipelines.writer_lock`: a second tuner of the same root is refused
     with who holds it), so a study never holds more than `cfg.trials` finished trials."""
     with one_writer(root, f"ilsg tune {study_name}"):
-        return _tune(data, cfg, storage_path, study_name, evaluate, base, callbacks)
+        return _tune(data, cfg, storage, study_name, evaluate, base, callbacks)
 
 
-def _tune(data, cfg, storage_path, study_name, evaluate, base, callbacks) -> optuna.Study:
+def _tune(data, cfg, storage, study_name, evaluate, base, callbacks) -> optuna.Study:
     # The sampler and pruner are not stored with the study (STACK-NOTES): pass them every time.
-    study = optuna.create_study(study_name=study_name, storage=journal(storage_path), direction="maximize",
+    study = optuna.create_study(study_name=study_name, storage=storage, direction="maximize",
                                 load_if_exists=True, sampler=optuna.samplers.TPESampler(seed=0),
                                 pruner=optuna.pruners.MedianPruner(n_startup_trials=2, n_warmup_steps=0))
     # A trial still RUNNING now was left by a process that died (kill -9): no other writer can be

@@ -10,14 +10,13 @@ policy's own control zone (`pipelines.evaluation.training_episodes.curve_evaluat
 from __future__ import annotations
 
 from collections.abc import Callable
-from pathlib import Path
-
 from models import algorithm_class
 from models.data import network_input, training_split
 from models.registry import Registry
 from models.training import TrainingRun, train_offline, train_online_run
 from pipelines.drops.dataset import Dataset
 from pipelines.evaluation.training_episodes import curve_evaluator, training_scenario
+from pipelines.learning.studies import StudyStore
 from pipelines.paths import DataRoot
 from pipelines.profiles import Profile
 
@@ -77,8 +76,9 @@ def study_name(ds: Dataset, profile: Profile) -> str:
     return f"crr-{ds.dataset_id[:12]}-{profile.name}"
 
 
-def study_path(root: DataRoot, name: str) -> Path:
-    return root.optuna / f"{name}.journal"
+def study_path(root: DataRoot, name: str) -> str:
+    """Where the study is (its journal file): what its lineage and the dashboard are given."""
+    return StudyStore(root).location(name)
 
 
 def tune_crr(root: DataRoot, profile: Profile, ds: Dataset, name: str, *, trials: int | None = None,
@@ -88,11 +88,11 @@ def tune_crr(root: DataRoot, profile: Profile, ds: Dataset, name: str, *, trials
 
     cfg = TuningConfig(trials=trials or profile.tune_trials, seeds=profile.train_seeds, epochs=profile.tune_epochs,
                        steps_per_epoch=profile.tune_steps_per_epoch)
-    return tune(training_split(ds), cfg, study_path(root, name), name,
+    return tune(training_split(ds), cfg, StudyStore(root).storage(name), name,
                 _evaluator(root, ds, profile.tune_eval_episodes), root, callbacks=callbacks)
 
 
-def study_lineage(study, name: str, storage: Path) -> dict:
+def study_lineage(study, name: str, storage: str) -> dict:
     """What a version trained from a study's best trial records in its card."""
     return {"study": name, "storage": str(storage), "trial": study.best_trial.number, "value": study.best_value,
             "params": study.best_params}

@@ -7,7 +7,8 @@ import optuna
 import pytest
 
 from models.crr import CRRConfig
-from models.tuning import TuningConfig, journal, tune
+from models.tuning import TuningConfig, tune
+from pipelines.learning.studies import journal
 from pipelines.paths import DataRoot
 from tests.models.test_algorithms import D, bandit
 
@@ -27,9 +28,9 @@ BASE = CRRConfig(hidden=(16,))
 def test_a_study_resumes_from_its_journal(tmp_path):
     data = bandit(n=300, terminal_share=0.5)
     root, path = DataRoot(tmp_path), tmp_path / "optuna" / "crr.journal"
-    study = tune(data, CFG, path, "crr-test", bandit_return, root, base=BASE)
+    study = tune(data, CFG, journal(path), "crr-test", bandit_return, root, base=BASE)
     assert len(study.trials) == 2 and path.exists()
-    again = tune(data, TuningConfig(**{**CFG.__dict__, "trials": 3}), path, "crr-test", bandit_return, root, base=BASE)
+    again = tune(data, TuningConfig(**{**CFG.__dict__, "trials": 3}), journal(path), "crr-test", bandit_return, root, base=BASE)
     assert len(again.trials) == 3  # continued: one more, not three new
     assert {"actor_lr", "critic_lr", "batch_size", "gamma", "beta"} <= set(again.trials[0].params)
     finished = (optuna.trial.TrialState.COMPLETE, optuna.trial.TrialState.PRUNED)
@@ -50,15 +51,15 @@ def test_a_study_never_exceeds_its_trials_however_many_tune_it(tmp_path):
     path = root.optuna / "crr.journal"
     with hold_lock_elsewhere(root, "ilsg tune crr"):
         with pytest.raises(DataRootBusy, match="ilsg tune crr"):
-            tune(data, CFG, path, "crr-test", bandit_return, root, base=BASE)
+            tune(data, CFG, journal(path), "crr-test", bandit_return, root, base=BASE)
     # A tuner killed mid-trial leaves it RUNNING in the journal.
     orphan = optuna.create_study(study_name="crr-test", storage=journal(path), direction="maximize",
                                  load_if_exists=True).ask()
     assert orphan.number == 0
-    study = tune(data, CFG, path, "crr-test", bandit_return, root, base=BASE)
+    study = tune(data, CFG, journal(path), "crr-test", bandit_return, root, base=BASE)
     states = [t.state for t in study.trials]
     assert states[0] == optuna.trial.TrialState.FAIL
     finished = [s for s in states if s in (optuna.trial.TrialState.COMPLETE, optuna.trial.TrialState.PRUNED)]
     assert len(finished) == 2 and len(states) == 3
-    again = tune(data, CFG, path, "crr-test", bandit_return, root, base=BASE)
+    again = tune(data, CFG, journal(path), "crr-test", bandit_return, root, base=BASE)
     assert len(again.trials) == 3  # already complete: nothing more

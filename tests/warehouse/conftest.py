@@ -17,7 +17,8 @@ from models.bc import BC, BCConfig
 from models.crr import CRR, CRRConfig
 from models.data import training_split
 from models.registry import Registry
-from models.tuning import journal, search_space
+from models.tuning import search_space
+from pipelines.learning.studies import journal
 from pipelines.atomic import write_atomic, write_text_atomic
 from pipelines.simulation.controllers import make_controller
 from pipelines.drops.dataset import build_dataset, write_dataset
