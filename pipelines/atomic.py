@@ -17,20 +17,32 @@ def _umask() -> int:
 
 
 @contextlib.contextmanager
-def atomic_path(target: Path) -> Iterator[Path]:
-    """Yield a temporary path beside `target`; rename it onto `target` only if the block succeeds."""
+def atomic_path(target: Path, remove_new_folders: bool = False) -> Iterator[Path]:
+    """Yield a temporary path beside `target`; rename it onto `target` only if the block succeeds.
+
+    With `remove_new_folders`, the folders made for it are removed again when the block fails, so
+    that a refused write (a drop streamed into the lake while it is checked) leaves no trace."""
     target = Path(target)
+    new_folders = [p for p in (target.parent, *target.parent.parents) if not p.exists()] if remove_new_folders else []
     target.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=target.parent)
     os.close(fd)
     tmp_path = Path(tmp)
+    done = False
     try:
         yield tmp_path
         os.chmod(tmp_path, 0o666 & ~_umask())  # mkstemp makes 0600; give the file ordinary permissions
         os.replace(tmp_path, target)
+        done = True
     finally:
         if tmp_path.exists():
             tmp_path.unlink()
+        if not done:
+            for folder in new_folders:  # deepest first
+                try:
+                    folder.rmdir()
+                except OSError:  # not empty: someone else wrote there meanwhile
+                    break
 
 
 def write_atomic(target: Path, writer: Callable[[Path], object]) -> Path:

@@ -13,17 +13,21 @@ from __future__ import annotations
 
 import codecs
 import csv
+import hashlib
 import json
 import math
 import os
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
+from functools import cached_property
 from pathlib import Path
 
 import pandera.polars as pa
 import polars as pl
+import pyarrow.parquet as pq
 
 from pipelines import citysim
-from pipelines.atomic import write_text_atomic
+from pipelines.atomic import atomic_path, write_text_atomic
 from pipelines.hashing import file_sha256
 from pipelines.lake import DROP_MANIFEST, RAW_SIGNAL_TIMING, RAW_TRAJECTORIES
 from pipelines.paths import DataRoot
@@ -123,11 +127,35 @@ class DropMeta:
 
 
 @dataclass(frozen=True)
+class TrajectorySummary:
+    """What a streamed read counted of trajectories.csv, so that nobody has to load the table for it."""
+
+    rows: int
+    vehicles: int
+    t_min_s: float
+    t_max_s: float
+
+    @property
+    def duration_s(self) -> float:
+        return float(self.t_max_s - self.t_min_s)
+
+
+@dataclass(frozen=True)
 class Drop:
+    """A read and validated drop. Its trajectories are in memory (`read_drop`) or in the parquet file
+    they were streamed to (`ingest_drop`), loaded from there only when someone asks for them."""
+
     meta: DropMeta
-    trajectories: pl.DataFrame
+    #: The `RawTrajectories` table, or the parquet file that holds it.
+    trajectories_source: pl.DataFrame | Path
     signal_timing: pl.DataFrame
     sha256: dict[str, str]
+    summary: TrajectorySummary
+
+    @cached_property
+    def trajectories(self) -> pl.DataFrame:
+        src = self.trajectories_source
+        return src if isinstance(src, pl.DataFrame) else pl.read_parquet(src, glob=False)
 
 
 def is_complete(drop_dir: Path) -> bool:
@@ -410,6 +438,28 @@ def _first_line(e: BaseException) -> str:
     return text[0][:200] if text else type(e).__name__
 
 
+def _first_unparsable(path: Path, text: pl.DataFrame, name: str, dtype: pl.DataType, base: int = 0) -> DropError | None:
+    """The first value of column `name` (read as text; rows from `base`) that is not of `dtype`."""
+    col = text[name].str.strip_chars()
+    if dtype == pl.String:
+        bad = col.str.contains("\ufffd", literal=True).fill_null(False)
+        idx = bad.arg_true()
+        if len(idx):
+            return DropError(path, "not UTF-8 text", column=name, line=base + int(idx[0]) + 2)
+        return None
+    as_float = col.cast(pl.Float64, strict=False)
+    bad = col.is_not_null() & as_float.is_null()
+    if dtype.is_integer():
+        out_of_range = as_float.abs() >= 2.0**63
+        bad = bad | (as_float.is_not_null() & ((as_float != as_float.round(0)) | out_of_range))
+    idx = bad.arg_true()
+    if len(idx):
+        row = int(idx[0])
+        kind = "an integer" if dtype.is_integer() else "a number"
+        return DropError(path, f"value is not {kind}", column=name, line=base + row + 2, value=_short(col[row]))
+    return None
+
+
 def _locate_bad_value(path: Path, columns: dict[str, pl.DataType], error: BaseException) -> DropError:
     """Slow path, only after the typed read failed: find the first value that does not parse."""
     try:
@@ -420,23 +470,9 @@ def _locate_bad_value(path: Path, columns: dict[str, pl.DataType], error: BaseEx
             return DropError(path, "not UTF-8 text", line=line)
         return DropError(path, f"could not be parsed as CSV: {_first_line(e)}")
     for name, dtype in columns.items():
-        col = text[name].str.strip_chars()
-        if dtype == pl.String:
-            bad = col.str.contains("\ufffd", literal=True).fill_null(False)
-            idx = bad.arg_true()
-            if len(idx):
-                return DropError(path, "not UTF-8 text", column=name, line=int(idx[0]) + 2)
-            continue
-        as_float = col.cast(pl.Float64, strict=False)
-        bad = col.is_not_null() & as_float.is_null()
-        if dtype.is_integer():
-            out_of_range = as_float.abs() >= 2.0**63
-            bad = bad | (as_float.is_not_null() & ((as_float != as_float.round(0)) | out_of_range))
-        idx = bad.arg_true()
-        if len(idx):
-            row = int(idx[0])
-            kind = "an integer" if dtype.is_integer() else "a number"
-            return DropError(path, f"value is not {kind}", column=name, line=row + 2, value=_short(col[row]))
+        bad = _first_unparsable(path, text, name, dtype)
+        if bad is not None:
+            return bad
     line = _first_non_utf8_line(path)
     if line is not None:
         return DropError(path, "not UTF-8 text", line=line)
@@ -481,72 +517,155 @@ def _bound_message(check: str, csv_col: str, fps: float) -> str:
     return f"fails check {check}"
 
 
-def _raise_schema_errors(path: Path, errors: pa.errors.SchemaErrors, to_csv: dict[str, str],
-                         source: pl.DataFrame, fps: float) -> None:
-    """Turn pandera's failure cases on a converted table into a DropError naming the file's column,
-    line and value (the value as the file has it, not converted)."""
-    cases = errors.failure_cases.with_columns(
-        pl.col("check").replace_strict(_CHECK_ORDER, default=3, return_dtype=pl.Int64).alias("_order"))
-    first = cases.sort("index", "_order", nulls_last=True).row(0, named=True)
-    check, column, value = first["check"], first["column"], first["failure_case"]
-    row = None if first["index"] is None else int(first["index"])
-    line = None if row is None else row + 2
-    if check == "multiple_fields_uniqueness":
-        dup = cases.filter(pl.col("check") == check)
-        lines = sorted(int(i) + 2 for i in dup["index"].head(2))
-        raise DropError(path, f"duplicated (frameNum, carId) on lines {lines[0]} and {lines[-1]}",
-                        column="frameNum, carId", line=lines[0], value=value)
-    if check == "frames_increase_within_a_track" and row is not None:
-        car = source["carId"][row]
-        track = source.with_row_index("_row").filter(pl.col("carId") == car, pl.col("_row") < row)
-        before = track.row(-1, named=True)
-        raise DropError(path, f"frames go back within carId {car}'s track (frame {before['frameNum']} on line "
-                              f"{before['_row'] + 2}, then this one): a track's rows must come in frame order",
-                        column="frameNum", line=line, value=str(source["frameNum"][row]))
-    csv_col = to_csv.get(column, column)
-    if row is not None and csv_col in source.columns:
-        value = str(source[csv_col][row])
-    if check == "not_nullable":
-        message = "value is NaN"
-    elif check == "finite":
-        message = "value is not finite"
-    elif check.startswith(("greater_than_or_equal_to", "less_than_or_equal_to")):
-        message = _bound_message(check, csv_col, fps)
-    else:
-        message = f"fails check {check}"
-    raise DropError(path, message, column=csv_col, line=line, value=value)
+# ------------------------------------------------------------------ trajectories.csv, in pieces
+
+#: Bytes of trajectories.csv read, parsed, checked and converted at a time: the reader holds about
+#: this much CSV and its parse at once, whatever the recording's length (issue #14). 96 MiB is about
+#: 230,000 rows of a CitySim file with its lat/lon columns.
+CHUNK_BYTES = 96 << 20
+_MONOTONIC = "frames_increase_within_a_track"
+_UNIQUE = "multiple_fields_uniqueness"
+_TRAJECTORY_DTYPES = {c: (pl.Int64 if c in citysim.INT_COLUMNS else pl.Float64) for c in citysim.REQUIRED_COLUMNS}
 
 
-def _check_inside_frame(path: Path, df: pl.DataFrame, meta: DropMeta) -> None:
-    """Every position (the `ft` columns) inside the site's image frame, give or take the margin."""
-    frame = get_site(meta.site).frame
-    width, height, m = frame.width_px * frame.ft_per_px, frame.height_px * frame.ft_per_px, citysim.FRAME_MARGIN_FT
-    bad = {c: ~pl.col(c).is_between(-m, (width if c.endswith("Xft") else height) + m) for c in citysim.FEET_COLUMNS}
-    rows = df.select(**{c: e.arg_true().first() for c, e in bad.items()}).row(0, named=True)
-    hits = {c: r for c, r in rows.items() if r is not None}
-    if hits:
-        column = min(hits, key=lambda c: (hits[c], citysim.FEET_COLUMNS.index(c)))
-        row = int(hits[column])
-        raise DropError(path, f"position outside the image frame of site {meta.site!r} (x 0..{width:g} ft, "
-                              f"y 0..{height:g} ft, give or take {m:g} ft; citysim.FRAME_MARGIN_FT)",
-                        column=column, line=row + 2, value=str(df[column][row]))
+class _CsvPieces:
+    """A CSV file as pieces that polars parses exactly as it parses the whole file: each piece is the
+    header line followed by a run of whole lines, about `size` bytes. The sha256 of every byte read
+    is taken on the way (`sha256` once the pieces are exhausted).
+
+    A piece ends only at a line end. Where a line end could lie inside a quoted field (the file holds
+    a `"` from there on) or the header line holds a lone carriage return (a line end polars sees and
+    this does not), the rest of the file is one piece: exact for any file, and bounded for every
+    CitySim file (numbers only)."""
+
+    def __init__(self, path: Path, size: int = CHUNK_BYTES, digest: bool = True):
+        self.path, self.size = path, size
+        self._hash = hashlib.sha256() if digest else None
+        self.sha256: str | None = None
+        #: True once the piece just yielded is the file's last.
+        self.last = False
+
+    def _read(self, f) -> bytes:
+        try:
+            block = f.read(self.size)
+        except OSError as e:
+            raise DropError(self.path, f"cannot be read: {e.strerror or e}") from None
+        if self._hash is not None:
+            self._hash.update(block)
+        return block
+
+    def __iter__(self) -> Iterator[bytes]:
+        try:
+            f = open(self.path, "rb")
+        except OSError as e:
+            raise DropError(self.path, f"cannot be read: {e.strerror or e}") from None
+        with f:
+            buf, eof = b"", False
+            while b"\n" not in buf and not eof:
+                block = self._read(f)
+                eof = not block
+                buf += block
+            end = buf.find(b"\n")
+            header, pending = (buf[: end + 1], buf[end + 1:]) if end >= 0 else (buf, b"")
+            line = header[:-1].removesuffix(b"\r") if end >= 0 else header
+            whole = end < 0 or b"\r" in line or b'"' in header
+            while True:
+                if not whole and b'"' in pending:
+                    whole = True
+                if whole or eof:
+                    while not eof:
+                        block = self._read(f)
+                        eof = not block
+                        pending += block
+                    if pending or end < 0:
+                        self.last = True
+                        yield header + pending
+                    break
+                cut = pending.rfind(b"\n")
+                if len(pending) < self.size or cut < 0:
+                    block = self._read(f)
+                    eof = not block
+                    pending += block
+                    continue
+                yield header + pending[: cut + 1]
+                pending = pending[cut + 1:]
+        if self._hash is not None:
+            self.sha256 = self._hash.hexdigest()
 
 
-def read_trajectories(drop_dir: Path, meta: DropMeta) -> pl.DataFrame:
-    """trajectories.csv as the lake's `RawTrajectories` table: metres, m/s, seconds."""
-    path = Path(drop_dir) / citysim.TRAJECTORIES_FILE
-    header = _header(path)
-    _check_columns(path, header, citysim.REQUIRED_COLUMNS)
-    dtypes = {c: (pl.Int64 if c in citysim.INT_COLUMNS else pl.Float64) for c in citysim.REQUIRED_COLUMNS}
-    df = _read_typed_csv(path, dtypes)
-    if df["frameNum"].min() < 0:
-        row = int((df["frameNum"] < 0).arg_true()[0])
-        raise DropError(path, "frame numbers start at 0", column="frameNum", line=row + 2, value=str(df["frameNum"][row]))
-    out = df.select(
+def _parse_piece(piece: bytes, columns: dict[str, pl.DataType]) -> pl.DataFrame:
+    return pl.read_csv(piece, columns=list(columns), schema_overrides=columns, raise_if_empty=False)
+
+
+def _locate_bad_value_in_pieces(path: Path, columns: dict[str, pl.DataType], error: BaseException,
+                                chunk_bytes: int) -> DropError:
+    """`_locate_bad_value` over the file piece by piece: the first column (in `columns` order) with a
+    value that does not parse, and its first line, exactly as the whole-file search finds them."""
+    found: dict[str, DropError] = {}
+    base = 0
+    for piece in _CsvPieces(path, chunk_bytes, digest=False):
+        try:
+            text = pl.read_csv(piece, columns=list(columns), infer_schema=False, encoding="utf8-lossy")
+        except (pl.exceptions.PolarsError, pl.exceptions.PanicException) as e:
+            line = _first_non_utf8_line(path)
+            if line is not None:
+                return DropError(path, "not UTF-8 text", line=line)
+            return DropError(path, f"could not be parsed as CSV: {_first_line(e)}")
+        for name, dtype in columns.items():
+            if name not in found:
+                bad = _first_unparsable(path, text, name, dtype, base)
+                if bad is not None:
+                    found[name] = bad
+        base += text.height
+    for name in columns:
+        if name in found:
+            return found[name]
+    line = _first_non_utf8_line(path)
+    if line is not None:
+        return DropError(path, "not UTF-8 text", line=line)
+    return DropError(path, f"could not be parsed as CSV: {_first_line(error)}")
+
+
+@dataclass
+class _TrajectoryScan:
+    """What one pass over trajectories.csv found, in the order the checks rank (`_scan_trajectories`)."""
+
+    rows: int = 0
+    #: CSV column -> first row (0-based, after the header) with an empty value.
+    first_null: dict[str, int] = field(default_factory=dict)
+    #: (row, value) of the first negative frame number.
+    negative: tuple[int, str] | None = None
+    #: The smallest row that breaks the contract (`RawTrajectories`), duplicates across pieces aside.
+    contract_row: int | None = None
+    #: Rows where a track's frames go back, and the carIds they belong to: a duplicated
+    #: (frameNum, carId) always makes its track go back, so only these tracks can hold one.
+    monotonic_rows: set[int] = field(default_factory=set)
+    suspects: set[int] = field(default_factory=set)
+    #: ft column -> (row, value) of its first position outside the site's image frame.
+    outside: dict[str, tuple[int, str]] = field(default_factory=dict)
+    #: Of the rows written: the time span and the vehicles.
+    t_min: float | None = None
+    t_max: float | None = None
+    car_ids: set[int] = field(default_factory=set)
+
+    @property
+    def failed(self) -> bool:
+        return bool(self.first_null or self.negative or self.contract_row is not None or self.outside)
+
+
+def _convert(df: pl.DataFrame, meta: DropMeta, whole: bool = True) -> pl.DataFrame:
+    """CitySim's columns as the lake's `RawTrajectories`: metres, m/s, seconds. `whole`: `df` is the
+    whole file, not a piece of it."""
+    # polars divides a column of two rows or more by a number as a product with its reciprocal, a
+    # lone value by a true division (they differ in the last bit): a piece of one row is given the
+    # product, as the whole file it belongs to gives it.
+    per_frame = 1.0 / meta.fps
+    t_s = (pl.col("frameNum") / meta.fps) if whole else (pl.col("frameNum").cast(pl.Float64) * per_frame)
+    return df.select(
         pl.lit(meta.drop_id).alias("drop_id"),
         pl.col("frameNum").alias("frame"),
         pl.col("carId").alias("car_id"),
-        (pl.col("frameNum") / meta.fps).alias("t_s"),
+        t_s.alias("t_s"),
         *[
             (pl.col(f"{p}{axis}ft") * citysim.FT_TO_M).alias(f"{lp}_{axis.lower()}_m")
             for p, lp in zip(citysim.POINTS, citysim.LAKE_POINTS)
@@ -557,14 +676,197 @@ def read_trajectories(drop_dir: Path, meta: DropMeta) -> pl.DataFrame:
         pl.col("course").alias("course_deg"),
         pl.col("laneId").alias("lane_id"),
     )
-    # Converted values keep the CSV's NaN/inf/negatives in the same rows, so the contract's
-    # check names the file's line and column (via LAKE_TO_CSV).
+
+
+def _frame_bounds(meta: DropMeta) -> dict[str, tuple[float, float]]:
+    frame = get_site(meta.site).frame
+    width, height, m = frame.width_px * frame.ft_per_px, frame.height_px * frame.ft_per_px, citysim.FRAME_MARGIN_FT
+    return {c: (-m, (width if c.endswith("Xft") else height) + m) for c in citysim.FEET_COLUMNS}
+
+
+def _frame_message(meta: DropMeta) -> str:
+    frame = get_site(meta.site).frame
+    width, height, m = frame.width_px * frame.ft_per_px, frame.height_px * frame.ft_per_px, citysim.FRAME_MARGIN_FT
+    return (f"position outside the image frame of site {meta.site!r} (x 0..{width:g} ft, "
+            f"y 0..{height:g} ft, give or take {m:g} ft; citysim.FRAME_MARGIN_FT)")
+
+
+def _scan_trajectories(path: Path, meta: DropMeta, sink: Callable[[pl.DataFrame], None] | None,
+                       chunk_bytes: int = CHUNK_BYTES) -> tuple[_TrajectoryScan, _CsvPieces]:
+    """Read, check and convert trajectories.csv piece by piece; `sink` gets every converted piece
+    while nothing is wrong. Raises the DropError the whole file deserves: the same file, column,
+    line and value as a check of the whole table at once (the order: a value that does not parse,
+    an empty file, an empty value, a negative frame, the contract, the image frame)."""
+    header = _header(path)
+    _check_columns(path, header, citysim.REQUIRED_COLUMNS)
+    dtypes = _TRAJECTORY_DTYPES
+    names = list(dtypes)
+    bounds = _frame_bounds(meta)
+    scan = _TrajectoryScan()
+    # Per track (carId) so far: its last frame and row, so that frames going back across pieces are seen.
+    last = pl.DataFrame(schema={"carId": pl.Int64, "_prev_frame": pl.Int64, "_prev_row": pl.Int64})
+    pieces = _CsvPieces(path, chunk_bytes)
+    for piece in pieces:
+        try:
+            df = _parse_piece(piece, dtypes)
+        except (pl.exceptions.PolarsError, pl.exceptions.PanicException) as e:
+            raise _locate_bad_value_in_pieces(path, dtypes, e, chunk_bytes) from None
+        del piece
+        base, n = scan.rows, df.height
+        scan.rows += n
+        if n == 0:
+            continue
+        for name, count in zip(names, df.null_count().row(0)):
+            if count and name not in scan.first_null:
+                scan.first_null[name] = base + int(df[name].is_null().arg_true()[0])
+        if scan.first_null:
+            continue  # an empty value outranks what follows; only unparsable values and earlier columns' gaps still matter
+        if scan.negative is None and df["frameNum"].min() < 0:
+            row = int((df["frameNum"] < 0).arg_true()[0])
+            scan.negative = (base + row, str(df["frameNum"][row]))
+        if scan.negative is not None:
+            continue
+        out = _convert(df, meta, whole=base == 0 and pieces.last)
+        # Tracks whose frames go back: within the piece, and from the track's last row in earlier pieces.
+        rowed = df.select("frameNum", "carId").with_row_index("_row", offset=base).with_columns(pl.col("_row").cast(pl.Int64))
+        back = rowed.join(last, on="carId", how="left").filter(
+            pl.when(pl.col("carId").is_first_distinct()).then(pl.col("frameNum") <= pl.col("_prev_frame"))
+            .otherwise(pl.col("frameNum").diff().over("carId") <= 0).fill_null(False))
+        tail = rowed.group_by("carId").agg(pl.col("frameNum").last().alias("_prev_frame"),
+                                           pl.col("_row").last().alias("_prev_row"))
+        last = pl.concat([last.join(tail, on="carId", how="anti"), tail])
+        if back.height:
+            scan.monotonic_rows.update(back["_row"].to_list())
+            scan.suspects.update(back["carId"].to_list())
+            scan.contract_row = min(scan.contract_row if scan.contract_row is not None else math.inf, back["_row"].min())
+        if scan.contract_row is None or base < scan.contract_row:
+            try:
+                RawTrajectories.validate(out, lazy=True)
+            except pa.errors.SchemaErrors as e:
+                rows = e.failure_cases["index"].drop_nulls()
+                first = base + int(rows.min()) if len(rows) else base
+                scan.contract_row = min(scan.contract_row if scan.contract_row is not None else math.inf, first)
+        if scan.contract_row is not None:
+            continue
+        if not scan.outside:
+            hits = df.select(**{c: (~pl.col(c).is_between(lo, hi)).arg_true().first() for c, (lo, hi) in bounds.items()}
+                             ).row(0, named=True)
+            for column, row in hits.items():
+                if row is not None:
+                    scan.outside[column] = (base + int(row), str(df[column][int(row)]))
+        if scan.outside:
+            continue
+        if sink is not None:
+            sink(out)
+        t = out["t_s"]
+        scan.t_min = t.min() if scan.t_min is None else min(scan.t_min, t.min())
+        scan.t_max = t.max() if scan.t_max is None else max(scan.t_max, t.max())
+        scan.car_ids.update(out["car_id"].unique().to_list())
+    if scan.rows == 0:
+        raise DropError(path, "empty file: a header but no rows")
+    if scan.first_null:
+        name = next(c for c in names if c in scan.first_null)
+        row = scan.first_null[name]
+        if row == scan.rows - 1:
+            raise DropError(path, "the last row is incomplete: the file looks truncated", column=name, line=row + 2)
+        raise DropError(path, "empty value", column=name, line=row + 2)
+    if scan.negative is not None:
+        row, value = scan.negative
+        raise DropError(path, "frame numbers start at 0", column="frameNum", line=row + 2, value=value)
+    if scan.contract_row is not None:
+        raise _contract_error(path, meta, scan, chunk_bytes)
+    if scan.outside:
+        column = min(scan.outside, key=lambda c: (scan.outside[c][0], citysim.FEET_COLUMNS.index(c)))
+        row, value = scan.outside[column]
+        raise DropError(path, _frame_message(meta), column=column, line=row + 2, value=value)
+    return scan, pieces
+
+
+def _typed_rows(path: Path, columns: dict[str, pl.DataType], chunk_bytes: int) -> Iterator[tuple[int, pl.DataFrame]]:
+    """(first row, parsed piece) of a file already read once without a parse error."""
+    base = 0
+    for piece in _CsvPieces(path, chunk_bytes, digest=False):
+        df = _parse_piece(piece, columns)
+        yield base, df
+        base += df.height
+
+
+def _contract_error(path: Path, meta: DropMeta, scan: _TrajectoryScan, chunk_bytes: int) -> DropError:
+    """The DropError for the first row that breaks `RawTrajectories`, as a check of the whole
+    table names it (`_CHECK_ORDER`), found with two more passes over the file: the rows of the
+    tracks whose frames go back (only those can hold a duplicated (frameNum, carId), within a
+    piece or across pieces), then the offending row and its twins."""
+    keys = {"frameNum": pl.Int64, "carId": pl.Int64}
+    suspects = pl.Series(sorted(scan.suspects), dtype=pl.Int64).implode()
+    tracks = pl.concat([df.with_row_index("_row", offset=base).with_columns(pl.col("_row").cast(pl.Int64))
+                        .filter(pl.col("carId").is_in(suspects))
+                        for base, df in _typed_rows(path, keys, chunk_bytes)])
+    dup = tracks.filter(pl.struct("frameNum", "carId").is_duplicated())
+    dup_rows = dup["_row"].sort()
+    row = min(scan.contract_row, int(dup_rows[0])) if len(dup_rows) else scan.contract_row
+    # The row, the rows that duplicate it, and the track's row before it.
+    key = dup.filter(pl.col("_row") == row).select("frameNum", "carId").rows()
+    twins = (dup.filter((pl.col("frameNum") == key[0][0]) & (pl.col("carId") == key[0][1]))["_row"].to_list()
+             if key else [row])
+    parts = []
+    for base, df in _typed_rows(path, _TRAJECTORY_DTYPES, chunk_bytes):
+        if base > max(twins):
+            break
+        parts.append(df.with_row_index("_row", offset=base).with_columns(pl.col("_row").cast(pl.Int64))
+                     .filter(pl.col("_row").is_in(pl.Series(twins, dtype=pl.Int64).implode())))
+    source = pl.concat(parts).sort("_row")
+    src = source.filter(pl.col("_row") == row).row(0, named=True)
+    at = source["_row"].to_list().index(row)
+    # The contract's own failure cases at that row; its track check compares neighbouring rows, so
+    # whether the row's frames go back is taken from the whole file instead.
     try:
-        out = RawTrajectories.validate(out, lazy=True)
+        RawTrajectories.validate(_convert(source.drop("_row"), meta, whole=False), lazy=True)
+        cases = pl.DataFrame(schema={"failure_case": pl.String, "check": pl.String, "column": pl.String,
+                                     "index": pl.Int32})
     except pa.errors.SchemaErrors as e:
-        _raise_schema_errors(path, e, citysim.LAKE_TO_CSV, df, meta.fps)
-    _check_inside_frame(path, df, meta)
-    return out
+        cases = e.failure_cases.filter((pl.col("index") == at) & (pl.col("check") != _MONOTONIC))
+    if row in scan.monotonic_rows:
+        cases = pl.concat([cases, pl.DataFrame({"failure_case": [None], "check": [_MONOTONIC], "column": [None],
+                                                "index": [at]}, schema_overrides={"failure_case": pl.String,
+                                                                                  "column": pl.String,
+                                                                                  "index": cases.schema["index"]})],
+                          how="diagonal_relaxed")
+    cases = cases.with_columns(
+        pl.col("check").replace_strict(_CHECK_ORDER, default=3, return_dtype=pl.Int64).alias("_order"))
+    line = row + 2
+    if cases.height == 0:  # a check of the whole table only (none is defined that could fail here)
+        return DropError(path, "breaks the trajectory contract (schemas.RawTrajectories)", line=line)
+    first = cases.sort("index", "_order", nulls_last=True).row(0, named=True)
+    check, column, value = first["check"], first["column"], first["failure_case"]
+    if check == _UNIQUE:
+        lines = sorted(int(i) + 2 for i in dup_rows.head(2))
+        return DropError(path, f"duplicated (frameNum, carId) on lines {lines[0]} and {lines[-1]}",
+                         column="frameNum, carId", line=lines[0], value=value)
+    if check == _MONOTONIC:
+        car = src["carId"]
+        before = tracks.filter((pl.col("carId") == car) & (pl.col("_row") < row)).row(-1, named=True)
+        return DropError(path, f"frames go back within carId {car}'s track (frame {before['frameNum']} on line "
+                               f"{before['_row'] + 2}, then this one): a track's rows must come in frame order",
+                         column="frameNum", line=line, value=str(src["frameNum"]))
+    csv_col = citysim.LAKE_TO_CSV.get(column, column)
+    if csv_col in src:
+        value = str(src[csv_col])
+    if check == "not_nullable":
+        message = "value is NaN"
+    elif check == "finite":
+        message = "value is not finite"
+    elif check.startswith(("greater_than_or_equal_to", "less_than_or_equal_to")):
+        message = _bound_message(check, csv_col, meta.fps)
+    else:
+        message = f"fails check {check}"
+    return DropError(path, message, column=csv_col, line=line, value=value)
+
+
+def read_trajectories(drop_dir: Path, meta: DropMeta) -> pl.DataFrame:
+    """trajectories.csv as the lake's `RawTrajectories` table: metres, m/s, seconds."""
+    parts: list[pl.DataFrame] = []
+    _scan_trajectories(Path(drop_dir) / citysim.TRAJECTORIES_FILE, meta, parts.append)
+    return pl.concat(parts) if len(parts) > 1 else parts[0]
 
 
 def read_signal_timing(drop_dir: Path, meta: DropMeta) -> pl.DataFrame:
@@ -615,8 +917,14 @@ def read_signal_timing(drop_dir: Path, meta: DropMeta) -> pl.DataFrame:
         raise DropError(path, f"breaks the signal timing contract: {_first_line(e)}") from None
 
 
-def read_drop(drop_dir: Path) -> Drop:
-    """Read and validate a whole drop; raises DropError on the first problem found."""
+def read_drop(drop_dir: Path, *, sink: Callable[[pl.DataFrame], None] | None = None,
+              chunk_bytes: int = CHUNK_BYTES) -> Drop:
+    """Read and validate a whole drop; raises DropError on the first problem found.
+
+    trajectories.csv is read piece by piece (`chunk_bytes` of CSV at a time). Without `sink`
+    the converted pieces are gathered into `Drop.trajectories`; with one, each goes to the sink
+    while the file is good and none is kept, so the read holds one piece at a time, however long
+    the recording (a refusal can come after the sink got pieces: the sink's output is then void)."""
     drop_dir = Path(drop_dir)
     if not drop_dir.is_dir():
         raise DropError(drop_dir, "not a folder")
@@ -624,12 +932,35 @@ def read_drop(drop_dir: Path) -> Drop:
     before = _signature(drop_dir)
     meta = read_drop_meta(drop_dir)
     signal = read_signal_timing(drop_dir, meta)
-    traj = read_trajectories(drop_dir, meta)
-    hashes = source_hashes(drop_dir)
+    parts: list[pl.DataFrame] = []
+    scan, pieces = _scan_trajectories(drop_dir / citysim.TRAJECTORIES_FILE, meta,
+                                      parts.append if sink is None else sink, chunk_bytes)
+    hashes = {citysim.TRAJECTORIES_FILE: pieces.sha256,  # taken while it was read: the file is read once
+              **{n: file_sha256(drop_dir / n) for n in (citysim.SIGNAL_TIMING_FILE, citysim.DROP_META_FILE)}}
     if _signature(drop_dir) != before:
         raise DropError(drop_dir, "the drop's files changed while they were read (still being copied?): "
                                   "read it again once the copy is done")
-    return Drop(meta, traj, signal, hashes)
+    summary = TrajectorySummary(scan.rows, len(scan.car_ids), scan.t_min, scan.t_max)
+    traj = (pl.concat(parts) if len(parts) > 1 else parts[0]) if sink is None else None
+    return Drop(meta, traj, signal, hashes, summary)
+
+
+class ParquetSink:
+    """Converted pieces appended to one parquet file (zstd, with statistics) as they come."""
+
+    def __init__(self, path: Path):
+        self.path, self._writer = Path(path), None
+
+    def __call__(self, df: pl.DataFrame) -> None:
+        table = df.to_arrow()
+        if self._writer is None:
+            self._writer = pq.ParquetWriter(self.path, table.schema, compression="zstd", write_statistics=True)
+        self._writer.write_table(table)
+
+    def close(self) -> None:
+        if self._writer is not None:
+            self._writer.close()
+            self._writer = None
 
 
 def _signature(drop_dir: Path) -> list:
@@ -697,10 +1028,12 @@ class Ingested:
     previous: dict[str, str] | None
 
 
-def ingest_drop(root: DataRoot, drop_id: str, *, replace: bool = False) -> Ingested:
+def ingest_drop(root: DataRoot, drop_id: str, *, replace: bool = False, chunk_bytes: int = CHUNK_BYTES) -> Ingested:
     """Validate `landing/<drop_id>/` and write its three lake partitions; nothing is written on bad input.
 
-    A drop already in the lake is immutable: files that changed since are refused with
+    trajectories.csv streams into its partition's parquet file (a temporary name beside it,
+    renamed only once the whole drop is good), so the memory it takes does not grow with the
+    recording. A drop already in the lake is immutable: files that changed since are refused with
     DropChangedError, unless `replace` (a replacement on purpose: the new files and hashes take
     the old ones' place).
     """
@@ -710,15 +1043,21 @@ def ingest_drop(root: DataRoot, drop_id: str, *, replace: bool = False) -> Inges
     cache = HashCache.of(root)
     if previous and not replace:
         check_unchanged(root, drop_id, cache)
-    drop = read_drop(folder)
-    traj, signal, meta = drop.trajectories, drop.signal_timing, drop.meta
-    duration_s = float(traj["t_s"].max() - traj["t_s"].min())
-    manifest = meta.manifest_row(drop.sha256, duration_s, traj.height, traj["car_id"].n_unique())
-    paths = {RAW_TRAJECTORIES.name: RAW_TRAJECTORIES.write(root, drop_id, traj),
-             RAW_SIGNAL_TIMING.name: RAW_SIGNAL_TIMING.write(root, drop_id, signal),
+    traj_path = RAW_TRAJECTORIES.path(root, drop_id)
+    with atomic_path(traj_path, remove_new_folders=True) as tmp:
+        sink = ParquetSink(tmp)
+        try:
+            drop = read_drop(folder, sink=sink, chunk_bytes=chunk_bytes)
+        finally:
+            sink.close()
+    drop = Drop(drop.meta, traj_path, drop.signal_timing, drop.sha256, drop.summary)
+    meta, summary = drop.meta, drop.summary
+    manifest = meta.manifest_row(drop.sha256, summary.duration_s, summary.rows, summary.vehicles)
+    paths = {RAW_TRAJECTORIES.name: traj_path,
+             RAW_SIGNAL_TIMING.name: RAW_SIGNAL_TIMING.write(root, drop_id, drop.signal_timing),
              # last: a drop is in the lake once its manifest (and so its hashes) is
              DROP_MANIFEST.name: DROP_MANIFEST.write(root, drop_id, manifest)}
     for name, digest in drop.sha256.items():
         cache.remember(folder / name, digest)
     cache.save()
-    return Ingested(drop, paths, duration_s, previous)
+    return Ingested(drop, paths, summary.duration_s, previous)

@@ -22,10 +22,13 @@ from __future__ import annotations
 import hashlib
 import json
 import math
+import tempfile
 from dataclasses import asdict, dataclass, field, fields, replace
+from pathlib import Path
 
 import numpy as np
 import polars as pl
+import pyarrow.parquet as pq
 
 from pipelines import features as F
 from pipelines.citysim import FT_TO_M
@@ -140,19 +143,95 @@ def _distance_expr(px: str, py: str, p1, w, den) -> pl.Expr:
     return ((p1[0] - pl.col(px)) * w[1] - (p1[1] - pl.col(py)) * w[0]) / den
 
 
-def build_transitions(raw: pl.DataFrame, signal: pl.DataFrame, meta: DropMeta,
-                      cfg: MdpConfig = MdpConfig()) -> MdpBuild:
-    """Transitions of one drop, validated by the `MdpTransitions` contract, and the accounting of every vehicle."""
-    u, p1, w, den = _study_geometry(meta)
-    lanes = [int(x) for x in meta.study_approach["lanes"]]
+#: Raw rows in one bucket of vehicles: the builder holds one bucket's rows (and their rolling means,
+#: differences and joins) at a time, so that its memory does not grow with the recording (issue #14).
+BUCKET_ROWS = 1_000_000
+#: The raw columns the build reads.
+_RAW_COLUMNS = ("car_id", "frame", "t_s", "lane_id", "speed_mps", "course_deg", "head_x_m", "head_y_m",
+                "tail_x_m", "tail_y_m")
+
+
+def build_transitions(raw: pl.DataFrame | pl.LazyFrame | Path, signal: pl.DataFrame, meta: DropMeta,
+                      cfg: MdpConfig = MdpConfig(), *, bucket_rows: int = BUCKET_ROWS,
+                      scratch: Path | None = None) -> MdpBuild:
+    """Transitions of one drop, validated by the `MdpTransitions` contract, and the accounting of every vehicle.
+
+    `raw` is the drop's `RawTrajectories` table: in memory, lazy, or a parquet file. It is built in
+    bounded memory: the vehicles are split into buckets of about `bucket_rows` raw rows (spilled to
+    parquet under `scratch`, default a temporary folder); everything that follows one vehicle (the
+    smoothed speed, its differences, its episode, its path) is computed bucket by bucket, and the
+    leaders — the one relation between vehicles, within one frame and lane — frame range by frame
+    range. Every value equals a build of the whole table at once."""
+    geometry = _study_geometry(meta)
     step_frames = cfg.step_s * meta.fps
     if abs(step_frames - round(step_frames)) > 1e-6:
         raise MdpError(f"drop {meta.drop_id}: {cfg.step_s} s is not a whole number of frames at {meta.fps} fps")
     step_frames = int(round(step_frames))
+    lazy = pl.scan_parquet(raw, glob=False) if isinstance(raw, (str, Path)) else raw.lazy()
+    lazy = lazy.select(_RAW_COLUMNS)
+    span = lazy.select(pl.len().alias("rows"), pl.col("t_s").min().alias("t_min"), pl.col("t_s").max().alias("t_max"),
+                       pl.col("frame").min().alias("f_min"), pl.col("frame").max().alias("f_max")).collect().row(0, named=True)
+    spat = _spat_timeline(signal, meta, (span["t_min"], span["t_max"]), cfg)
+    buckets = max(1, math.ceil(span["rows"] / bucket_rows))
+    with tempfile.TemporaryDirectory(prefix="ilsg-mdp-", dir=scratch) as tmp:
+        tmp = Path(tmp)
+        cars = _split_by_vehicle(lazy, buckets, tmp)
+        # Frame ranges of about the same number of grid rows as a bucket: the leaders' unit of work.
+        ranges = np.linspace(span["f_min"], span["f_max"] + 1, buckets + 1) if span["rows"] else np.array([0, 1])
+        edges = [int(math.floor(x)) for x in ranges]
+        vehicles = []
+        for b in range(buckets):
+            grid, found = _vehicle_pass(cars[b], meta, cfg, geometry, step_frames)
+            for k in range(len(edges) - 1):
+                grid.filter((pl.col("frame") >= edges[k]) & (pl.col("frame") < edges[k + 1])).write_parquet(
+                    tmp / f"grid_{k}_{b}.parquet", compression="uncompressed")
+            vehicles.append(found)
+            del grid
+        for k in range(len(edges) - 1):
+            led = _leader_pass(pl.concat([pl.read_parquet(tmp / f"grid_{k}_{b}.parquet") for b in range(buckets)]), spat)
+            for b in range(buckets):
+                led.filter(pl.col("car_id") % buckets == b).write_parquet(tmp / f"led_{b}_{k}.parquet",
+                                                                         compression="uncompressed")
+        parts = [_episode_pass(pl.concat([pl.read_parquet(tmp / f"led_{b}_{k}.parquet") for k in range(len(edges) - 1)]),
+                               vehicles[b], meta, cfg, step_frames) for b in range(buckets)]
+    transitions = pl.concat([t for t, _ in parts]).sort("episode_id", "step")
+    accounting = pl.concat([a for _, a in parts]).sort("car_id")
+    return MdpBuild(MdpTransitions.validate(transitions), MdpAccounting.validate(accounting), spat, cfg)
+
+
+def _split_by_vehicle(lazy: pl.LazyFrame, buckets: int, tmp: Path) -> list[Path]:
+    """The raw rows in `buckets` parquet files by carId (carId mod buckets), streamed batch by batch."""
+    paths = [tmp / f"raw_{b}.parquet" for b in range(buckets)]
+    if buckets == 1:
+        lazy.sink_parquet(paths[0], compression="uncompressed")
+        return paths
+    writers: dict[int, pq.ParquetWriter] = {}
+    try:
+        for batch in lazy.with_columns((pl.col("car_id") % buckets).alias("_bucket")).collect_batches():
+            for (b,), part in batch.partition_by("_bucket", as_dict=True, include_key=False).items():
+                table = part.to_arrow()
+                if b not in writers:
+                    writers[b] = pq.ParquetWriter(paths[b], table.schema, compression="none")
+                writers[b].write_table(table)
+    finally:
+        for w in writers.values():
+            w.close()
+    empty = pl.DataFrame(schema=lazy.collect_schema())
+    for b, path in enumerate(paths):
+        if b not in writers:
+            empty.write_parquet(path)
+    return paths
+
+
+def _vehicle_pass(path: Path, meta: DropMeta, cfg: MdpConfig, geometry, step_frames: int):
+    """One bucket of vehicles, every frame: the smoothed speed, the direction and study-lane flags, the
+    per-vehicle verdicts (`cars`), and the 2 Hz grid with each sample's observed acceleration."""
+    u, p1, w, den = geometry
+    lanes = [int(x) for x in meta.study_approach["lanes"]]
     window = max(1, int(round(cfg.speed_smoothing_s * meta.fps)))
     travel_course = math.degrees(math.atan2(u[1], u[0]))
     cos_max = math.cos(math.radians(cfg.max_heading_deviation_deg))
-
+    raw = pl.read_parquet(path)
     base = (
         raw.lazy()
         .select("car_id", "frame", "t_s", "lane_id", "speed_mps", "course_deg",
@@ -173,7 +252,6 @@ def build_transitions(raw: pl.DataFrame, signal: pl.DataFrame, meta: DropMeta,
              (pl.col("along").filter(pl.col("on_study")).mean() > 0.5).alias("along"))
         .collect()
     )
-
     grid = base.filter(pl.col("frame") % step_frames == 0).with_columns(
         (pl.col("frame").diff().over("car_id") == step_frames).fill_null(False).alias("has_prev"),
         (pl.col("frame").diff(-1).over("car_id") == -step_frames).fill_null(False).alias("has_next"),
@@ -182,27 +260,36 @@ def build_transitions(raw: pl.DataFrame, signal: pl.DataFrame, meta: DropMeta,
         pl.when(pl.col("has_prev")).then(pl.col("v").diff().over("car_id") / cfg.step_s)
         .when(pl.col("has_next")).then(-pl.col("v").diff(-1).over("car_id") / cfg.step_s)
         .otherwise(0.0).alias("acc"),
-    )
+    ).collect()
+    return grid, {"cars": cars, "ids": raw.select(pl.col("car_id").unique())}
+
+
+def _leader_pass(grid: pl.DataFrame, spat: SpatTimeline) -> pl.DataFrame:
+    """The leader of every grid sample of a frame range, and the state's leader and SPaT features."""
     # The leader: nearest vehicle nearer the stop line in the same lane and frame. Lane 0 is the
     # intersection box, not a lane: vehicles there (crossing and turning traffic of every
-    # direction) neither have nor are leaders.
+    # direction) neither have nor are leaders. The rows come in the order a build of the whole
+    # table sorts from (vehicle, frame).
     in_lane = pl.col("lane_id") != INTERSECTION_LANE_ID
     lead = {name: pl.when(in_lane).then(pl.col(src).shift(1).over("frame", "lane_id")).alias(name)
             for name, src in (("leader_id", "car_id"), ("lead_d_tail", "d_tail"), ("lead_v", "v"),
                               ("lead_acc", "acc"))}
-    grid = grid.sort("frame", "lane_id", "d").with_columns(*lead.values()).collect()
-
+    grid = grid.sort("car_id", "frame").sort("frame", "lane_id", "d").with_columns(*lead.values())
     has = grid["leader_id"].is_not_null().to_numpy()
     gap = (grid["d"] - grid["lead_d_tail"]).fill_null(0.0).to_numpy()
     dd, dv, da = F.leader_features(has, gap, grid["v"].to_numpy(), grid["lead_v"].fill_null(0.0).to_numpy(),
                                    grid["acc"].to_numpy(), grid["lead_acc"].fill_null(0.0).to_numpy())
-    spat = _spat_timeline(signal, meta, raw, cfg)
     t_cur, t_next, p_cur = spat.at(grid["t_s"].to_numpy())
-    grid = grid.with_columns(
+    return grid.with_columns(
         pl.Series("dd", dd), pl.Series("dv", dv), pl.Series("da", da),
         pl.Series("t_cur", t_cur), pl.Series("t_next", t_next), pl.Series("p_cur", p_cur),
-    ).sort("car_id", "frame")
+    )
 
+
+def _episode_pass(grid: pl.DataFrame, vehicles: dict, meta: DropMeta, cfg: MdpConfig, step_frames: int):
+    """One bucket of vehicles: their episodes' transitions and their accounting."""
+    cars = vehicles["cars"]
+    grid = grid.sort("car_id", "frame")
     # Episodes: the last contiguous run of study-lane samples before the stop line.
     grid = grid.join(cars.select("car_id", pl.col("along").alias("car_along")), on="car_id", how="left")
     grid = grid.with_columns(
@@ -245,33 +332,32 @@ def build_transitions(raw: pl.DataFrame, signal: pl.DataFrame, meta: DropMeta,
         (pl.col("d").first() - pl.col("d_next").last().clip(lower_bound=0.0)).alias("path_m"),
         pl.len().alias("transitions"),
     )
-    accounting = _account(raw, cars, paths, cfg, meta)
+    accounting = _account(vehicles["ids"], cars, paths, cfg, meta)
     kept = accounting.filter(pl.col("kept"))["car_id"]
     transitions = (
         ep.filter(pl.col("car_id").is_in(kept.implode()))
         .with_columns(pl.lit(meta.drop_id).alias("drop_id"), pl.col("leader_id").cast(pl.Int64),
                       pl.col("leader_id_next").cast(pl.Int64), pl.col("p_cur").cast(pl.Float64))
         .select(MdpTransitions.column_names())
-        .sort("episode_id", "step")
     )
-    return MdpBuild(MdpTransitions.validate(transitions), MdpAccounting.validate(accounting), spat, cfg)
+    return transitions, accounting
 
 
-def _spat_timeline(signal: pl.DataFrame, meta: DropMeta, raw: pl.DataFrame, cfg: MdpConfig) -> SpatTimeline:
+def _spat_timeline(signal: pl.DataFrame, meta: DropMeta, t_span: tuple[float, float], cfg: MdpConfig) -> SpatTimeline:
     group = meta.study_approach["signal_group"]
     rows = signal.filter(pl.col("signal_group") == group).sort("start_frame")
     if rows.height == 0:
         raise MdpError(f"drop {meta.drop_id}: the signal log has no interval of the study group {group!r}")
-    span = (float(raw["t_s"].min()), float(raw["t_s"].max()) + cfg.step_s)
+    span = (float(t_span[0]), float(t_span[1]) + cfg.step_s)
     site = get_site(meta.site)
     nominal = site.nominal_durations_s.get(group)
     return repair_timeline(rows["state"].to_list(), rows["start_s"].to_numpy(), rows["end_s"].to_numpy(), span,
                            fallback_s=nominal)
 
 
-def _account(raw, cars, paths, cfg: MdpConfig, meta: DropMeta) -> pl.DataFrame:
+def _account(car_ids, cars, paths, cfg: MdpConfig, meta: DropMeta) -> pl.DataFrame:
     """One row per input vehicle: kept, or the first reason it was dropped."""
-    all_cars = raw.select(pl.col("car_id").unique()).join(cars, on="car_id", how="left")
+    all_cars = car_ids.join(cars, on="car_id", how="left")
     acc = all_cars.join(paths, on="car_id", how="left").with_columns(
         pl.when(~pl.col("on_study").fill_null(False)).then(pl.lit("not_on_study_lanes"))
         .when(~pl.col("along").fill_null(False)).then(pl.lit("wrong_direction"))

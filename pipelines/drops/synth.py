@@ -255,14 +255,22 @@ def _upsample(rec: dict[str, np.ndarray], step_frames: int):
     }
 
 
-def _jitter(track: np.ndarray, t: np.ndarray, n_tracks: int, sigma: float, rng: np.random.Generator):
-    """Smooth tracker jitter: a sum of three slow sinusoids per track and axis, std ~ sigma."""
+def _jitter_params(n_tracks: int, sigma: float, rng: np.random.Generator) -> list[tuple[np.ndarray, ...]]:
+    """Smooth tracker jitter, per track and axis: three slow sinusoids (amplitude, frequency, phase)
+    and the scale that makes their sum's std ~ sigma."""
     out = []
     for _ in range(2):
         amp = rng.uniform(0.5, 1.0, (n_tracks, 3))
         freq = rng.uniform(0.05, 0.35, (n_tracks, 3))
         phase = rng.uniform(0.0, 2 * math.pi, (n_tracks, 3))
-        norm = sigma / np.sqrt((amp ** 2).sum(axis=1) / 2.0)
+        out.append((amp, freq, phase, sigma / np.sqrt((amp ** 2).sum(axis=1) / 2.0)))
+    return out
+
+
+def _jitter(params: list[tuple[np.ndarray, ...]], track: np.ndarray, t: np.ndarray) -> list[np.ndarray]:
+    """The jitter (x, y) of samples of the given tracks at times t."""
+    out = []
+    for amp, freq, phase, norm in params:
         s = np.zeros_like(t)
         for i in range(3):
             s += amp[track, i] * np.sin(2 * math.pi * freq[track, i] * t + phase[track, i])
@@ -270,21 +278,27 @@ def _jitter(track: np.ndarray, t: np.ndarray, n_tracks: int, sigma: float, rng: 
     return out
 
 
-def _citysim_table(frames: dict[str, np.ndarray], drivers, site: Site, cfg: SynthConfig,
-                   rng: np.random.Generator) -> pl.DataFrame:
-    fr = site.frame
-    n_tracks = int(frames["track"].max()) + 1 if len(frames["track"]) else 0
-    # carIds in order of first appearance (then SUMO vehicle), like a tracker numbering new objects.
-    first = np.full(n_tracks, np.iinfo(np.int64).max)
-    np.minimum.at(first, frames["track"], frames["frame"])
-    veh_of = np.zeros(n_tracks, dtype=np.int64)
-    veh_of[frames["track"]] = frames["veh"]
+def _car_ids(tracks: dict[str, np.ndarray], step_frames: int) -> np.ndarray:
+    """carId of every track: in order of first appearance (then SUMO vehicle), like a tracker
+    numbering new objects. A track's first video frame is its first sample's (the recording
+    keeps it: a track has two samples, so it starts before the sample past the end)."""
+    track = tracks["track"]
+    n_tracks = int(track.max()) + 1 if len(track) else 0
+    starts = np.flatnonzero(np.r_[True, track[1:] != track[:-1]]) if len(track) else np.zeros(0, dtype=np.int64)
+    first = tracks["m"][starts].astype(np.int64) * step_frames
+    veh_of = tracks["veh"][starts].astype(np.int64)
     rank = np.lexsort((veh_of, first))
     car_id = np.empty(n_tracks, dtype=np.int64)
     car_id[rank] = np.arange(1, n_tracks + 1)
+    return car_id
 
+
+def _citysim_rows(frames: dict[str, np.ndarray], car_id: np.ndarray, jitter, drivers, site: Site,
+                  cfg: SynthConfig) -> pl.DataFrame:
+    """The CitySim rows of some tracks' video frames, sorted by carId and frame."""
+    fr = site.frame
     t = frames["frame"] / cfg.fps
-    jx, jy = _jitter(frames["track"], t, n_tracks, cfg.position_noise_m, rng)
+    jx, jy = _jitter(jitter, frames["track"], t)
     cx, cy = frames["cx"] + jx, frames["cy"] + jy
     # The image border cuts what is recorded, jitter included.
     seen = fr.contains(cx, cy)
@@ -320,6 +334,41 @@ def _citysim_table(frames: dict[str, np.ndarray], drivers, site: Site, cfg: Synt
     data["laneId"] = frames["lane"].astype(np.int64)
     df = pl.DataFrame(data).select(citysim.ALL_COLUMNS)
     return df.sort("carId", "frameNum")
+
+
+#: Video frames made and written at a time (about 80 MB of CSV): the 30 fps table of 48 columns is
+#: never held whole, so that a long drop takes the memory of a short one (issue #14).
+WRITE_ROWS = 200_000
+
+
+def _write_trajectories(path: Path, tracks: dict[str, np.ndarray], drivers, site: Site, cfg: SynthConfig,
+                        rng: np.random.Generator, n_frames: int, write_rows: int | None = None) -> tuple[int, int, int]:
+    """trajectories.csv, carId by carId in runs of about `write_rows` video frames: the tracks'
+    samples upsampled to video frames, jittered and written, each run sorted as the whole file
+    is (by carId, then frame). Returns (trajectories, rows, trajectories on the study lanes)."""
+    write_rows = write_rows or WRITE_ROWS
+    step_frames = int(round(cfg.step_s * cfg.fps))
+    car_id = _car_ids(tracks, step_frames)
+    jitter = _jitter_params(len(car_id), cfg.position_noise_m, rng)
+    # Video frames per track, roughly (upsampled samples), to cut the carIds into runs.
+    sizes = np.bincount(tracks["track"], minlength=len(car_id)) * step_frames
+    by_car = np.argsort(car_id)
+    run_of_car = np.cumsum(sizes[by_car]) // max(1, write_rows)
+    run_of_track = np.empty(len(car_id), dtype=np.int64)
+    run_of_track[by_car] = run_of_car
+    sample_run = run_of_track[tracks["track"]]
+    cars = rows = study = 0
+    with open(path, "wb") as f:
+        for run in (np.unique(run_of_car) if len(car_id) else [None]):
+            pick = sample_run == run if run is not None else np.zeros(0, dtype=bool)
+            frames = _upsample({k: v[pick] for k, v in tracks.items()}, step_frames)
+            keep = frames["frame"] < n_frames
+            df = _citysim_rows({k: v[keep] for k, v in frames.items()}, car_id, jitter, drivers, site, cfg)
+            df.write_csv(f, include_header=rows == 0 and f.tell() == 0)
+            cars += df["carId"].n_unique()
+            rows += df.height
+            study += df.filter(pl.col("laneId").is_in(site.study_lane_ids))["carId"].n_unique()
+    return cars, rows, study
 
 
 def _signal_table(site: Site, tls_states: list[str], cfg: SynthConfig, rng: np.random.Generator):
@@ -366,12 +415,11 @@ def synthesize_drop(out_dir: Path, cfg: SynthConfig, root: DataRoot | None = Non
         write_routes(routes, site, departs, moves, lanes, drivers)
         rec, tls_states, _ = _simulate(site, cfg, net, routes, progress)
         tracks = _tracks(rec, drivers, site, cfg, rng)
-        frames = _upsample(tracks, int(round(step_frames)))
-        in_recording = frames["frame"] < len(tls_states) * int(round(step_frames))
-        frames = {k: v[in_recording] for k, v in frames.items()}
-        table = _citysim_table(frames, drivers, site, cfg, rng)
+        del rec
+        n_frames = len(tls_states) * int(round(step_frames))
+        cars, rows, study = _write_trajectories(tmp / citysim.TRAJECTORIES_FILE, tracks, drivers, site, cfg, rng,
+                                                n_frames)
         signal, removed = _signal_table(site, tls_states, cfg, rng)
-        table.write_csv(tmp / citysim.TRAJECTORIES_FILE)
         signal.write_csv(tmp / citysim.SIGNAL_TIMING_FILE)
         meta = {
             "drop_id": out_dir.name,
@@ -386,6 +434,4 @@ def synthesize_drop(out_dir: Path, cfg: SynthConfig, root: DataRoot | None = Non
         work.rmdir()
         # drop.json last: a drop is complete once it is there.
         (tmp / citysim.DROP_META_FILE).write_text(json.dumps(meta, indent=2, sort_keys=True) + "\n")
-    study = table.filter(pl.col("laneId").is_in(site.study_lane_ids))["carId"].n_unique()
-    return SynthSummary(out_dir, int(table["carId"].n_unique()), table.height, len(departs),
-                        int(study), signal.height, removed)
+    return SynthSummary(out_dir, int(cars), int(rows), len(departs), int(study), signal.height, removed)

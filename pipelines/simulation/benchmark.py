@@ -1,11 +1,12 @@
 """The simulation benchmark: a controlled SUMO run of the harness next to the plain `sumo` binary
-on the same scenario (interleaved, best of `REPEATS`), then the MPC's and a policy's per-decision
-times."""
+on the same scenario (interleaved, best of `REPEATS`), the TraCI calls the harness makes per step,
+then the MPC's and a policy's per-decision times."""
 
 from __future__ import annotations
 
 import tempfile
 import time
+from collections import Counter
 from pathlib import Path
 
 import numpy as np
@@ -18,6 +19,48 @@ REPEATS = 5
 #: The benchmark's control zone (m before the stop line): longer than the 400 m approach, so every
 #: CAV is decided for from its departure and every vehicle-step recorded — the harness's worst case.
 BENCH_ZONE_M = 1000.0
+
+
+class _CountingDomain:
+    """A TraCI domain (`vehicle`, `simulation` …) whose every function call is counted."""
+
+    def __init__(self, domain, name: str, calls: Counter):
+        self._domain, self._name, self._calls = domain, name, calls
+
+    def __getattr__(self, attr):
+        value = getattr(self._domain, attr)
+        if not callable(value):
+            return value
+        key, calls = f"{self._name}.{attr}", self._calls
+
+        def counted(*args, **kwargs):
+            calls[key] += 1
+            return value(*args, **kwargs)
+        return counted
+
+
+class CountingTraci:
+    """libsumo with every call into SUMO counted, by function (`calls`); starting and closing the
+    simulation, once per episode, are not counted."""
+
+    DOMAINS = ("simulation", "vehicle", "edge", "lane", "trafficlight")
+
+    def __init__(self, traci):
+        self._traci, self.calls = traci, Counter()
+        self.constants = traci.constants
+        for name in self.DOMAINS:
+            setattr(self, name, _CountingDomain(getattr(traci, name), name, self.calls))
+
+    def start(self, cmd):
+        return self._traci.start(cmd)
+
+    def close(self):
+        return self._traci.close()
+
+    def simulationStep(self, *args):
+        self.calls["simulationStep"] += 1
+        return self._traci.simulationStep(*args)
+
 
 
 def bench_sim(root: DataRoot, duration_s: float = 600.0, seed: int = 1) -> dict[str, float | int | None]:
@@ -54,6 +97,12 @@ def bench_sim(root: DataRoot, duration_s: float = 600.0, seed: int = 1) -> dict[
             controlled_s.append(run.wall_s)
             decisions = run.decisions
     controlled, bare = min(controlled_s), min(bare_s)
+    # The calls into SUMO, counted on a run of their own (counting costs time).
+    from pipelines.sites.network import load_libsumo
+
+    counting = CountingTraci(load_libsumo())
+    run_episode(site, scn, ConstantController(2.6), root=root, sumo=counting)
+    calls_per_step = sum(counting.calls.values()) / counting.calls["simulationStep"]
     mpc = MpcController()
     with_mpc = run_episode(site, scn, mpc, root=root)
     # The paper-sized CRR actor (2 x 256); its weights are untrained, its inference cost is the point.
@@ -68,7 +117,7 @@ def bench_sim(root: DataRoot, duration_s: float = 600.0, seed: int = 1) -> dict[
         with_policy = run_episode(site, scn, PolicyController(ckpt), root=root)
     solves = np.asarray(mpc.solve_times)
     return {"controlled_s": round(controlled, 3), "bare_sumo_s": round(bare, 3),
-            "ratio": round(controlled / bare, 3),
+            "ratio": round(controlled / bare, 3), "traci_calls_per_step": round(calls_per_step, 2),
             "mpc_ms_per_decision": round(1000 * float(np.median(solves)), 3) if solves.size else None,
             "mpc_ms_per_decision_p95": round(1000 * float(np.quantile(solves, 0.95)), 3) if solves.size else None,
             "decisions": int(decisions), "mpc_run_s": round(with_mpc.wall_s, 3),

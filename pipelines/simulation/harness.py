@@ -20,6 +20,8 @@ from __future__ import annotations
 import bisect
 import tempfile
 import time
+from itertools import compress
+from operator import itemgetter
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -99,14 +101,38 @@ class SignalProgram:
     def state(self, t: float) -> str:
         return str(self.timeline.states[bisect.bisect_right(self._starts, t) - 1])
 
+    def at_many(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """`at` for many instants at once (the same arithmetic, element by element)."""
+        tl = self.timeline
+        i = np.searchsorted(tl.starts, t, side="right") - 1
+        j = np.searchsorted(np.asarray(self._green_starts, dtype=float), t, side="right")
+        return F.spat_features(tl.states[i], tl.ends[i], np.asarray(self._green_starts, dtype=float)[j], t)
+
+    def states_at(self, t: np.ndarray) -> list[str]:
+        """`state` for many instants at once."""
+        return self.timeline.states[np.searchsorted(self.timeline.starts, t, side="right") - 1].tolist()
+
 
 _LANE_LENGTH: dict[str, float] = {}
+#: A lane's index on its edge, by lane id: parsed once, not once per vehicle and step.
+_LANE_INDEX: dict[str, int] = {}
 
 
 def _lane_length(traci, lane: str) -> float:
     if lane not in _LANE_LENGTH:
         _LANE_LENGTH[lane] = traci.lane.getLength(lane)
     return _LANE_LENGTH[lane]
+
+
+def _lane_facts(traci, lane_ids: list[str]) -> tuple[list[int], list[float]]:
+    """Each lane's index on its edge and its length."""
+    try:
+        return list(map(_LANE_INDEX.__getitem__, lane_ids)), list(map(_LANE_LENGTH.__getitem__, lane_ids))
+    except KeyError:  # a lane seen for the first time
+        for lane in lane_ids:
+            _LANE_INDEX[lane] = int(lane[lane.rindex("_") + 1:])
+            _lane_length(traci, lane)
+        return list(map(_LANE_INDEX.__getitem__, lane_ids)), list(map(_LANE_LENGTH.__getitem__, lane_ids))
 
 
 def subscribe_vars(traci) -> list[int]:
@@ -130,6 +156,11 @@ def _query(traci, veh_ids: list[str]) -> dict[str, dict]:
     return out
 
 
+def _motion(traci, veh_id: str) -> tuple[float, float]:
+    """(speed, acceleration) of a vehicle that is not subscribed (a leader from another approach)."""
+    return traci.vehicle.getSpeed(veh_id), traci.vehicle.getAcceleration(veh_id)
+
+
 def observe(traci, veh_ids: list[str], spat: tuple[float, float, float], min_gap: float,
             subs: dict[str, dict] | None = None, approach_ids: set[str] | None = None):
     """State batch (n × 8, `features.STATE` order) of vehicles on the study approach, and the leaders' raw facts.
@@ -140,45 +171,54 @@ def observe(traci, veh_ids: list[str], spat: tuple[float, float, float], min_gap
     keep the physical leader (`getLeader`, which also sees past the stop line) for the safety
     law and the safety metrics. `subs` are this step's subscription results
     (`getAllSubscriptionResults`); without them the values are queried one call at a time."""
+    obs, facts, _ = _observe(traci, veh_ids, spat, min_gap, subs, approach_ids)
+    return obs, facts
+
+
+#: Rows of `_observe`'s value block: what is recorded (the first five, in `_Recording.FLOATS` order),
+#: then the leader's acceleration and whether the leader is a physical one / on the approach.
+_D, _V, _A, _GAP, _VL, _AL, _HAS, _SAME = range(8)
+
+
+def _observe(traci, veh_ids, spat, min_gap, subs=None, approach_ids=None):
+    """`observe`, and the block of raw values (8 × n, rows `_D` … `_SAME`) the recording copies from."""
     tc = traci.constants
     if subs is None:
         subs = _query(traci, veh_ids)
-    k_lane, k_pos, k_speed, k_acc, k_lead = (tc.VAR_LANE_ID, tc.VAR_LANEPOSITION, tc.VAR_SPEED,
-                                             tc.VAR_ACCELERATION, tc.VAR_LEADER)
-    # Plain lists in the loop, arrays once at the end: element-wise numpy stores cost more than the maths.
-    lanes, d, v, a, has, gap, v_l, a_l, leader_ids = [], [], [], [], [], [], [], [], []
-    for vid in veh_ids:
-        r = subs[vid]
-        lane = r[k_lane]
-        lanes.append(int(lane[lane.rindex("_") + 1:]))
-        d.append(_lane_length(traci, lane) - r[k_pos])
-        v.append(r[k_speed])
-        a.append(r[k_acc])
-        lead = r[k_lead]
+    k_speed, k_acc = tc.VAR_SPEED, tc.VAR_ACCELERATION
+    on_approach = approach_ids if approach_ids is not None else set(veh_ids)
+    # The subscription's values column by column (C-level loops over the vehicles), the leaders in
+    # one Python pass, then every feature of every vehicle at once in numpy.
+    rows = list(map(subs.__getitem__, veh_ids))
+    lanes, lengths = _lane_facts(traci, list(map(itemgetter(tc.VAR_LANE_ID), rows)))
+    n = len(rows)
+    leader_ids = [None] * n
+    has, same, gap, v_l, a_l = ([0.0] * n for _ in range(5))
+    for k, lead in enumerate(map(itemgetter(tc.VAR_LEADER), rows)):
         if lead and lead[0]:
             lid = lead[0]
-            lr = subs.get(lid) or _query(traci, [lid])[lid]
-            has.append(True)
-            gap.append(lead[1] + min_gap)  # SUMO's gap leaves out minGap; ours is bumper to bumper
-            v_l.append(lr[k_speed])
-            a_l.append(lr[k_acc])
-            leader_ids.append(lid)
-        else:
-            has.append(False)
-            gap.append(0.0)
-            v_l.append(0.0)
-            a_l.append(0.0)
-            leader_ids.append(None)
-    n = len(veh_ids)
-    on_approach = approach_ids if approach_ids is not None else set(veh_ids)
-    same_lane = np.array([lid is not None and lid in on_approach for lid in leader_ids], dtype=bool)
-    has, gap, v_l, a_l, v, a, d = (np.array(x, dtype=bool if x is has else float) for x in (has, gap, v_l, a_l, v, a, d))
-    dd, dv, da = F.leader_features(same_lane, gap, v, v_l, a, a_l)
+            lr = subs.get(lid)
+            if lr is not None:
+                v_l[k], a_l[k] = lr[k_speed], lr[k_acc]
+            else:
+                v_l[k], a_l[k] = _motion(traci, lid)
+            has[k] = 1.0
+            same[k] = lid in on_approach
+            gap[k] = lead[1] + min_gap  # SUMO's gap leaves out minGap; ours is bumper to bumper
+            leader_ids[k] = lid
+    block = np.array((lengths, list(map(itemgetter(tc.VAR_LANEPOSITION), rows)), list(map(itemgetter(k_speed), rows)),
+                      list(map(itemgetter(k_acc), rows)), gap, v_l, a_l, has, same), dtype=float)
+    block[1] = block[0] - block[1]  # d: the lane's length minus the position on it
+    block = block[1:]  # rows _D … _SAME
+    d_, v_, a_, gap_, v_l_, a_l_ = block[_D], block[_V], block[_A], block[_GAP], block[_VL], block[_AL]
+    has_, same_lane = block[_HAS] != 0.0, block[_SAME] != 0.0
+    dd, dv, da = F.leader_features(same_lane, gap_, v_, v_l_, a_, a_l_)
     obs = np.empty((n, len(F.STATE_NAMES)))
-    obs[:, _I["d"]], obs[:, _I["v"]] = d, v
+    obs[:, _I["d"]], obs[:, _I["v"]] = d_, v_
     obs[:, _I["t_cur"]], obs[:, _I["t_next"]], obs[:, _I["p_cur"]] = spat
     obs[:, _I["dd"]], obs[:, _I["dv"]], obs[:, _I["da"]] = dd, dv, da
-    return obs, {"has_leader": has, "gap": gap, "v_leader": v_l, "a": a, "leader_id": leader_ids, "lane": lanes}
+    facts = {"has_leader": has_, "gap": gap_, "v_leader": v_l_, "a": a_, "leader_id": leader_ids, "lane": lanes}
+    return obs, facts, block
 
 
 def shield_speeds(traci, veh_ids, obs, facts, accel, state_letter: str, step_s: float) -> tuple[np.ndarray, np.ndarray]:
@@ -186,23 +226,24 @@ def shield_speeds(traci, veh_ids, obs, facts, accel, state_letter: str, step_s: 
 
     Uses the true observation (`obs`, `facts` from `observe`), never the faulted one: the shield
     is the vehicle's own sensing, not V2X."""
-    v = obs[:, _I["v"]].tolist()
-    d = obs[:, _I["d"]].tolist()
     v_max, min_gap, decel = IDM_PARAMS["maxSpeed"], IDM_PARAMS["minGap"], IDM_PARAMS["decel"]
     follow, stop = traci.vehicle.getFollowSpeed, traci.vehicle.getStopSpeed
-    a_idm = []
+    v_col, d_col = obs[:, _I["v"]], obs[:, _I["d"]]
+    v, d = v_col.tolist(), d_col.tolist()
+    leaders, gaps, v_leaders = facts["leader_id"], facts["gap"], facts["v_leader"]
+    gaps = gaps.tolist() if isinstance(gaps, np.ndarray) else gaps
+    v_leaders = v_leaders.tolist() if isinstance(v_leaders, np.ndarray) else v_leaders
+    red, yellow = state_letter == "R", state_letter == "Y"
+    v_safe = [v_max] * len(v)
     for k, vid in enumerate(veh_ids):
-        v_safe = v_max
-        lead = facts["leader_id"][k]
+        lead = leaders[k]
         if lead is not None:
-            v_safe = min(v_safe, follow(vid, v[k], facts["gap"][k] - min_gap, facts["v_leader"][k], decel, lead))
-        if state_letter == "R" or (state_letter == "Y" and d[k] > v[k] ** 2 / (2 * decel)):
-            v_safe = min(v_safe, stop(vid, v[k], max(d[k], 0.0)))
-        a_idm.append((v_safe - v[k]) / step_s)
-    a_idm = np.array(a_idm)
-    v = obs[:, _I["v"]]
+            v_safe[k] = min(v_max, follow(vid, v[k], gaps[k] - min_gap, v_leaders[k], decel, lead))
+        if red or (yellow and d[k] > v[k] ** 2 / (2 * decel)):
+            v_safe[k] = min(v_safe[k], stop(vid, v[k], max(d[k], 0.0)))
+    a_idm = (np.array(v_safe) - v_col) / step_s
     a_cmd = np.minimum(F.clip_action(accel), a_idm)
-    v_cmd = np.clip(v + a_cmd * step_s, 0.0, IDM_PARAMS["maxSpeed"])
+    v_cmd = np.clip(v_col + a_cmd * step_s, 0.0, v_max)
     return v_cmd, a_idm
 
 
@@ -226,13 +267,14 @@ def sumo_command(net: Path, routes: Path, scn: ScenarioConfig, glosa: bool = Fal
 
 def run_episode(site: Site, scn: ScenarioConfig, controller: Controller, faults: FaultConfig = FaultConfig(),
                 root: DataRoot | None = None, method: str | None = None,
-                ssm_file: Path | None = None) -> EpisodeResult:
+                ssm_file: Path | None = None, sumo=None) -> EpisodeResult:
     """Simulate one scenario with one controller; every vehicle-step in the control zone after the warm-up.
 
     With `ssm_file`, SUMO's SSM device logs every vehicle's conflicts (TTC) there, the
-    reference our TTC is checked against."""
+    reference our TTC is checked against. `sumo` is the TraCI module to drive (default libsumo;
+    the benchmark passes one that counts the calls)."""
     root = root or DataRoot.resolve()
-    traci = load_libsumo()
+    traci = sumo if sumo is not None else load_libsumo()
     net = build_network(site, root)
     method = method or controller.name
     fault_model = FaultModel(faults, seed=scn.seed)
@@ -251,104 +293,186 @@ def run_episode(site: Site, scn: ScenarioConfig, controller: Controller, faults:
     return result
 
 
+class _Recording:
+    """The recorded vehicle-steps, column by column in preallocated arrays (doubled when full): one
+    block copy per step and column group, no Python object per row. Vehicle ids are the strings
+    SUMO returned, kept by reference."""
+
+    #: Float columns, the first rows of `_observe`'s value block.
+    FLOATS = ("d", "v", "a", "gap", "v_leader")
+
+    def __init__(self, capacity: int = 1 << 14):
+        self.n = 0
+        self.floats = np.empty((len(self.FLOATS), capacity))
+        self.lane = np.empty(capacity, dtype=np.int64)
+        self.flags = np.empty((3, capacity), dtype=bool)  # has_leader, controlled, ood
+        self.veh_id: list[str] = []
+        self.leader_id: list[str | None] = []
+        self.step_t: list[float] = []
+        self.step_phase: list[str] = []
+        self.step_rows: list[int] = []
+
+    def _reserve(self, rows: int) -> None:
+        if self.n + rows <= len(self.lane):
+            return
+        size = max(2 * len(self.lane), self.n + rows)
+        for name in ("floats", "lane", "flags"):
+            old = getattr(self, name)
+            new = np.empty((*old.shape[:-1], size), dtype=old.dtype)
+            new[..., : self.n] = old[..., : self.n]
+            setattr(self, name, new)
+
+    def add(self, t: float, phase: str, veh_ids, leader_ids, block: np.ndarray, lanes, decided: np.ndarray,
+            ood: np.ndarray) -> None:
+        """One step's rows: `block` is `_observe`'s value block (or its in-zone columns)."""
+        rows = block.shape[1]
+        self._reserve(rows)
+        start, end = self.n, self.n + rows
+        self.floats[:, start:end] = block[: len(self.FLOATS)]
+        self.flags[0, start:end] = block[_HAS]
+        self.flags[1, start:end] = decided
+        self.flags[2, start:end] = ood
+        self.lane[start:end] = lanes
+        self.veh_id.extend(veh_ids)
+        self.leader_id.extend(leader_ids)
+        self.step_t.append(t)
+        self.step_phase.append(phase)
+        self.step_rows.append(rows)
+        self.n = end
+
+    def columns(self) -> dict[str, pl.Series]:
+        n, f = self.n, self.floats
+        counts = np.asarray(self.step_rows, dtype=np.int64)
+        out = {
+            "veh_id": pl.Series(self.veh_id, dtype=pl.String),
+            "t_s": pl.Series(np.repeat(np.asarray(self.step_t, dtype=float), counts), dtype=pl.Float64),
+            "lane": pl.Series(self.lane[:n], dtype=pl.Int64),
+            **{name: pl.Series(f[i, :n], dtype=pl.Float64) for i, name in enumerate(self.FLOATS)},
+            "has_leader": pl.Series(self.flags[0, :n], dtype=pl.Boolean),
+            "leader_id": pl.Series(self.leader_id, dtype=pl.String),
+            "phase": pl.Series(self.step_phase, dtype=pl.String).gather(
+                pl.Series(np.repeat(np.arange(len(counts)), counts), dtype=pl.UInt32)),
+            "controlled": pl.Series(self.flags[1, :n], dtype=pl.Boolean),
+            "ood": pl.Series(self.flags[2, :n], dtype=pl.Boolean),
+        }
+        return {k: out[k] for k in _STEP_COLUMNS}
+
+
+#: `decided` and `ood` of a step without a decision (the recording broadcasts it).
+_NONE = np.zeros(1, dtype=bool)
+
+_STEP_COLUMNS = ("veh_id", "t_s", "lane", "d", "v", "a", "gap", "v_leader", "has_leader", "leader_id", "phase",
+                 "controlled", "ood")
+
+
 def _loop(traci, site, scn, controller, fault_model, demand, method) -> EpisodeResult:
+    """The episode, step by step. What SUMO is asked per step is kept to a few calls: the
+    simulation's and the study edge's subscriptions (time, departures; the vehicles on the
+    approach, in SUMO's order), one call for every subscribed vehicle's lane, position, speed,
+    acceleration and leader, the collisions, and per controlled CAV its IDM bounds and its speed."""
+    tc = traci.constants
     group = site.group(site.study_signal_group)
     kinds = demand.kinds
+    study = demand.study_departures  # the vehicles whose route starts on the study approach
     zone = scn.zone_start(site)
-    inserted, entered, last_seen, crossed = {}, {}, {}, {}  # vehicle → s
+    inserted, entered, crossed = {}, {}, {}  # vehicle → s
     active: set[str] = set()  # on the approach at the last step
+    t_prev = None
     program = None
-    columns = ("veh_id", "t_s", "lane", "d", "v", "a", "gap", "v_leader", "has_leader", "leader_id", "phase",
-               "controlled", "ood")
-    rows = {k: [] for k in columns}
+    rec = _Recording()
     controlled: set[str] = set()
     collisions: list[dict] = []
     decisions, decision_time = 0, 0.0
     steps = int(round(scn.duration_s / scn.step_s))
-    for _ in range(steps):
+    step_s, min_gap, warmup = scn.step_s, IDM_PARAMS["minGap"], scn.warmup_s
+    k_time, k_departed = tc.VAR_TIME, tc.VAR_DEPARTED_VEHICLES_IDS
+    traci.simulation.subscribe([k_time, k_departed])
+    traci.edge.subscribe(site.study_edge, [tc.LAST_STEP_VEHICLE_ID_LIST])
+    sim_results, edge_results = traci.simulation.getSubscriptionResults, traci.edge.getSubscriptionResults
+    vehicle_results, get_collisions = traci.vehicle.getAllSubscriptionResults, traci.simulation.getCollisions
+    set_speed, k_ids = traci.vehicle.setSpeed, tc.LAST_STEP_VEHICLE_ID_LIST
+    spat_at = letter_at = None
+    for m in range(steps):
         traci.simulationStep()
+        sim = sim_results()
         # The study approach is a source edge: exactly the vehicles departing on it are observed.
-        for vid in traci.simulation.getDepartedIDList():
-            if traci.vehicle.getRoadID(vid) == site.study_edge:
+        for vid in sim[k_departed]:
+            if vid in study:
                 subscribe(traci, vid)
-        t = traci.simulation.getTime()
+        t = sim[k_time]
         if program is None:
             program = SignalProgram(traci, site.tls_id, group.link_indices[0], scn.duration_s + 600.0)
-        for c in traci.simulation.getCollisions():
+            # SPaT depends on the time only: every step's, at once.
+            times = t + step_s * np.arange(steps - m)
+            spat_at = dict(zip(times.tolist(), zip(*(x.tolist() for x in program.at_many(times)))))
+            letter_at = dict(zip(times.tolist(), program.states_at(times)))
+        for c in get_collisions():
             collisions.append({"t_s": t, "collider": c.collider, "victim": c.victim, "type": c.type,
                                "lane": c.lane})
-        on_approach = list(traci.edge.getLastStepVehicleIDs(site.study_edge))
-        subs = traci.vehicle.getAllSubscriptionResults()
-        alive = set(traci.vehicle.getIDList())  # once per step, not once per vehicle
+        on_approach = edge_results(site.study_edge)[k_ids]
+        subs = vehicle_results()
         here = set(on_approach)
         for vid in active - here:  # left the approach (no teleports): over the stop line
-            crossed[vid] = last_seen[vid]
-        active = here
-        for vid in set(subs) - here:  # past the stop line: no longer observed
-            if vid in alive:
-                traci.vehicle.unsubscribe(vid)
-        for vid in list(controlled):
-            if vid not in on_approach:
+            crossed[vid] = t_prev
+            if vid in subs:
+                traci.vehicle.unsubscribe(vid)  # past the stop line: no longer observed
+            if vid in controlled:
                 controlled.discard(vid)
                 fault_model.forget(vid)
-                if vid in alive:
-                    traci.vehicle.setSpeed(vid, -1.0)  # back to SUMO past the stop line
+                if vid in subs:
+                    set_speed(vid, -1.0)  # back to SUMO past the stop line
+        for vid in here - active:
+            inserted.setdefault(vid, t)
+        active, t_prev = here, t
         if not on_approach:
             continue
-        spat = program.at(t)
+        spat = spat_at.get(t) or program.at(t)
         missing = [v for v in on_approach if v not in subs]  # e.g. inserted before the first step
         if missing:
             subs = {**subs, **_query(traci, missing)}
-        obs, facts = observe(traci, on_approach, spat, IDM_PARAMS["minGap"], subs)
-        letter = program.state(t)
+        obs, facts, block = _observe(traci, on_approach, spat, min_gap, subs, here)
+        letter = letter_at.get(t) or program.state(t)
         # The control zone is the data's support (pipelines.support): upstream of it SUMO's IDM
         # drives every vehicle, CAVs included; inside it the controller drives the CAVs.
         in_zone = obs[:, _I["d"]] <= zone
-        for vid, z in zip(on_approach, in_zone.tolist()):
-            inserted.setdefault(vid, t)
-            last_seen[vid] = t
-            if z:
-                entered.setdefault(vid, t)
-        decided = np.zeros(len(on_approach), dtype=bool)
-        ood = np.zeros(len(on_approach), dtype=bool)
+        zone_list = in_zone.tolist()
+        for vid in compress(on_approach, zone_list):
+            if vid not in entered:
+                entered[vid] = t
+        n = len(on_approach)
+        decided = ood = _NONE
         if controller.external:
-            cav_idx = [k for k, vid in enumerate(on_approach) if in_zone[k] and kinds.get(vid, False)]
-            if cav_idx:
+            cav = [z and kinds.get(vid, False) for vid, z in zip(on_approach, zone_list)]
+            if any(cav):
+                cav_idx = [k for k, c in enumerate(cav) if c]
                 cav_ids = [on_approach[k] for k in cav_idx]
-                seen = fault_model.apply(cav_ids, obs[cav_idx])
+                cav_obs = obs[cav_idx]
+                seen = fault_model.apply(cav_ids, cav_obs)
                 t0 = time.perf_counter()
                 accel = np.asarray(controller.act(seen, cav_ids), dtype=float)
                 decision_time += time.perf_counter() - t0
                 decisions += len(cav_ids)
-                decided[cav_idx] = True
+                decided = np.array(cav, dtype=bool)
+                ood = np.zeros(n, dtype=bool)
                 ood[cav_idx] = controller.out_of_support(seen)
-                cav_facts = {k: [facts[k][i] for i in cav_idx] for k in ("leader_id", "gap", "v_leader")}
-                v_cmd, _ = shield_speeds(traci, cav_ids, obs[cav_idx], cav_facts, accel, letter, scn.step_s)
-                controller.applied(cav_ids, (v_cmd - obs[cav_idx, _I["v"]]) / scn.step_s)
-                for vid, vc in zip(cav_ids, v_cmd):
-                    traci.vehicle.setSpeed(vid, float(vc))
-                    controlled.add(vid)
-        if t <= scn.warmup_s:
+                leaders = facts["leader_id"]
+                cav_facts = {"leader_id": [leaders[k] for k in cav_idx], "gap": block[_GAP, cav_idx],
+                             "v_leader": block[_VL, cav_idx]}
+                v_cmd, _ = shield_speeds(traci, cav_ids, cav_obs, cav_facts, accel, letter, step_s)
+                controller.applied(cav_ids, (v_cmd - cav_obs[:, _I["v"]]) / step_s)
+                for vid, vc in zip(cav_ids, v_cmd.tolist()):
+                    set_speed(vid, vc)
+                controlled.update(cav_ids)
+        if t <= warmup:
             continue
         # Every method is measured over the same zone: only its vehicle-steps are recorded.
-        keep = np.flatnonzero(in_zone)
-        if keep.size == 0:
-            continue
-        pick = keep.tolist()
-        rows["veh_id"] += [on_approach[k] for k in pick]
-        rows["t_s"] += [t] * len(pick)
-        rows["lane"] += [facts["lane"][k] for k in pick]
-        rows["d"] += obs[keep, _I["d"]].tolist()
-        rows["v"] += obs[keep, _I["v"]].tolist()
-        rows["a"] += facts["a"][keep].tolist()
-        rows["gap"] += facts["gap"][keep].tolist()
-        rows["v_leader"] += facts["v_leader"][keep].tolist()
-        rows["has_leader"] += facts["has_leader"][keep].tolist()
-        rows["leader_id"] += [facts["leader_id"][k] for k in pick]
-        rows["phase"] += [letter] * len(pick)
-        rows["controlled"] += decided[keep].tolist()
-        rows["ood"] += ood[keep].tolist()
-    steps_df = _steps_frame(rows, kinds, scn)
+        if all(zone_list):
+            rec.add(t, letter, on_approach, facts["leader_id"], block, facts["lane"], decided, ood)
+        elif any(zone_list):
+            rec.add(t, letter, compress(on_approach, zone_list), compress(facts["leader_id"], zone_list),
+                    block[:, in_zone], list(compress(facts["lane"], zone_list)),
+                    decided if decided is _NONE else decided[in_zone], ood if ood is _NONE else ood[in_zone])
+    steps_df = _steps_frame(rec.columns(), kinds, scn)
     ids = list(demand.study_departures)
     vehicles = pl.DataFrame({
         "veh_id": pl.Series(ids, dtype=pl.String),
@@ -363,22 +487,8 @@ def _loop(traci, site, scn, controller, fault_model, demand, method) -> EpisodeR
                          meta={"zone_start_m": zone, "approach_length_m": approach_m})
 
 
-def _steps_frame(rows, kinds, scn: ScenarioConfig) -> pl.DataFrame:
-    df = pl.DataFrame({
-        "veh_id": pl.Series(rows["veh_id"], dtype=pl.String),
-        "t_s": pl.Series(rows["t_s"], dtype=pl.Float64),
-        "lane": pl.Series(rows["lane"], dtype=pl.Int64),
-        "d": pl.Series(rows["d"], dtype=pl.Float64),
-        "v": pl.Series(rows["v"], dtype=pl.Float64),
-        "a": pl.Series(rows["a"], dtype=pl.Float64),
-        "gap": pl.Series(rows["gap"], dtype=pl.Float64),
-        "v_leader": pl.Series(rows["v_leader"], dtype=pl.Float64),
-        "has_leader": pl.Series(rows["has_leader"], dtype=pl.Boolean),
-        "leader_id": pl.Series(rows["leader_id"], dtype=pl.String),
-        "phase": pl.Series(rows["phase"], dtype=pl.String),
-        "controlled": pl.Series(rows["controlled"], dtype=pl.Boolean),
-        "ood": pl.Series(rows["ood"], dtype=pl.Boolean),
-    })
+def _steps_frame(columns: dict[str, pl.Series], kinds, scn: ScenarioConfig) -> pl.DataFrame:
+    df = pl.DataFrame(columns)
     ttc = time_to_collision(df["has_leader"].to_numpy(), df["gap"].to_numpy(), df["v"].to_numpy(),
                             df["v_leader"].to_numpy())
     return df.with_columns(

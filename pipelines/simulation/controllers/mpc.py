@@ -120,6 +120,12 @@ class _Qp:
         A[n:2 * n, :n] = self.Lv[1:]
         A[2 * n:, :n] = self.Lx[1:]
         self.A = A
+        # The constant inputs as CasADi matrices once: converting the dense H and A from numpy at
+        # every call cost more than qpOASES's solve itself (issue #14: 1.2 ms of a 1.5 ms decision).
+        self.H_dm, self.A_dm = ca.DM(H), ca.DM(A)
+        inf = 1e20
+        self.lbx = ca.DM(np.concatenate([np.full(n, F.ACTION_LOW), np.zeros(n)]))
+        self.ubx = ca.DM(np.concatenate([np.full(n, F.ACTION_HIGH), np.full(n, inf)]))
         self.first = True
         with _quiet_stdout():
             self.solver = ca.conic("mpc", "qpoases", {"h": ca.DM(H).sparsity(), "a": ca.DM(A).sparsity()},
@@ -181,10 +187,8 @@ class MpcController(Controller):
             before = np.arange(1, n + 1) * c.dt < t_green
             room = max(d, v * v / (2 * IDM_PARAMS["decel"]))  # already unable to stop: no constraint to violate
             uba[2 * n:][before] = room - x0[1:][before]
-        lbx = np.concatenate([np.full(n, F.ACTION_LOW), np.zeros(n)])
-        ubx = np.concatenate([np.full(n, F.ACTION_HIGH), np.full(n, inf)])
         with _quiet_stdout() if q.first else contextlib.nullcontext():  # the banner comes with the first solve
-            sol = q.solver(h=q.H, g=g, a=q.A, lba=lba, uba=uba, lbx=lbx, ubx=ubx)
+            sol = q.solver(h=q.H_dm, g=g, a=q.A_dm, lba=lba, uba=uba, lbx=q.lbx, ubx=q.ubx)
         q.first = False
         return np.asarray(sol["x"]).ravel()[:n]
 
