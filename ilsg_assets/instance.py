@@ -1,4 +1,6 @@
-"""The Dagster instance lives under the data root: `$ILSG_HOME/dagster`, configured by the repo's dagster.yaml."""
+"""The Dagster instance lives under the data root: `$ILSG_HOME/dagster`, configured by the repo's
+dagster.yaml — or, with `ILSG_POSTGRES_URL` set, by dagster-postgres.yaml, whose run, event-log and
+schedule storage are that PostgreSQL database (the folder then holds only the settings and compute logs)."""
 
 import os
 import shutil
@@ -7,14 +9,35 @@ from pathlib import Path
 
 import dagster as dg
 
+from pipelines.learning.studies import POSTGRES_ENV, StudyStore, postgres_url, without_password
 from pipelines.paths import REPO_ROOT, DataRoot
+
+#: The instance settings of each storage, at the root of the repository.
+SQLITE_YAML, POSTGRES_YAML = "dagster.yaml", "dagster-postgres.yaml"
+
+
+def instance_yaml() -> Path:
+    """The settings the instance gets: dagster-postgres.yaml when `ILSG_POSTGRES_URL` is set."""
+    return REPO_ROOT / (POSTGRES_YAML if postgres_url() else SQLITE_YAML)
+
+
+def describe_storage(root: DataRoot) -> str:
+    """Where this data root's runs, events and studies are, in one line (what `ilsg` prints)."""
+    url = postgres_url()
+    dagster = (f"Dagster runs and events in PostgreSQL ({without_password(url)})" if url
+               else f"Dagster runs and events in SQLite under {root.dagster}")
+    return f"storage: {dagster}; {StudyStore(root).describe()}"
 
 
 def prepare_dagster_home(root: DataRoot) -> Path:
-    """Create `$ILSG_HOME/dagster` with the repo's dagster.yaml (refreshed when it changed)."""
+    """Create `$ILSG_HOME/dagster` with the settings of `instance_yaml()` as its dagster.yaml
+    (refreshed when they changed, or when the storage did)."""
     home = root.dagster
     home.mkdir(parents=True, exist_ok=True)
-    source, target = REPO_ROOT / "dagster.yaml", home / "dagster.yaml"
+    url = postgres_url()
+    if url:  # what Dagster (and `dagster dev`'s processes) read through `env:`: with its driver named
+        os.environ[POSTGRES_ENV] = url
+    source, target = instance_yaml(), home / "dagster.yaml"
     if not target.exists() or target.read_bytes() != source.read_bytes():
         shutil.copyfile(source, target)
     return home
@@ -76,18 +99,21 @@ def _process_start_s(pid: int) -> float | None:
     return boot + int(fields[19]) / os.sysconf("SC_CLK_TCK")
 
 
-def _run_process(instance: dg.DagsterInstance, run: dg.DagsterRun) -> int | None:
-    """The pid of the process that runs `run` on this machine, if known: the tag `ilsg run` sets, else
-    (runs the default run launcher started on this machine) the pid of its RUN_START event."""
+def _run_process(instance: dg.DagsterInstance, run: dg.DagsterRun) -> tuple[int, float | None] | None:
+    """(pid, when its run started) of the process that runs `run` on this machine, if known: the tag
+    `ilsg run` sets, else (runs the default run launcher started on this machine) the pid and time of
+    its RUN_START event, which the run worker writes before the run's record says it started."""
     if PID_TAG in run.tags:
-        return int(run.tags[PID_TAG]) if run.tags.get(HOST_TAG) == socket.gethostname() else None
+        return (int(run.tags[PID_TAG]), None) if run.tags.get(HOST_TAG) == socket.gethostname() else None
     from dagster._core.launcher import DefaultRunLauncher
 
     if not isinstance(instance.run_launcher, DefaultRunLauncher):
         return None  # elsewhere (a container, another machine): its own launcher watches it
     records = instance.get_records_for_run(run.run_id, of_type=dg.DagsterEventType.RUN_START, limit=1).records
-    event = records[0].event_log_entry.dagster_event if records else None
-    return event.pid if event is not None else None
+    entry = records[0].event_log_entry if records else None
+    if entry is None or entry.dagster_event is None or entry.dagster_event.pid is None:
+        return None
+    return entry.dagster_event.pid, entry.timestamp
 
 
 def fail_orphaned_runs(instance: dg.DagsterInstance) -> list[str]:
@@ -100,11 +126,14 @@ def fail_orphaned_runs(instance: dg.DagsterInstance) -> list[str]:
     out = []
     for record in instance.get_run_records(dg.RunsFilter(statuses=list(_UNFINISHED))):
         run = record.dagster_run
-        pid = _run_process(instance, run)
-        if pid is None:
+        found = _run_process(instance, run)
+        if found is None:
             continue
+        pid, event_s = found
         started = _process_start_s(pid)
-        run_start = record.start_time or record.create_timestamp.timestamp()
+        # Between the RUN_START event and the run record's start time there is a moment when only the
+        # event knows; the record's creation is earlier than its process and would make it look new.
+        run_start = record.start_time or event_s or record.create_timestamp.timestamp()
         if started is not None and started <= run_start + 1.0:
             continue
         message = (f"orphaned: its process (pid {pid} on {socket.gethostname()}) is gone (killed?); "

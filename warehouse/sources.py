@@ -165,18 +165,32 @@ def registry(root: DataRoot) -> dict[str, Rows]:
 # --- Optuna -------------------------------------------------------------------------------------------
 
 
-def tuning(root: DataRoot) -> dict[str, Rows]:
-    """Every trial of every study in `optuna/*.journal`, read through Optuna's storage API."""
-    journals = sorted(root.optuna.glob("*.journal")) if root.optuna.is_dir() else []
-    if not journals:
-        return {"tuning_trials": [], "tuning_intermediate_values": []}
-    import optuna
+def _study_storages(root: DataRoot) -> list[tuple[str, object]]:
+    """(where, storage) of every study store of the data root: each `optuna/*.journal`, and the
+    PostgreSQL database of `ILSG_POSTGRES_URL` when it is set (recorded without its password)."""
     from optuna.storages.journal import JournalFileBackend, JournalStorage
 
+    from pipelines.learning.studies import StudyStore
+
+    # No lock object: reading replays the log and never appends to it.
+    out = [(str(path), JournalStorage(JournalFileBackend(str(path))))
+           for path in (sorted(root.optuna.glob("*.journal")) if root.optuna.is_dir() else [])]
+    store = StudyStore(root)
+    if store.url:
+        out.append((store.location(""), store.storage("")))
+    return out
+
+
+def tuning(root: DataRoot) -> dict[str, Rows]:
+    """Every trial of every study (`optuna/*.journal`, and PostgreSQL when `ILSG_POSTGRES_URL` is set),
+    read through Optuna's storage API; `journal` says where the study is."""
+    storages = _study_storages(root)
+    if not storages:
+        return {"tuning_trials": [], "tuning_intermediate_values": []}
+    import optuna
+
     trials, steps = [], []
-    for path in journals:
-        # No lock object: reading replays the log and never appends to it.
-        storage = JournalStorage(JournalFileBackend(str(path)))
+    for where, storage in storages:
         for summary in optuna.get_all_study_summaries(storage, include_best_trial=False):
             study = optuna.load_study(study_name=summary.study_name, storage=storage)
             multi = len(study.directions) > 1
@@ -184,14 +198,14 @@ def tuning(root: DataRoot) -> dict[str, Rows]:
             for t in study.get_trials(deepcopy=False):
                 end, start = t.datetime_complete, t.datetime_start
                 trials.append({
-                    "study": study.study_name, "trial": t.number, "journal": str(path), "direction": direction,
+                    "study": study.study_name, "trial": t.number, "journal": where, "direction": direction,
                     "state": t.state.name, "value": None if multi else _num(t.value),
                     "objective_values": to_json(t.values), "params": to_json(t.params),
                     "intermediate_values": to_json({str(k): v for k, v in sorted(t.intermediate_values.items())}),
                     "user_attrs": to_json(t.user_attrs), "datetime_start": utc(start), "datetime_complete": utc(end),
                     "duration_s": (end - start).total_seconds() if start and end else None,
                 })
-                steps += [{"study": study.study_name, "trial": t.number, "journal": str(path), "step": k,
+                steps += [{"study": study.study_name, "trial": t.number, "journal": where, "step": k,
                            "value": _num(v)} for k, v in sorted(t.intermediate_values.items())]
     return {"tuning_trials": trials, "tuning_intermediate_values": steps}
 

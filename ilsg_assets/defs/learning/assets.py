@@ -84,11 +84,20 @@ def _trial_table(study) -> str:
     return "\n".join(rows)
 
 
+class CrrTuningConfig(dg.Config):
+    """How the study runs its trials."""
+
+    #: Worker processes sharing the study's storage (pipelines/learning/workers.py); with PostgreSQL,
+    #: `ilsg tune --study NAME` on other machines joins them.
+    workers: int = 1
+
+
 @dg.asset(ins=DATASET, group_name=GROUP, kinds={"optuna", "pytorch"}, io_manager_key="json_io",
           automation_condition=CHAIN, pool="sumo")
-def crr_tuning(context: dg.AssetExecutionContext, ilsg: IlsgResource, mdp_dataset: Dataset) -> dg.Output:
+def crr_tuning(context: dg.AssetExecutionContext, config: CrrTuningConfig, ilsg: IlsgResource,
+               mdp_dataset: Dataset) -> dg.Output:
     """Optuna over CRR's learning rates, batch size, γ and β; objective the mean SUMO return over seeds.
-    One study per dataset and profile, stored under `optuna/`: re-materializing continues it."""
+    One study per dataset and profile, in `optuna/` (or PostgreSQL): re-materializing continues it."""
     import optuna
 
     root, prof = ilsg.root(), ilsg.get_profile()
@@ -99,7 +108,7 @@ def crr_tuning(context: dg.AssetExecutionContext, ilsg: IlsgResource, mdp_datase
         context.log.info(f"trial {trial.number} {trial.state.name.lower()} value={trial.value} "
                          f"({done}/{prof.tune_trials}) params={trial.params}")
 
-    study = recipe.tune_crr(root, prof, mdp_dataset, name, callbacks=[log_trial])
+    study = recipe.tune_crr(root, prof, mdp_dataset, name, callbacks=[log_trial], workers=config.workers)
     storage = recipe.study_path(root, name)
     if not any(t.state == optuna.trial.TrialState.COMPLETE for t in study.trials):
         raise dg.Failure(f"study {name} ({storage}) has no completed trial among {len(study.trials)}: "
@@ -110,7 +119,7 @@ def crr_tuning(context: dg.AssetExecutionContext, ilsg: IlsgResource, mdp_datase
         "study": name, "best_trial": study.best_trial.number, "best_value": round(study.best_value, 4),
         "best_params": dg.MetadataValue.json(study.best_params), "trials": len(study.trials),
         "trial_table": dg.MetadataValue.md(_trial_table(study)), "storage": dg.MetadataValue.path(str(storage)),
-        "dashboard": f"optuna-dashboard {storage}"})
+        "dashboard": f"ilsg dashboard --study {name}"})
 
 
 @dg.asset(ins=DATASET, group_name=GROUP, kinds={"pytorch"}, io_manager_key="json_io", automation_condition=CHAIN,

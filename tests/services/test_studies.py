@@ -1,0 +1,130 @@
+"""The study storages (pipelines/learning/studies.py) on a real PostgreSQL server and on a journal
+file: a running trial belongs to its live process, a study admits no more than its trials, and with
+`ILSG_POSTGRES_URL` every study is an RDB study in that database (its own schema) and none a journal."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+import textwrap
+import time
+
+import optuna
+import pytest
+
+from pipelines.learning import studies
+from pipelines.learning.studies import WORKER_ATTR, StudyFull, StudyStore
+from pipelines.paths import DataRoot
+from tests.services.postgres import query
+
+RUNNING, FAIL = optuna.trial.TrialState.RUNNING, optuna.trial.TrialState.FAIL
+
+#: Another process that asks for one trial of study `s` and keeps it running until killed.
+HOLDER = textwrap.dedent("""
+    import sys, time, optuna
+    from pipelines.learning.studies import StudyStore
+    from pipelines.paths import DataRoot
+    store = StudyStore(DataRoot.resolve(sys.argv[1]), url=sys.argv[2] or None)
+    study = optuna.load_study(study_name="s", storage=store.storage("s"))
+    print(study.ask().number, flush=True)
+    time.sleep(600)
+""")
+
+
+@pytest.fixture(params=["journal", "postgresql"])
+def store(request, tmp_path) -> StudyStore:
+    url = request.getfixturevalue("pg_url") if request.param == "postgresql" else None
+    return StudyStore(DataRoot(tmp_path / "home"), url=url)
+
+
+def _hold_a_trial(store: StudyStore) -> tuple[subprocess.Popen, int]:
+    proc = subprocess.Popen([sys.executable, "-c", HOLDER, str(store.root.home), store.url or ""],
+                            stdout=subprocess.PIPE, text=True)
+    return proc, int(proc.stdout.readline())
+
+
+def test_a_live_workers_trial_is_never_closed_by_another_tuner_and_holds_its_place(store):
+    study = optuna.create_study(study_name="s", storage=store.storage("s", trials=2))
+    study.tell(study.ask(), 1.0)
+    proc, number = _hold_a_trial(store)
+    try:
+        # What a tuner does first with the trials a killed tuner left RUNNING: here its owner lives.
+        study.tell(number, state=FAIL)
+        assert study.trials[number].state == RUNNING
+        owner = study.trials[number].system_attrs[WORKER_ATTR]
+        assert owner["pid"] == proc.pid
+        # One finished and one running trial: a 2-trial study has no room for a third.
+        with pytest.raises(StudyFull, match="2 of its 2"):
+            study.ask()
+    finally:
+        proc.kill()
+        proc.wait()
+    # Its process is gone: now it is an orphan, closed, and its place is free again.
+    study.tell(number, state=FAIL)
+    assert study.trials[number].state == FAIL
+    study.tell(study.ask(), 2.0)
+    assert [t.state.name for t in study.trials] == ["COMPLETE", "FAIL", "COMPLETE"]
+    with pytest.raises(StudyFull):
+        study.ask()
+
+
+def test_a_study_of_the_store_is_where_the_store_says(store):
+    optuna.create_study(study_name="where", storage=store.storage("where")).optimize(
+        lambda t: t.suggest_float("x", 0, 1), n_trials=1)
+    assert store.exists("where") and not store.exists("elsewhere")
+    if store.kind == "journal":
+        assert store.location("where") == str(store.root.optuna / "where.journal")
+        assert (store.root.optuna / "where.journal").exists()
+    else:
+        assert "@127.0.0.1" in store.location("where") and not (store.root.optuna).exists()
+        # Optuna's tables in their own schema of the same database, the study and its trial in them.
+        assert query(store.url, "SELECT study_name FROM optuna.studies") == [("where",)]
+        assert query(store.url, "SELECT number, state FROM optuna.trials") == [(0, "COMPLETE")]
+
+
+def test_postgres_url_from_the_environment_makes_every_study_an_rdb_study(pg_url, tmp_path, monkeypatch):
+    monkeypatch.setenv(studies.POSTGRES_ENV, pg_url)
+    store = StudyStore(DataRoot(tmp_path))
+    assert store.kind == "postgresql" and isinstance(store.storage("a"), studies.SharedRDB)
+    monkeypatch.delenv(studies.POSTGRES_ENV)
+    assert StudyStore(DataRoot(tmp_path)).kind == "journal"
+
+
+def test_a_postgresql_trial_of_another_machine_is_an_orphan_once_its_heartbeat_stops(pg_url, tmp_path):
+    """Across machines only the heartbeat tells: the storage beats for its own trials (a tuner that
+    asks and tells sends none of Optuna's own), and another machine's silent trial is closed."""
+    store = StudyStore(DataRoot(tmp_path), url=pg_url)
+    storage = store.storage("s")
+    study = optuna.create_study(study_name="s", storage=storage)
+    trial = study.ask()
+    assert query(pg_url, "SELECT count(*) FROM optuna.trial_heartbeats") == [(1,)]
+    # Make it another machine's trial whose heartbeat stopped two minutes ago.
+    owner = {**study.trials[trial.number].system_attrs[WORKER_ATTR], "host": "another-machine"}
+    storage.set_trial_system_attr(trial._trial_id, WORKER_ATTR, owner)
+    storage._beating.discard(trial._trial_id)
+    other = optuna.load_study(study_name="s", storage=store.storage("s"))
+    other.tell(trial.number, state=FAIL)
+    assert other.trials[trial.number].state == RUNNING  # its heartbeat is fresh: alive
+    query(pg_url, "UPDATE optuna.trial_heartbeats SET heartbeat = heartbeat - interval '2 minutes' "
+                  "RETURNING trial_id")
+    other.tell(trial.number, state=FAIL)
+    assert other.trials[trial.number].state == FAIL
+
+
+def test_the_storage_beats_for_its_running_trials_until_they_end(pg_url, tmp_path, monkeypatch):
+    monkeypatch.setattr(studies, "HEARTBEAT_S", 1)
+    store = StudyStore(DataRoot(tmp_path), url=pg_url)
+    study = optuna.create_study(study_name="s", storage=store.storage("s"))
+    trial = study.ask()
+
+    def beat():
+        return query(pg_url, "SELECT heartbeat FROM optuna.trial_heartbeats")[0][0]
+
+    first = beat()
+    time.sleep(2.5)
+    assert beat() > first
+    study.tell(trial, 1.0)
+    time.sleep(1.5)
+    last = beat()
+    time.sleep(1.5)
+    assert beat() == last
