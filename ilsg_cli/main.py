@@ -36,13 +36,22 @@ def _progress_bar(desc: str):
               help="Run profile (default: $ILSG_PROFILE, else quick).")
 @click.option("--home", type=click.Path(file_okay=False, path_type=Path), default=None,
               help="Data root (default: $ILSG_HOME, else .ilsg/ in the checkout).")
-def cli(profile: str | None, home: Path | None) -> None:
+@click.pass_context
+def cli(ctx: click.Context, profile: str | None, home: Path | None) -> None:
     """ilsg: learning safe speed guidance at signalized intersections from drone trajectories."""
     # Exported so that every part of the run (Dagster resources, subprocesses) sees the same choice.
     if profile:
         os.environ["ILSG_PROFILE"] = profile
     if home:
         os.environ["ILSG_HOME"] = str(home.expanduser().resolve())
+    if ctx.invoked_subcommand in _STORAGE_COMMANDS:
+        from ilsg_assets.instance import describe_storage
+
+        click.echo(describe_storage(DataRoot.resolve()), err=True)
+
+
+#: The commands that write runs, events or studies: each says first where they go (files or PostgreSQL).
+_STORAGE_COMMANDS = ("run", "replace-drop", "tune", "ui", "dashboard")
 
 
 @cli.command()
@@ -218,8 +227,10 @@ def _dataset_or_exit(root: DataRoot):
 @click.option("--register", is_flag=True, help="Register the trained model as a new version in the registry.")
 @click.option("--from-study", "study_name", default=None,
               help="Take the hyperparameters of this Optuna study's best trial (crr only); recorded in the card.")
+@click.option("--precision", type=click.Choice(["bf16", "fp32"]), default=None,
+              help="Network passes in bfloat16 autocast or float32 (default: bf16 where the algorithm has it).")
 def train(algo: str, steps: int | None, epochs: int | None, no_eval: bool, seeds: str | None, batch_size: int,
-          out: Path | None, register: bool, study_name: str | None) -> None:
+          out: Path | None, register: bool, study_name: str | None, precision: str | None) -> None:
     """Train an algorithm on the MDP dataset in the lake (the training split; td3 online in SUMO)."""
     from pipelines.learning import recipe
 
@@ -241,7 +252,7 @@ def train(algo: str, steps: int | None, epochs: int | None, no_eval: bool, seeds
         n = steps or prof.td3_env_steps
         click.echo(f"td3 online: {n} SUMO steps per seed ...", err=True)
         run, card = recipe.online_version(root, prof, ds, steps=n, eval_episodes=episodes, seeds=seed_list,
-                                          register=register)
+                                          register=register, precision=precision)
     else:
         n = steps or prof.train_steps
         bar, update = _progress_bar(f"train {algo}")
@@ -249,10 +260,12 @@ def train(algo: str, steps: int | None, epochs: int | None, no_eval: bool, seeds
         try:
             run, card = recipe.offline_version(root, prof, ds, algo, params=params, optuna=lineage, steps=n,
                                                epochs=epochs, eval_episodes=episodes, seeds=seed_list,
-                                               register=register, progress=lambda k, total, rows: update(k, total))
+                                               register=register, progress=lambda k, total, rows: update(k, total),
+                                               precision=precision)
         finally:
             bar.close()
-    summary = {"algorithm": algo, "steps": n, "seeds": list(seed_list), "dataset_id": ds.dataset_id,
+    summary = {"algorithm": algo, "steps": n, "seeds": list(seed_list), "precision": run.model.precision,
+               "dataset_id": ds.dataset_id,
                "train_rows": ds.manifest["rows_by_split"].get("train"), "features": list(run.model.features),
                "last": run.history[-1] if run.history else {},
                "evaluation": run.evaluation_curve[-len(seed_list):] if run.evaluation_curve else []}
@@ -279,21 +292,64 @@ def _study_or_exit(root: DataRoot, name: str):
 @cli.command()
 @click.option("--trials", type=int, default=None, help="Finished trials the study should hold (default: the profile's).")
 @click.option("--study", "study_name", default="crr", show_default=True, help="Study name (its journal file too).")
-def tune(trials: int | None, study_name: str) -> None:
-    """Tune CRR with Optuna on the lake's MDP dataset; the study resumes from $ILSG_HOME/optuna/NAME.journal."""
+@click.option("--workers", type=click.IntRange(min=1), default=1, show_default=True,
+              help="Worker processes sharing the study (with ILSG_POSTGRES_URL, `ilsg tune --study NAME` on "
+                   "other machines joins them).")
+def tune(trials: int | None, study_name: str, workers: int) -> None:
+    """Tune CRR with Optuna on the lake's MDP dataset; the study resumes from $ILSG_HOME/optuna/NAME.journal,
+    or from the PostgreSQL database of ILSG_POSTGRES_URL."""
     from pipelines.learning.recipe import study_path, tune_crr
+    from pipelines.learning.workers import WorkerFailed, trials_by_worker
     from pipelines.writer_lock import DataRootBusy
 
     prof, root = get_profile(), DataRoot.resolve()
     ds = _dataset_or_exit(root)
     try:
-        study = tune_crr(root, prof, ds, study_name, trials=trials)
-    except DataRootBusy as e:
+        study = tune_crr(root, prof, ds, study_name, trials=trials, workers=workers)
+    except (DataRootBusy, WorkerFailed) as e:
         click.echo(f"ilsg tune: {e}", err=True)
         sys.exit(1)
+    states = [t.state.name for t in study.trials]
+    best = study.best_trial if "COMPLETE" in states else None
+    # Other workers (other machines) may still run the study's last trials: this one's part is done.
     click.echo(json.dumps({"study": study_name, "storage": str(study_path(root, study_name)),
-                           "trials": len(study.trials), "best_value": study.best_value,
-                           "best_params": study.best_params, "best_trial": study.best_trial.number}, indent=2))
+                           "trials": len(study.trials), "finished": sum(s in ("COMPLETE", "PRUNED") for s in states),
+                           "running_elsewhere": states.count("RUNNING"),
+                           "best_value": best and best.value, "best_params": best and best.params,
+                           "best_trial": best and best.number, "workers": trials_by_worker(study)}, indent=2))
+    if best is None and "RUNNING" not in states:
+        click.echo(f"ilsg tune: study {study_name} has no completed trial", err=True)
+        sys.exit(1)
+
+
+@cli.command()
+@click.option("--study", "study_name", default=None,
+              help="The study to show (default: every study in PostgreSQL; else the newest journal).")
+@click.option("--port", type=int, default=8080, show_default=True)
+@click.option("--host", default="127.0.0.1", show_default=True)
+def dashboard(study_name: str | None, port: int, host: str) -> None:
+    """Start optuna-dashboard on the studies' storage (a journal file, or the PostgreSQL database)."""
+    from pipelines.learning.studies import StudyStore
+
+    root = DataRoot.resolve()
+    store = StudyStore(root)
+    exe = Path(sys.executable).with_name("optuna-dashboard")
+    if not exe.exists():
+        click.echo("ilsg dashboard: optuna-dashboard is not installed: pip install -e '.[dashboard]'", err=True)
+        sys.exit(1)
+    if study_name is None and store.kind == "journal":
+        journals = sorted(root.optuna.glob("*.journal"), key=lambda p: p.stat().st_mtime) if root.optuna.is_dir() else []
+        if not journals:
+            click.echo(f"ilsg dashboard: no study under {root.optuna} (ilsg tune first)", err=True)
+            sys.exit(1)
+        study_name = journals[-1].stem
+    if study_name is not None and not store.exists(study_name):
+        click.echo(f"ilsg dashboard: no study {study_name!r} at {store.location(study_name)} (ilsg tune first)",
+                   err=True)
+        sys.exit(1)
+    target = store.dashboard_target(study_name or "")
+    click.echo(f"optuna-dashboard on {store.location(study_name or '')}: http://{host}:{port}/", err=True)
+    os.execv(str(exe), [str(exe), target, "--host", host, "--port", str(port)])
 
 
 @cli.group()
@@ -549,6 +605,7 @@ def bench_sim(duration: float, as_json: bool) -> None:
 
 
 @bench.command("train")
+@click.option("--algo", type=click.Choice(["crr", "bcq"]), default="crr", show_default=True)
 @click.option("--seeds", type=int, default=5, show_default=True, help="Seeds trained together (ensemble members).")
 @click.option("--steps", type=int, default=20, show_default=True, help="Gradient steps per timed turn.")
 @click.option("--repeats", type=int, default=5, show_default=True, help="Interleaved turns; the best counts.")
@@ -556,13 +613,27 @@ def bench_sim(duration: float, as_json: bool) -> None:
 @click.option("--hidden", default="256,256", show_default=True, help="Hidden layer sizes, comma-separated.")
 @click.option("--no-d3rlpy", is_flag=True, help="Leave d3rlpy out (it is left out anyway when not installed).")
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON object.")
-def bench_train(seeds: int, steps: int, repeats: int, batch_size: int, hidden: str, no_d3rlpy: bool,
+def bench_train(algo: str, seeds: int, steps: int, repeats: int, batch_size: int, hidden: str, no_d3rlpy: bool,
                 as_json: bool) -> None:
-    """CRR gradient steps/s per seed (our ensemble, fp32 and bf16) next to d3rlpy's CRR, same data and sizes."""
+    """Seed-steps/s of our ensemble (each precision) next to d3rlpy's same algorithm, same data and sizes."""
     from models.training_speed import bench_train as run_bench
 
-    res = run_bench(seeds=seeds, steps=steps, repeats=repeats, batch_size=batch_size,
+    res = run_bench(algo=algo, seeds=seeds, steps=steps, repeats=repeats, batch_size=batch_size,
                     hidden=tuple(int(h) for h in hidden.split(",")), d3rlpy=False if no_d3rlpy else None)
+    click.echo(json.dumps(res) if as_json else "\n".join(f"{k:>26}: {v}" for k, v in res.items()))
+
+
+@bench.command("tune")
+@click.option("--trials", type=int, default=16, show_default=True, help="Trials in the generation.")
+@click.option("--seeds", type=int, default=2, show_default=True, help="Seeds per trial.")
+@click.option("--steps", type=int, default=50, show_default=True, help="Gradient steps per trial.")
+@click.option("--hidden", default="256,256", show_default=True, help="Hidden layer sizes, comma-separated.")
+@click.option("--json", "as_json", is_flag=True, help="Print one JSON object.")
+def bench_tune(trials: int, seeds: int, steps: int, hidden: str, as_json: bool) -> None:
+    """A tuning generation trained as one ensemble against its trials one after another: trials per hour."""
+    from models.training_speed import bench_tune as run_bench
+
+    res = run_bench(trials=trials, seeds=seeds, steps=steps, hidden=tuple(int(h) for h in hidden.split(",")))
     click.echo(json.dumps(res) if as_json else "\n".join(f"{k:>26}: {v}" for k, v in res.items()))
 
 

@@ -16,6 +16,7 @@ import torch
 
 from models.data import Sampler, TensorData
 from models.inputs import NetworkInput
+from models.optim import MemberAdam
 
 #: Torch threads for the small networks here: one by default. Measured on this 2-core machine with
 #: another process busy: BCQ 13 vs 0.7 and CRR 39 vs 1.0 gradient steps/s with one vs two
@@ -27,6 +28,14 @@ TORCH_THREADS = int(os.environ.get("ILSG_TORCH_THREADS", "1"))
 #: 2: the network input (`models.inputs.NetworkInput`: support, gap encoding, normalisation);
 #: 1: features, mean and std only (loads unguarded, reading dd raw, as it was trained).
 FORMAT_VERSION = 2
+#: The precision the pipeline trains in where an algorithm has it (`precision_for`): bf16 autocast,
+#: checked against fp32 on the quick profile (README "Learning": the same gate metrics within
+#: their seed intervals, the same champion decision). Library code constructing a model directly
+#: gets fp32 unless it asks.
+DEFAULT_PRECISION = "bf16"
+#: The key under which an update may return its losses per member ((E,) tensors), kept in
+#: `Algorithm.member_history` at the logged steps: what each variant of an ensemble records.
+MEMBER_LOSSES = "_member_losses"
 READABLE_FORMATS = (1, 2)
 
 
@@ -68,14 +77,52 @@ class Algorithm:
     #: What `precision` may be for this algorithm; "bf16" where its update runs its network passes
     #: under `autocast()` (each pass its own context, so no pass sees weights cast before a step).
     precisions: tuple[str, ...] = ("fp32",)
+    #: Config fields each ensemble member may set for itself (`member_params`): the trials of a
+    #: study as one ensemble, each with its own learning rates and return settings.
+    per_member: tuple[str, ...] = ()
+    #: Whether members may read views of their own (`member_inputs`, `member_rewards`): the
+    #: variants of an ablation or a reward grid as one ensemble.
+    member_views: bool = False
 
-    def __init__(self, config: AlgorithmConfig, inputs: NetworkInput, *, precision: str = "fp32"):
+    def __init__(self, config: AlgorithmConfig, inputs: NetworkInput, *, precision: str = "fp32",
+                 member_params: tuple[dict, ...] | None = None,
+                 member_inputs: tuple[NetworkInput, ...] | None = None,
+                 member_rewards: tuple[int, ...] | None = None):
         """`inputs`: what the networks read (the state features, their training support, the
         encoding and normalisation; `models.inputs`). `precision` "bf16" trains with the network
         passes in bfloat16 (weights, Adam and losses stay float32): faster on CPUs with AMX, but
-        not the fp32 maths; acting and checkpoints are the same either way."""
+        not the fp32 maths; acting and checkpoints are the same either way. `member_params`: one
+        dict per member (config.seeds) of `per_member` fields that member sets for itself over the
+        config's value — it then trains exactly as a lone run with those settings and its seed
+        given the same `member_params` would (Adam with a rate per member, `models.optim`).
+        `member_inputs`: one encoding per member, each `inputs` restricted to some features
+        (`NetworkInput.subset`): the member reads only those (its other inputs held at zero, their
+        weights zero), exactly as a lone run on those features would. `member_rewards`: one row per
+        member of the (R, N) rewards `fit` is then given (`models.data.with_rewards`)."""
         if precision not in self.precisions:
             raise ValueError(f"{self.name} trains in {' or '.join(self.precisions)}, not {precision!r}")
+        if member_params is not None:
+            if len(member_params) != len(config.seeds):
+                raise ValueError(f"{len(member_params)} member settings for {len(config.seeds)} seeds")
+            unknown = sorted({k for p in member_params for k in p} - set(self.per_member))
+            if unknown:
+                raise ValueError(f"{self.name} members cannot set {unknown} for themselves; they can set "
+                                 f"{list(self.per_member)}")
+            member_params = tuple(dict(p) for p in member_params)
+        self.member_params = member_params
+        if (member_inputs is not None or member_rewards is not None) and not self.member_views:
+            raise ValueError(f"{self.name} members cannot read views of their own (member_inputs, member_rewards)")
+        for name, given in (("member_inputs", member_inputs), ("member_rewards", member_rewards)):
+            if given is not None and len(given) != len(config.seeds):
+                raise ValueError(f"{len(given)} {name} for {len(config.seeds)} seeds")
+        self.member_inputs = None if member_inputs is None else tuple(member_inputs)
+        self._rows = None if member_inputs is None else [inputs.rows_of(m) for m in member_inputs]
+        self._masks = None
+        if self._rows is not None:
+            self._masks = torch.zeros(len(self._rows), 1, inputs.dim)
+            for e, rows in enumerate(self._rows):
+                self._masks[e, 0, rows] = 1.0
+        self.member_rewards = None if member_rewards is None else tuple(int(k) for k in member_rewards)
         self.precision = precision
         if torch.get_num_threads() != TORCH_THREADS:
             torch.set_num_threads(TORCH_THREADS)
@@ -90,6 +137,10 @@ class Algorithm:
                                    ("cpu" if dev == "auto" else dev))
         self._noise = [torch.Generator().manual_seed(50_000 + s) for s in config.seeds]
         self._sampler: Sampler | None = None  # made by the first `fit`, kept so that batches go on
+        #: Per logged step, each member's losses (where the update gives them, `MEMBER_LOSSES`).
+        self.member_history: list[dict] = []
+        if self._masks is not None:
+            self._masks = self._masks.to(self.device)
         self.build()
         for m in self.modules().values():
             m.to(self.device)
@@ -123,10 +174,106 @@ class Algorithm:
             for t, p in zip(target.parameters(), net.parameters()):
                 t.lerp_(p, tau)
 
-    def adam(self, params, lr: float) -> torch.optim.Adam:
-        """Adam with torch's fused kernel (one pass over each parameter instead of one per
-        elementwise op: CRR steps/s per seed +17 % on the 2-core CPU; same update rule)."""
-        return torch.optim.Adam(params, lr=lr, fused=self.device.type in ("cpu", "cuda"))
+    def input_rows(self, e: int, extra: int = 0) -> list[int] | None:
+        """The first-layer inputs member e reads: its state columns, then `extra` inputs after the
+        state (a critic's action); None when every member reads everything."""
+        if self._rows is None:
+            return None
+        return [*self._rows[e], *range(self.state_dim, self.state_dim + extra)]
+
+    def member_value(self, field: str) -> torch.Tensor:
+        """(E,) each member's value of a config field: its own (`member_params`) or the config's."""
+        default = float(getattr(self.config, field))
+        values = [p.get(field, default) for p in self.member_params] if self.member_params else [default] * self.members
+        return torch.tensor(values, dtype=torch.float32, device=self.device)
+
+    def adam(self, params, lr_field: str):
+        """Adam on `params` at the config's `lr_field`: torch's fused kernel (one pass over each
+        parameter instead of one per elementwise op: CRR steps/s per seed +17 % on the 2-core CPU),
+        or, when members set their own rates, Adam with a rate per member (`models.optim`)."""
+        if self.member_params is not None:
+            return MemberAdam(params, self.member_value(lr_field))
+        return torch.optim.Adam(params, lr=getattr(self.config, lr_field), fused=self.device.type in ("cpu", "cuda"))
+
+    def optimizers(self) -> dict[str, object]:
+        """The algorithm's optimizers by attribute name (those `keep_members` carries over)."""
+        return {k: v for k, v in vars(self).items() if isinstance(v, (MemberAdam, torch.optim.Optimizer))}
+
+    def keep_members(self, keep: list[int]) -> None:
+        """Reduce the ensemble to members `keep` (pruned trials leave the program): their weights,
+        optimizer moments, noise and batch streams go on exactly as if the others had never been
+        there. Only for ensembles whose members set their own settings (`member_params`)."""
+        if self.member_params is None:
+            raise ValueError("only an ensemble built with member_params can drop members")
+        old = self.members
+        sliced = {}
+        for name, module in self.modules().items():
+            per = module.members // old
+            rows = torch.tensor([per * e + j for e in keep for j in range(per)])
+            module.select_members(rows)
+            sliced[id(module)] = module
+        opt_modules = self._optimized_modules()
+        for attr, opt in self.optimizers().items():
+            setattr(self, attr, opt.reduced([p for m in opt_modules[attr] for p in m.parameters()], keep))
+        self._noise = [self._noise[e] for e in keep]
+        if self.member_inputs is not None:
+            self.member_inputs = tuple(self.member_inputs[e] for e in keep)
+            self._rows, self._masks = [self._rows[e] for e in keep], self._masks[keep]
+        if self.member_rewards is not None:
+            self.member_rewards = tuple(self.member_rewards[e] for e in keep)
+        if self._sampler is not None:
+            self._sampler.generators = [self._sampler.generators[e] for e in keep]
+            self._sampler.masks, self._sampler.reward_rows = self._masks, self._reward_rows()
+        self.config = dataclasses.replace(self.config, seeds=tuple(self.config.seeds[e] for e in keep))
+        self.member_params = tuple(self.member_params[e] for e in keep)
+        self.member_history = [{k: (v if k == "step" else [v[e] for e in keep]) for k, v in h.items()}
+                               for h in self.member_history]
+        self.members = len(keep)
+        self._keep_extra(keep)
+
+    def _reward_rows(self) -> torch.Tensor | None:
+        return None if self.member_rewards is None else torch.tensor(self.member_rewards, device=self.device)
+
+    def member_model(self, rows: list[int]) -> "Algorithm":
+        """Members `rows` as a model of their own — what registering one variant of an ensemble
+        keeps: those members' weights (their own inputs only), their config (their own settings
+        folded in) and their encoding; acting as they act here. The members must share their
+        settings and their encoding."""
+        rows = list(rows)
+        params = [self.member_params[e] for e in rows] if self.member_params else [{}]
+        encodings = [self.member_inputs[e] for e in rows] if self.member_inputs else [self.inputs]
+        if any(p != params[0] for p in params) or any(i != encodings[0] for i in encodings):
+            raise ValueError(f"members {rows} differ in their settings or encodings: not one model")
+        config = dataclasses.replace(self.config, seeds=tuple(self.config.seeds[e] for e in rows), **params[0])
+        lone = type(self)(config, encodings[0], precision=self.precision)
+        in_rows = self._rows[rows[0]] if self._rows else list(range(self.state_dim))
+        for name, module in self.modules().items():
+            per = module.members // self.members
+            take = torch.tensor([per * e + j for e in rows for j in range(per)])
+            target = lone.modules()[name]
+            with torch.no_grad():
+                for i, (src, dst) in enumerate(zip(module.layers, target.layers)):
+                    w = src.weight[take]
+                    if i == 0:  # the state columns the members read, then what follows the state
+                        w = w[:, [*in_rows, *range(self.state_dim, w.shape[1])]]
+                    dst.weight.copy_(w)
+                    dst.bias.copy_(src.bias[take])
+        lone.steps = self.steps
+        lone.member_history = [{k: (v if k == "step" else [v[e] for e in rows]) for k, v in h.items()}
+                               for h in self.member_history]
+        return lone
+
+    def history_of_members(self) -> list[dict]:
+        """`member_history` as a run's history: each logged step's losses averaged over the members."""
+        return [{k: (v if k == "step" else sum(v) / len(v)) for k, v in h.items()} for h in self.member_history]
+
+    def _optimized_modules(self) -> dict[str, list[torch.nn.Module]]:
+        """Optimizer attribute → the modules whose parameters it steps (in order); each algorithm
+        that can drop members says it."""
+        raise NotImplementedError(f"{self.name} does not drop members")
+
+    def _keep_extra(self, keep: list[int]) -> None:
+        """Per-member state beyond modules, optimizers and streams (none by default)."""
 
     def autocast(self):
         """The context for a network pass: bfloat16 autocast under precision "bf16", else none."""
@@ -148,14 +295,23 @@ class Algorithm:
         if data.inputs != self.inputs:
             raise ValueError(f"the data is encoded for {data.inputs.columns} with other statistics than the "
                              f"model's {self.inputs.columns}: build both from one NetworkInput")
+        if (data.r.dim() == 2) != (self.member_rewards is not None):
+            raise ValueError("rewards per member need data with several rewards (models.data.with_rewards) and "
+                             "member_rewards saying which is whose; one reward needs neither")
+        if self.member_rewards is not None and max(self.member_rewards) >= data.r.shape[0]:
+            raise ValueError(f"member_rewards name reward {max(self.member_rewards)}, the data has {data.r.shape[0]}")
         if self._sampler is None or self._sampler.n != data.n:
-            self._sampler = Sampler(data.n, list(self.config.seeds), self.config.batch_size, self.device)
+            self._sampler = Sampler(data.n, list(self.config.seeds), self.config.batch_size, self.device,
+                                    masks=self._masks, reward_rows=self._reward_rows())
         history = []
         for s, a, r, s2, terminal in self._sampler.batches(data, steps):
             self.steps += 1
             logs = self.update(s, a, r, s2, terminal)
+            members = logs.pop(MEMBER_LOSSES, None)
             if self.steps % log_every == 0 or self.steps == 1:
                 history.append({"step": self.steps, **logs})
+                if members is not None:
+                    self.member_history.append({"step": self.steps, **{k: v.tolist() for k, v in members.items()}})
                 if callback:
                     callback(self.steps, logs)
         return history
@@ -173,16 +329,18 @@ class Algorithm:
         """(n,) True for the raw states the guard clips: some feature outside its training range."""
         return self.inputs.out_of_support(states)
 
-    def save(self, path: Path) -> Path:
-        """Weights only, with the config and the network input (features, support, encoding,
-        normalisation): loadable with weights_only=True."""
+    def payload(self) -> dict:
+        """What a checkpoint holds: weights only, with the config and the network input (features,
+        support, encoding, normalisation): loadable with weights_only=True (`from_payload`)."""
         state = {name: m.state_dict() for name, m in self.modules().items()}
-        payload = {"format_version": FORMAT_VERSION, "algorithm": self.name,
-                   "config": json.dumps(self.config.as_dict(), sort_keys=True), "features": list(self.features),
-                   "inputs": self.inputs.to_json(), "steps": self.steps, "state": state}
+        return {"format_version": FORMAT_VERSION, "algorithm": self.name,
+                "config": json.dumps(self.config.as_dict(), sort_keys=True), "features": list(self.features),
+                "inputs": self.inputs.to_json(), "steps": self.steps, "state": state}
+
+    def save(self, path: Path) -> Path:
         path = Path(path)
         path.parent.mkdir(parents=True, exist_ok=True)
-        torch.save(payload, path)
+        torch.save(self.payload(), path)
         return path
 
     @classmethod
@@ -207,6 +365,12 @@ class Algorithm:
             m.load_state_dict(payload["state"][name])
         algo.steps = int(payload["steps"])
         return algo
+
+
+def precision_for(cls, precision: str | None = None) -> str:
+    """`precision` (default `DEFAULT_PRECISION`) where `cls` trains in it, else fp32."""
+    wanted = precision or DEFAULT_PRECISION
+    return wanted if wanted in cls.precisions else "fp32"
 
 
 def read_checkpoint(path: Path, device: str = "cpu") -> dict:

@@ -25,13 +25,14 @@ class BCConfig(AlgorithmConfig):
 class BC(Algorithm):
     name = "bc"
     config_class = BCConfig
+    precisions = ("fp32", "bf16")
 
     def build(self) -> None:
         c = self.config
         self.actor = EnsembleMLP(self.members, self.state_dim, 1, c.hidden)
         for e, seed in enumerate(c.seeds):
             self.actor.reset_member(e, torch.Generator().manual_seed(seed))
-        self.opt = self.adam(self.actor.parameters(), c.lr)
+        self.opt = self.adam(self.actor.parameters(), "lr")
 
     def modules(self) -> dict[str, torch.nn.Module]:
         return {"actor": self.actor}
@@ -40,7 +41,9 @@ class BC(Algorithm):
         return squash(self.actor(s))
 
     def update(self, s, a, r, s2, terminal) -> dict[str, float]:
-        loss = ((self.deterministic(s) - a) ** 2).mean(dim=(1, 2)).sum()
+        with self.autocast():
+            out = self.actor(s)
+        loss = ((squash(out.float()) - a) ** 2).mean(dim=(1, 2)).sum()
         self.opt.zero_grad(set_to_none=True)
         loss.backward()
         self.opt.step()

@@ -83,6 +83,7 @@ class BCQConfig(AlgorithmConfig):
 class BCQ(Algorithm):
     name = "bcq"
     config_class = BCQConfig
+    precisions = ("fp32", "bf16")
     #: Latent dimension: twice the action dimension (BCQ paper).
     latent_dim = 2
 
@@ -108,9 +109,9 @@ class BCQ(Algorithm):
         for target, net in ((self.actor_target, self.actor), (self.critic_target, self.critic)):
             target.load_state_dict(net.state_dict())
             target.requires_grad_(False)
-        self.actor_opt = self.adam(self.actor.parameters(), c.actor_lr)
-        self.critic_opt = self.adam(self.critic.parameters(), c.critic_lr)
-        self.vae_opt = self.adam([*self.encoder.parameters(), *self.decoder.parameters()], c.imitator_lr)
+        self.actor_opt = self.adam(self.actor.parameters(), "actor_lr")
+        self.critic_opt = self.adam(self.critic.parameters(), "critic_lr")
+        self.vae_opt = self.adam([*self.encoder.parameters(), *self.decoder.parameters()], "imitator_lr")
 
     def modules(self) -> dict[str, torch.nn.Module]:
         return {"encoder": self.encoder, "decoder": self.decoder, "actor": self.actor,
@@ -119,7 +120,7 @@ class BCQ(Algorithm):
     # -- networks ------------------------------------------------------------------------------
     def _decode(self, s: torch.Tensor, z: torch.Tensor) -> torch.Tensor:
         """(E, B, D), (E, B, L) → (E, B, 1) actions in the bounds."""
-        return squash(self.decoder(torch.cat([s, z], dim=-1)))
+        return squash(self.decoder(torch.cat([s, z], dim=-1)).float())
 
     def _prior(self, shape: tuple[int, ...]) -> torch.Tensor:
         """Clipped N(0, 1) latents (E, B, L), from each member's own seeded stream."""
@@ -128,7 +129,7 @@ class BCQ(Algorithm):
 
     def _perturb(self, net: EnsembleMLP, s: torch.Tensor, a: torch.Tensor) -> torch.Tensor:
         """a + ξ(s, a), |ξ| ≤ Φ·H, clipped to the bounds: (E, B, 1)."""
-        xi = self.config.max_perturbation * HALF_RANGE * torch.tanh(net(torch.cat([s, a], dim=-1)))
+        xi = self.config.max_perturbation * HALF_RANGE * torch.tanh(net(torch.cat([s, a], dim=-1)).float())
         return (a + xi).clamp(LOW, HIGH)
 
     def deterministic(self, s: torch.Tensor) -> torch.Tensor:
@@ -146,32 +147,38 @@ class BCQ(Algorithm):
         c, E = self.config, self.members
         B, L, n = s.shape[1], self.latent_dim, c.n_action_samples
         # Generator: reconstruct the dataset's actions, latent posterior pulled to the prior.
-        mu, log_std = self.encoder(torch.cat([s, a], dim=-1)).split(L, dim=-1)
+        with self.autocast():
+            mu, log_std = self.encoder(torch.cat([s, a], dim=-1)).float().split(L, dim=-1)
         log_std = log_std.clamp(_LOG_STD_MIN, _LOG_STD_MAX)
         std = log_std.exp()
         z = mu + std * self.noise(mu.shape)
-        recon = ((self._decode(s, z) - a) ** 2).mean(dim=(1, 2))  # (E,)
+        with self.autocast():
+            recon = ((self._decode(s, z) - a) ** 2).mean(dim=(1, 2))  # (E,)
         kl = (-0.5 * (1 + 2 * log_std - mu ** 2 - std ** 2)).mean(dim=(1, 2))
         vae_loss = (recon + c.kl_weight * kl).sum()
         self.vae_opt.zero_grad(set_to_none=True)
         vae_loss.backward()
         self.vae_opt.step()
         # Critics: soft clipped double-Q over n perturbed generator actions at s' (BCQ eq. 13).
-        with torch.no_grad():
+        with torch.no_grad(), self.autocast():
             s2_rep = s2.repeat_interleave(n, dim=1)  # (E, B·n, D)
             a2 = self._perturb(self.actor_target, s2_rep, self._decode(s2_rep, self._prior((E, B * n, L))))
             q2 = self.twin_q(self.critic_target, s2_rep, a2)  # (E, 2, B·n)
             soft = c.lam * q2.min(dim=1).values + (1 - c.lam) * q2.max(dim=1).values  # (E, B·n)
             y = r + c.gamma * (1.0 - terminal) * soft.view(E, B, n).max(dim=2).values  # (E, B)
-        q = self.twin_q(self.critic, s, a)  # (E, 2, B)
+        with self.autocast():
+            q = self.twin_q(self.critic, s, a)  # (E, 2, B)
         critic_loss = ((q - y.unsqueeze(1)) ** 2).mean(dim=2).sum()
         self.critic_opt.zero_grad(set_to_none=True)
         critic_loss.backward()
         self.critic_opt.step()
         # Actor: perturb generator actions towards higher Q_1.
-        with torch.no_grad():
+        with torch.no_grad(), self.autocast():
             sampled = self._decode(s, self._prior((E, B, L)))
-        actor_loss = -self.twin_q(self.critic, s, self._perturb(self.actor, s, sampled))[:, 0].mean(dim=1).sum()
+        with self.autocast():
+            # Q_1 alone: the first twin of each seed (members 0, 2, …), half the passes of both.
+            q1 = self.critic.forward_every(torch.cat([s, self._perturb(self.actor, s, sampled)], dim=-1), 0, 2)
+            actor_loss = -q1.float().squeeze(-1).mean(dim=1).sum()
         self.actor_opt.zero_grad(set_to_none=True)
         actor_loss.backward()
         self.actor_opt.step()

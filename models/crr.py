@@ -19,7 +19,7 @@ from dataclasses import dataclass
 
 import torch
 
-from models.algorithm import Algorithm, AlgorithmConfig
+from models.algorithm import MEMBER_LOSSES, Algorithm, AlgorithmConfig
 from models.ensemble import EnsembleMLP
 from models.squash import LOG_STD_MAX, LOG_STD_MIN, log_prob, squash
 
@@ -62,6 +62,9 @@ class CRR(Algorithm):
     name = "crr"
     config_class = CRRConfig
     precisions = ("fp32", "bf16")
+    #: The paper's search space (§5.1) but the batch size, which one ensemble shares.
+    per_member = ("actor_lr", "critic_lr", "gamma", "beta")
+    member_views = True
 
     def build(self) -> None:
         c, E, D = self.config, self.members, self.state_dim
@@ -69,13 +72,23 @@ class CRR(Algorithm):
         self.critic = EnsembleMLP(2 * E, D + 1, 1, c.hidden)  # member 2e + j: twin j of seed e
         self.critic_target = EnsembleMLP(2 * E, D + 1, 1, c.hidden)
         for e, seed in enumerate(c.seeds):
-            self.actor.reset_member(e, torch.Generator().manual_seed(seed))
+            self.actor.reset_member(e, torch.Generator().manual_seed(seed), self.input_rows(e))
             for j in range(2):
-                self.critic.reset_member(2 * e + j, torch.Generator().manual_seed(1_000 * (j + 1) + seed))
+                self.critic.reset_member(2 * e + j, torch.Generator().manual_seed(1_000 * (j + 1) + seed),
+                                         self.input_rows(e, extra=1))
         self.critic_target.load_state_dict(self.critic.state_dict())
         self.critic_target.requires_grad_(False)
-        self.actor_opt = self.adam(self.actor.parameters(), c.actor_lr)
-        self.critic_opt = self.adam(self.critic.parameters(), c.critic_lr)
+        self.actor_opt = self.adam(self.actor.parameters(), "actor_lr")
+        self.critic_opt = self.adam(self.critic.parameters(), "critic_lr")
+        self._keep_extra(list(range(E)))
+
+    def _keep_extra(self, keep: list[int]) -> None:
+        # γ and β as (E, 1) columns: each member's own return horizon and temperature.
+        self.gamma = self.member_value("gamma").view(-1, 1)
+        self.beta = self.member_value("beta").view(-1, 1)
+
+    def _optimized_modules(self) -> dict[str, list]:
+        return {"actor_opt": [self.actor], "critic_opt": [self.critic]}
 
     def modules(self) -> dict[str, torch.nn.Module]:
         return {"actor": self.actor, "critic": self.critic, "critic_target": self.critic_target}
@@ -100,10 +113,11 @@ class CRR(Algorithm):
         with torch.no_grad(), self.autocast():
             a2 = self._sample(*self._dist(s2), eps[:, :B])
             q_next = self.twin_q(self.critic_target, s2, a2).min(dim=1).values  # (E, B)
-            y = r + c.gamma * (1.0 - terminal) * q_next
+            y = r + self.gamma * (1.0 - terminal) * q_next
         with self.autocast():
             q = self.twin_q(self.critic, s, a)  # (E, 2, B)
-        critic_loss = ((q - y.unsqueeze(1)) ** 2).mean(dim=2).sum()
+        critic_losses = ((q - y.unsqueeze(1)) ** 2).mean(dim=2).sum(dim=1)  # (E,): each seed's twins
+        critic_loss = critic_losses.sum()
         self.critic_opt.zero_grad(set_to_none=True)
         critic_loss.backward()
         self.critic_opt.step()
@@ -118,16 +132,18 @@ class CRR(Algorithm):
                       .min(dim=1).values for k in range(m)]
             adv = q_sa - torch.stack(values).mean(dim=0)
             if c.advantage_type == "exp":
-                weight = torch.exp(adv / c.beta).clamp(max=c.weight_cap)
+                weight = torch.exp(adv / self.beta).clamp(max=c.weight_cap)
             else:
                 weight = (adv > 0).float()
-        actor_loss = -(log_prob(mu, log_std, a) * weight).mean(dim=1).sum()
+        actor_losses = -(log_prob(mu, log_std, a) * weight).mean(dim=1)  # (E,)
+        actor_loss = actor_losses.sum()
         self.actor_opt.zero_grad(set_to_none=True)
         actor_loss.backward()
         self.actor_opt.step()
         self._sync_targets()
         return {"critic_loss": critic_loss.item() / E, "actor_loss": actor_loss.item() / E,
-                "weight_mean": weight.mean().item()}
+                "weight_mean": weight.mean().item(),
+                MEMBER_LOSSES: {"critic_loss": critic_losses.detach(), "actor_loss": actor_losses.detach()}}
 
     def _sync_targets(self) -> None:
         c = self.config

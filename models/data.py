@@ -20,7 +20,7 @@ class TensorData:
 
     s: torch.Tensor  # (N, D') encoded: `inputs.encode` of the raw state
     a: torch.Tensor  # (N, 1)
-    r: torch.Tensor  # (N,)
+    r: torch.Tensor  # (N,), or (R, N): R rewards of the same transitions (members pick theirs)
     s2: torch.Tensor  # (N, D')
     terminal: torch.Tensor  # (N,) 1.0 where s' is terminal (no bootstrap); truncation bootstraps
     inputs: NetworkInput
@@ -48,12 +48,28 @@ def from_transitions(df: pl.DataFrame, inputs: NetworkInput, device: str | torch
                       s2=s2.to(device), terminal=block(["terminal"])[:, 0].to(device), inputs=inputs)
 
 
-class Sampler:
-    """Batches of indices, one independent stream per ensemble member (seeded like a lone run)."""
+def with_rewards(data: TensorData, rewards: list[np.ndarray]) -> TensorData:
+    """The same transitions under R rewards (data.r of shape (R, N)): the members of an ensemble
+    that differ in their reward weights read one row each (`Sampler`'s `reward_rows`)."""
+    r = torch.from_numpy(np.stack([np.asarray(x, dtype=np.float32) for x in rewards]))
+    if r.shape[1] != data.n:
+        raise ValueError(f"rewards for {r.shape[1]} transitions, the data has {data.n}")
+    return TensorData(s=data.s, a=data.a, r=r.to(data.s.device), s2=data.s2, terminal=data.terminal,
+                      inputs=data.inputs)
 
-    def __init__(self, n: int, seeds: list[int], batch_size: int, device: str | torch.device = "cpu"):
+
+class Sampler:
+    """Batches of indices, one independent stream per ensemble member (seeded like a lone run).
+
+    Members may see the data through views of their own: `masks` (E, 1, D') zero the encoded
+    columns a member does not read (an ablation), `reward_rows` (E,) pick each member's reward
+    from an (R, N) data.r (a reward weighting)."""
+
+    def __init__(self, n: int, seeds: list[int], batch_size: int, device: str | torch.device = "cpu",
+                 masks: torch.Tensor | None = None, reward_rows: torch.Tensor | None = None):
         self.n, self.batch_size, self.device = n, batch_size, device
         self.generators = [torch.Generator(device="cpu").manual_seed(10_000 + s) for s in seeds]
+        self.masks, self.reward_rows = masks, reward_rows
 
     def indices(self, steps: int = 1) -> torch.Tensor:
         """(E, steps·B): step k's batch in columns k·B … (k+1)·B − 1. `randint` draws element by
@@ -70,7 +86,11 @@ class Sampler:
         while done < steps:
             k = min(chunk, steps - done)
             idx = self.indices(k)
-            block = [t[idx] for t in (data.s, data.a, data.r, data.s2, data.terminal)]
+            block = [t[idx] for t in (data.s, data.a)]
+            block.append(data.r[self.reward_rows.unsqueeze(1), idx] if data.r.dim() == 2 else data.r[idx])
+            block += [data.s2[idx], data.terminal[idx]]
+            if self.masks is not None:
+                block[0], block[3] = block[0] * self.masks, block[3] * self.masks
             for j in range(k):
                 yield tuple(t[:, j * b:(j + 1) * b] for t in block)
             done += k

@@ -103,6 +103,35 @@ class NetworkInput:
         return cls(tuple(features), None, None, None, tuple(float(x) for x in np.asarray(mean).ravel()),
                    tuple(float(x) for x in np.asarray(std).ravel()))
 
+    def subset(self, features: tuple[str, ...]) -> "NetworkInput":
+        """This encoding restricted to `features` (kept in this one's order): what a policy reading
+        only those features reads, with the same support and statistics (an ablation's members)."""
+        missing = [f for f in features if f not in self.features]
+        if missing:
+            raise ValueError(f"feature(s) {missing} are not among this encoding's {list(self.features)}")
+        keep = tuple(f for f in self.features if f in features)
+        fi = [self.features.index(f) for f in keep]
+        sub = (*keep, HAS_LEADER) if self.gap_clip_m is not None and "dd" in keep else keep
+        ci = [self.columns.index(c) for c in sub]
+
+        def pick(values, rows):
+            return None if values is None else tuple(values[i] for i in rows)
+
+        return NetworkInput(keep, pick(self.low, fi), pick(self.high, fi), self.gap_clip_m, pick(self.mean, ci),
+                            pick(self.std, ci))
+
+    def rows_of(self, other: "NetworkInput") -> list[int]:
+        """Where each of `other`'s encoded columns sits among this encoding's columns; `other` must
+        be this encoding restricted to some of its features (`subset`), statistics included."""
+        expected = self.subset(other.features)
+        if (expected.low is None) != (other.low is None) or expected.gap_clip_m != other.gap_clip_m or not all(
+                np.allclose(a, b, rtol=1e-9, atol=1e-12) for a, b in
+                ((expected.mean, other.mean), (expected.std, other.std), (expected.low or (), other.low or ()),
+                 (expected.high or (), other.high or ()))):
+            raise ValueError(f"the encoding of {list(other.columns)} is not this encoding's restricted to them "
+                             "(another support or other statistics: not built on the same rows)")
+        return [self.columns.index(c) for c in other.columns]
+
     # -- using ----------------------------------------------------------------------------------
     def out_of_support(self, states: np.ndarray) -> np.ndarray:
         """(n,) True where any feature of a raw state (n, len(features)) lies outside its support."""

@@ -82,11 +82,13 @@ class Registry:
 
     def register(self, model, *, dataset_manifest: dict, history: list[dict], profile: str,
                  evaluation: dict | None = None, optuna: dict | None = None,
-                 evaluation_curve: list[dict] | None = None) -> dict:
+                 evaluation_curve: list[dict] | None = None, training: dict | None = None) -> dict:
         """Write the model's checkpoint (named by the sha256 of the bytes written) and its card.
 
         `history` is the training curve (losses per logged step); `evaluation_curve` the SUMO
-        evaluations made during training (rows of epoch, step, member, seed, return, ttc_mean, jerk_mean).
+        evaluations made during training (rows of epoch, step, member, seed, return, ttc_mean, jerk_mean);
+        `training` how it was trained when that is more than its config says (the ensemble of
+        variants it was one part of).
         """
         with tempfile.TemporaryDirectory(prefix="ilsg-register-") as tmp, self._lock():
             written = model.save(Path(tmp) / "model.pt")
@@ -106,7 +108,7 @@ class Registry:
             n = 1 + max((int(_VERSION.match(c["version"])["n"]) for c in cards if c["algorithm"] == model.name),
                         default=0)
             return self._write_card(f"{model.name}-v{n}", model, digest, dataset_manifest, history, profile,
-                                    evaluation, optuna, evaluation_curve)
+                                    evaluation, optuna, evaluation_curve, training)
 
     @contextlib.contextmanager
     def _lock(self):
@@ -121,7 +123,7 @@ class Registry:
                 fcntl.flock(fh, fcntl.LOCK_UN)
 
     def _write_card(self, version: str, model, digest: str, dataset_manifest: dict, history, profile, evaluation,
-                    optuna, evaluation_curve) -> dict:
+                    optuna, evaluation_curve, training=None) -> dict:
         card = {
             "format_version": CARD_FORMAT_VERSION, "version": version, "algorithm": model.name,
             "sha256": digest, "checkpoint": f"checkpoints/{digest}.pt",
@@ -137,6 +139,7 @@ class Registry:
             "mdp_config_hash": dataset_manifest.get("mdp_config_hash"), "profile": profile,
             "optuna": optuna, "code_version": code_version(), "steps": model.steps,
             "training_curve": history, "evaluation_curve": evaluation_curve, "evaluation": evaluation,
+            "training": training,
         }
         write_text_atomic(self._cards() / f"{version}.json", json.dumps(card, indent=2, sort_keys=True))
         return card

@@ -61,6 +61,7 @@ class TD3Config(AlgorithmConfig):
 class TD3(Algorithm):
     name = "td3"
     config_class = TD3Config
+    precisions = ("fp32", "bf16")
 
     def build(self) -> None:
         c, E, D = self.config, self.members, self.state_dim
@@ -75,8 +76,8 @@ class TD3(Algorithm):
         for target, net in ((self.actor_target, self.actor), (self.critic_target, self.critic)):
             target.load_state_dict(net.state_dict())
             target.requires_grad_(False)
-        self.actor_opt = self.adam(self.actor.parameters(), c.actor_lr)
-        self.critic_opt = self.adam(self.critic.parameters(), c.critic_lr)
+        self.actor_opt = self.adam(self.actor.parameters(), "actor_lr")
+        self.critic_opt = self.adam(self.critic.parameters(), "critic_lr")
         self._actor_loss = float("nan")  # the last actor loss, logged between delayed updates
 
     def modules(self) -> dict[str, torch.nn.Module]:
@@ -89,20 +90,23 @@ class TD3(Algorithm):
     def update(self, s, a, r, s2, terminal) -> dict[str, float]:
         c, E = self.config, self.members
         # Critics: TD(0) towards the twin minimum at a smoothed target action.
-        with torch.no_grad():
-            a2 = squash(self.actor_target(s2))  # (E, B, 1)
+        with torch.no_grad(), self.autocast():
+            a2 = squash(self.actor_target(s2).float())  # (E, B, 1)
             eps = (self.noise(a2.shape) * c.policy_noise * HALF_RANGE).clamp(-c.noise_clip * HALF_RANGE,
                                                                                 c.noise_clip * HALF_RANGE)
             q_next = self.twin_q(self.critic_target, s2, (a2 + eps).clamp(LOW, HIGH)).min(dim=1).values  # (E, B)
             y = r + c.gamma * (1.0 - terminal) * q_next
-        q = self.twin_q(self.critic, s, a)  # (E, 2, B)
+        with self.autocast():
+            q = self.twin_q(self.critic, s, a)  # (E, 2, B)
         critic_loss = ((q - y.unsqueeze(1)) ** 2).mean(dim=2).sum()
         self.critic_opt.zero_grad(set_to_none=True)
         critic_loss.backward()
         self.critic_opt.step()
         # Delayed actor and targets (`self.steps` counts this step already, as `fit` does).
         if self.steps % c.policy_delay == 0:
-            actor_loss = -self.twin_q(self.critic, s, self.deterministic(s))[:, 0].mean(dim=1).sum()
+            with self.autocast():
+                q_pi = self.twin_q(self.critic, s, squash(self.actor(s).float()))
+            actor_loss = -q_pi[:, 0].mean(dim=1).sum()
             self.actor_opt.zero_grad(set_to_none=True)
             actor_loss.backward()
             self.actor_opt.step()

@@ -1,5 +1,7 @@
-"""The training benchmark: CRR gradient steps per second per seed, our seeds trained as one
-ensemble next to d3rlpy 2.8.1's CRR on the same data, network sizes and batch, in the same run.
+"""The training benchmarks: CRR's and BCQ's seed-steps per second (one gradient step of one seed),
+our seeds trained as one ensemble next to d3rlpy 2.8.1's same algorithm on the same data, network
+sizes and batch, in the same run; and a tuning generation as one ensemble against its trials one
+after another.
 
 Both sides are timed as their training loops run them, minus logging: ours is `Algorithm.fit`
 (batches gathered on the device a chunk at a time, one `update` per step); d3rlpy's is what its
@@ -11,6 +13,7 @@ elsewhere; without it the d3rlpy figures are None and `d3rlpy_skipped` says why.
 
 from __future__ import annotations
 
+import dataclasses
 import importlib.util
 import logging
 import sys
@@ -19,12 +22,16 @@ import time
 import numpy as np
 import torch
 
+from models.algorithm import DEFAULT_PRECISION
+from models.bcq import BCQ, BCQConfig
 from models.crr import CRR, CRRConfig
 from models.data import TensorData
 from models.inputs import NetworkInput
 from pipelines import features as F
 
 D3RLPY_VERSION = "2.8.1"
+#: Issue #13's goal: our seed-steps/s at least this many times d3rlpy's.
+GOAL_RATIO = 10.0
 #: Steps in a synthetic episode; its last transition is terminal one time in four, else a timeout.
 EPISODE_STEPS = 200
 
@@ -79,14 +86,11 @@ def d3rlpy_crr(arrays: dict[str, np.ndarray], cfg: CRRConfig):
     same standardised arrays (so no observation scaler; actions min-max scaled from our bounds to
     [−1, 1], as its Gaussian policy expects); returns (algo, dataset)."""
     import d3rlpy
-    import structlog
     from d3rlpy.algos import CRRConfig as D3CRRConfig
     from d3rlpy.models.encoders import VectorEncoderFactory
     from d3rlpy.preprocessing import MinMaxActionScaler
 
-    # d3rlpy logs each build step to stdout; keep stdout for the JSON result.
-    structlog.configure(wrapper_class=structlog.make_filtering_bound_logger(logging.WARNING),
-                        logger_factory=structlog.PrintLoggerFactory(sys.stderr))
+    _quiet_d3rlpy()
     dataset = d3rlpy.dataset.MDPDataset(arrays["observations"], arrays["actions"], arrays["rewards"],
                                         arrays["terminals"], timeouts=arrays["timeouts"])
     config = D3CRRConfig(
@@ -104,44 +108,79 @@ def d3rlpy_crr(arrays: dict[str, np.ndarray], cfg: CRRConfig):
     return algo, dataset
 
 
+def d3rlpy_bcq(arrays: dict[str, np.ndarray], cfg: BCQConfig):
+    """d3rlpy's BCQ with our config on its BCQConfig fields (as `d3rlpy_crr`): the same rates,
+    γ, τ, λ, sampled actions and perturbation range (its `action_flexibility` is our Φ on actions
+    scaled to [−1, 1]), twin critics, the actor updated every step, our 2 × `hidden` networks."""
+    import d3rlpy
+    from d3rlpy.algos import BCQConfig as D3BCQConfig
+    from d3rlpy.models.encoders import VectorEncoderFactory
+    from d3rlpy.preprocessing import MinMaxActionScaler
+
+    _quiet_d3rlpy()
+    dataset = d3rlpy.dataset.MDPDataset(arrays["observations"], arrays["actions"], arrays["rewards"],
+                                        arrays["terminals"], timeouts=arrays["timeouts"])
+    enc = VectorEncoderFactory(hidden_units=list(cfg.hidden))
+    config = D3BCQConfig(
+        actor_learning_rate=cfg.actor_lr, critic_learning_rate=cfg.critic_lr, imitator_learning_rate=cfg.imitator_lr,
+        batch_size=cfg.batch_size, gamma=cfg.gamma, tau=cfg.tau, n_critics=2, update_actor_interval=1,
+        lam=cfg.lam, n_action_samples=cfg.n_action_samples, action_flexibility=cfg.max_perturbation,
+        rl_start_step=0, beta=cfg.kl_weight, actor_encoder_factory=enc, critic_encoder_factory=enc,
+        imitator_encoder_factory=enc,
+        action_scaler=MinMaxActionScaler(minimum=np.array([F.ACTION_LOW]), maximum=np.array([F.ACTION_HIGH])),
+    )
+    algo = config.create(device="cpu:0")
+    algo.build_with_dataset(dataset)
+    return algo, dataset
+
+
+def _quiet_d3rlpy() -> None:
+    import structlog
+
+    # d3rlpy logs each build step to stdout; keep stdout for the JSON result.
+    structlog.configure(wrapper_class=structlog.make_filtering_bound_logger(logging.WARNING),
+                        logger_factory=structlog.PrintLoggerFactory(sys.stderr))
+
+
+#: What `bench_train --algo` can time: our class and config, d3rlpy's builder.
+ALGOS = {"crr": (CRR, CRRConfig, d3rlpy_crr), "bcq": (BCQ, BCQConfig, d3rlpy_bcq)}
+
+
 def _best_rate(best: dict[str, float], name: str, steps: int, run) -> None:
     t0 = time.perf_counter()
     run()
     best[name] = max(best.get(name, 0.0), steps / (time.perf_counter() - t0))
 
 
-def bench_train(seeds: int = 5, steps: int = 20, repeats: int = 5, batch_size: int = 256,
-                hidden: tuple[int, ...] = (256, 256), transitions: int = 30_000, bf16: bool = True,
-                d3rlpy: bool | None = None) -> dict:
-    """Our CRR (`seeds` members, fp32 and, with `bf16`, bfloat16 autocast) and d3rlpy's, `steps`
-    gradient steps per turn, best of `repeats` interleaved turns each. `d3rlpy`: None runs it when
-    installed, True requires it, False leaves it out."""
+def bench_train(algo: str = "crr", seeds: int = 5, steps: int = 20, repeats: int = 5, batch_size: int = 256,
+                hidden: tuple[int, ...] = (256, 256), transitions: int = 30_000, d3rlpy: bool | None = None) -> dict:
+    """Our `algo` (`seeds` members as one ensemble, in each precision it has) and d3rlpy's, `steps`
+    gradient steps per turn, best of `repeats` interleaved turns each. Counted honestly: an
+    ensemble step is `seeds` seed-steps (one gradient step of each member), d3rlpy trains one
+    model, so its steps are seed-steps; `ratio` compares seed-steps/s at our default precision.
+    `d3rlpy`: None runs it when installed, True requires it, False leaves it out."""
+    if algo not in ALGOS:
+        raise ValueError(f"no training benchmark for {algo!r}; known: {', '.join(ALGOS)}")
+    cls, config_class, d3_builder = ALGOS[algo]
     missing = d3rlpy_missing()
     if d3rlpy and missing:
         raise RuntimeError(missing)
     run_d3 = d3rlpy is not False and missing is None
     arrays = standardise(bench_data(transitions))
     data = tensor_data(arrays)
-    cfg = CRRConfig(seeds=tuple(range(seeds)), batch_size=batch_size, hidden=tuple(hidden))
-    ours = {"fp32": CRR(cfg, data.inputs)}
-    if bf16:
-        ours["bf16"] = CRR(cfg, data.inputs, precision="bf16")
+    cfg = config_class(seeds=tuple(range(seeds)), batch_size=batch_size, hidden=tuple(hidden))
+    ours = {p: cls(cfg, data.inputs, precision=p) for p in cls.precisions}
     warmup = max(3, steps // 4)
     for model in ours.values():
         model.fit(data, warmup, log_every=10 ** 9)
     if run_d3:
-        algo, dataset = d3rlpy_crr(arrays, cfg)
-        batches = [dataset.sample_transition_batch(batch_size) for _ in range(steps)]
-        for batch in batches[:warmup]:
-            algo.update(batch)
+        d3, dataset = d3_builder(arrays, cfg)
+        for _ in range(warmup):
+            d3.update(dataset.sample_transition_batch(batch_size))
 
         def d3_loop():  # what d3rlpy's `fitter` does per step, less its logger
             for _ in range(steps):
-                algo.update(dataset.sample_transition_batch(batch_size))
-
-        def d3_update():
-            for batch in batches:
-                algo.update(batch)
+                d3.update(dataset.sample_transition_batch(batch_size))
 
     best: dict[str, float] = {}
     for _ in range(repeats):
@@ -149,27 +188,68 @@ def bench_train(seeds: int = 5, steps: int = 20, repeats: int = 5, batch_size: i
             _best_rate(best, name, steps, lambda: model.fit(data, steps, log_every=10 ** 9))
         if run_d3:
             _best_rate(best, "d3rlpy", steps, d3_loop)
-            _best_rate(best, "d3rlpy_update", steps, d3_update)
-    per_seed = best["fp32"] * seeds
-    out = {"steps_per_s_per_seed": round(per_seed, 1), "seeds": seeds, "batch_size": batch_size,
-           "hidden": list(hidden), "d3rlpy_steps_per_s": None, "ratio": None,
-           "bf16_steps_per_s_per_seed": round(best["bf16"] * seeds, 1) if bf16 else None, "bf16_ratio": None,
-           "d3rlpy_update_steps_per_s": None, "steps": steps, "repeats": repeats, "transitions": transitions,
-           "threads": torch.get_num_threads(), "torch": torch.__version__, "d3rlpy": None,
+    default = DEFAULT_PRECISION if DEFAULT_PRECISION in ours else "fp32"
+    by_precision = {p: {"ensemble_steps_per_s": round(best[p], 1), "seed_steps_per_s": round(best[p] * seeds, 1),
+                        "ratio": round(best[p] * seeds / best["d3rlpy"], 2) if run_d3 else None} for p in ours}
+    out = {"algo": algo, "precision": default, **{k: by_precision[default][k] for k in
+                                                  ("seed_steps_per_s", "ensemble_steps_per_s", "ratio")},
+           "d3rlpy_steps_per_s": round(best["d3rlpy"], 1) if run_d3 else None, "goal_ratio": GOAL_RATIO,
+           "by_precision": by_precision, "seeds": seeds, "batch_size": batch_size, "hidden": list(hidden),
+           "steps": steps, "repeats": repeats, "transitions": transitions, "threads": torch.get_num_threads(),
+           "torch": torch.__version__, "d3rlpy": None,
            "d3rlpy_skipped": None if run_d3 else (missing or "left out (d3rlpy=False)")}
     if run_d3:
         from importlib.metadata import version
 
-        d3 = best["d3rlpy"]
-        out.update(d3rlpy_steps_per_s=round(d3, 1), ratio=round(per_seed / d3, 2),
-                   d3rlpy_update_steps_per_s=round(best["d3rlpy_update"], 1), d3rlpy=version("d3rlpy"))
-        if bf16:
-            out["bf16_ratio"] = round(best["bf16"] * seeds / d3, 2)
+        out["d3rlpy"] = version("d3rlpy")
     return out
+
+
+def bench_tune(trials: int = 16, seeds: int = 2, steps: int = 50, transitions: int = 30_000,
+               hidden: tuple[int, ...] = (256, 256), precision: str | None = None, seed: int = 0) -> dict:
+    """One tuning generation's training: `trials` trials of the paper's search space (asked from
+    a TPE study as `models.tuning` asks them), `seeds` seeds each, `steps` gradient steps, trained
+    as the tuner does (one ensemble per batch size, a learning rate, γ and β per member) against
+    the same trials one after another (each its own CRR of `seeds` members) in the same process.
+    Training only: the SUMO evaluations between rungs run apart (`pipelines.evaluation`)."""
+    import optuna
+
+    from models.tuning import _by_batch_size
+
+    precision = precision or DEFAULT_PRECISION
+    data = tensor_data(standardise(bench_data(transitions)))
+    optuna.logging.set_verbosity(optuna.logging.WARNING)
+    study = optuna.create_study(direction="maximize", sampler=optuna.samplers.TPESampler(seed=seed))
+    groups = _by_batch_size([study.ask() for _ in range(trials)])
+    base = CRRConfig(hidden=tuple(hidden))
+
+    def together():
+        for batch_size, group in groups.items():
+            config = dataclasses.replace(base, batch_size=batch_size, seeds=tuple(range(seeds)) * len(group))
+            params = tuple({k: v for k, v in p.items() if k != "batch_size"} for _, p in group for _ in range(seeds))
+            CRR(config, data.inputs, member_params=params, precision=precision).fit(data, steps, log_every=10 ** 9)
+
+    def one_by_one():
+        for group in groups.values():
+            for _, p in group:
+                CRR(dataclasses.replace(base, seeds=tuple(range(seeds)), **p), data.inputs,
+                    precision=precision).fit(data, steps, log_every=10 ** 9)
+
+    times = {}
+    for name, run in (("sequential", one_by_one), ("ensemble", together)):
+        t0 = time.perf_counter()
+        run()
+        times[name] = time.perf_counter() - t0
+    per_hour = {k: round(trials / v * 3600, 1) for k, v in times.items()}
+    return {"trials": trials, "seeds": seeds, "steps": steps, "precision": precision,
+            "batch_size_groups": {str(b): len(g) for b, g in sorted(groups.items())},
+            "ensemble_trials_per_hour": per_hour["ensemble"], "sequential_trials_per_hour": per_hour["sequential"],
+            "ratio": round(per_hour["ensemble"] / per_hour["sequential"], 2),
+            "ensemble_s": round(times["ensemble"], 2), "sequential_s": round(times["sequential"], 2),
+            "hidden": list(hidden), "threads": torch.get_num_threads(), "torch": torch.__version__}
 
 
 if __name__ == "__main__":  # python -m models.training_speed: the `make bench` figures without the CLI
     import json
 
     print(json.dumps(bench_train()))
-

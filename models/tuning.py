@@ -1,19 +1,31 @@
 """Optuna tuning of CRR over the paper's search space (§5.1): actor and critic learning rates,
-batch size, γ and β. The objective is the mean over seeds of the evaluation return after each
-epoch (`evaluate`, passed in: the SUMO side gives short episodes in the environment that hands
-the ego over where the data begins, `pipelines.evaluation.training_episodes`, so a policy that
-stalls there scores its low-speed penalties); intermediate values feed the pruner. The study's
-storage is passed in too (`pipelines.learning.studies`): running again continues it.
+batch size, γ and β — the paper's 100 trials, spent where they tell.
+
+- **Generations as one ensemble.** `generation` trials are asked from the study at once (ask/tell,
+  the same TPE sampler and search space) and trained as one ensemble of trials × seeds members,
+  each member with its trial's learning rates, γ and β (`member_params`; a member trains exactly
+  as its lone run would). Members share a batch size, so a generation is split into one ensemble
+  per batch size. A pruned trial's members leave the ensemble (`keep_members`).
+- **A pruned budget.** The trials are evaluated after the epochs of the schedule (`rungs`:
+  `min_epochs`·ηᵏ, and the last epoch) and Optuna's successive-halving pruner stops those in the
+  worse part of their rung; the search runs on `seeds` seeds per trial, fewer than the final
+  retrain's (the profile says both); each choice is recorded in the study's user attributes.
+- The objective is the mean over a trial's seeds of the evaluation return at its last rung
+  (`evaluate`, passed in: the SUMO side gives short episodes in the environment that hands the
+  ego over where the data begins, so a policy that stalls there scores its low-speed penalties).
+- The study's storage is passed in (`pipelines.learning.studies`): running again continues it,
+  and tuning holds the data root's writer lock, so a study never holds more finished trials than
+  asked for.
 """
 
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
 import optuna
-from optuna.study import MaxTrialsCallback
 
 from models.crr import CRR, CRRConfig
 from models.data import TensorData
@@ -21,15 +33,37 @@ from models.training import Evaluate
 from pipelines.paths import DataRoot
 from pipelines.writer_lock import one_writer
 
+FINISHED = (optuna.trial.TrialState.COMPLETE, optuna.trial.TrialState.PRUNED)
+
 
 @dataclass(frozen=True)
 class TuningConfig:
     """Sizes of a tuning run (from the profile)."""
 
+    #: Finished trials the study should hold (the paper: 100).
     trials: int
+    #: Seeds per trial during the search (the final retrain uses the profile's `train_seeds`).
     seeds: int
+    #: Epochs × gradient steps of a trial that is never pruned (the paper: 250 × 200).
     epochs: int
     steps_per_epoch: int
+    #: Trials asked at once and trained as one ensemble (per batch size).
+    generation: int = 1
+    #: The first rung of the evaluation schedule (epochs) and the reduction factor η of successive halving.
+    min_epochs: int = 1
+    reduction_factor: int = 3
+
+    def rungs(self) -> list[int]:
+        """Epochs after which the trials are evaluated (1-based): min_epochs·ηᵏ up to the last epoch."""
+        out, r = [], max(1, self.min_epochs)
+        while r < self.epochs:
+            out.append(r)
+            r *= self.reduction_factor
+        return [*out, self.epochs]
+
+    def pruner(self) -> optuna.pruners.BasePruner:
+        return optuna.pruners.SuccessiveHalvingPruner(min_resource=max(1, self.min_epochs),
+                                                      reduction_factor=self.reduction_factor)
 
 
 def search_space(trial: optuna.Trial) -> dict:
@@ -44,43 +78,83 @@ def search_space(trial: optuna.Trial) -> dict:
 
 
 def tune(data: TensorData, cfg: TuningConfig, storage, study_name: str, evaluate: Evaluate,
-         root: DataRoot, base: CRRConfig = CRRConfig(), callbacks: list | None = None) -> optuna.Study:
-    """Run trials until the study holds `cfg.trials` finished ones (a re-run resumes), under the
-    data root's writer lock (`pipelines.writer_lock`: a second tuner of the same root is refused
-    with who holds it), so a study never holds more than `cfg.trials` finished trials."""
+         root: DataRoot, base: CRRConfig = CRRConfig(), callbacks: list | None = None,
+         precision: str = "fp32") -> optuna.Study:
+    """Run generations until the study holds `cfg.trials` finished trials (a re-run resumes), under
+    the data root's writer lock (`pipelines.writer_lock`: a second tuner of the same root is
+    refused with who holds it). `callbacks(study, frozen_trial)` after each finished trial."""
     with one_writer(root, f"ilsg tune {study_name}"):
-        return _tune(data, cfg, storage, study_name, evaluate, base, callbacks)
+        return _tune(data, cfg, storage, study_name, evaluate, base, callbacks or [], precision)
 
 
-def _tune(data, cfg, storage, study_name, evaluate, base, callbacks) -> optuna.Study:
+def _tune(data, cfg: TuningConfig, storage, study_name, evaluate, base, callbacks, precision) -> optuna.Study:
     # The sampler and pruner are not stored with the study (STACK-NOTES): pass them every time.
     study = optuna.create_study(study_name=study_name, storage=storage, direction="maximize",
                                 load_if_exists=True, sampler=optuna.samplers.TPESampler(seed=0),
-                                pruner=optuna.pruners.MedianPruner(n_startup_trials=2, n_warmup_steps=0))
+                                pruner=cfg.pruner())
     # A trial still RUNNING now was left by a process that died (kill -9): no other writer can be
     # running it while this one holds the lock, and a journal has no heartbeat to expire it.
     for t in study.get_trials(deepcopy=False, states=(optuna.trial.TrialState.RUNNING,)):
         study.tell(t.number, state=optuna.trial.TrialState.FAIL)
+    study.set_user_attr("schedule", {"generation": cfg.generation, "seeds_per_trial": cfg.seeds,
+                                     "rungs": cfg.rungs(), "pruner": "successive_halving",
+                                     "reduction_factor": cfg.reduction_factor, "min_epochs": cfg.min_epochs,
+                                     "steps_per_epoch": cfg.steps_per_epoch, "precision": precision})
+    while True:
+        done = len(study.get_trials(deepcopy=False, states=FINISHED))
+        if done >= cfg.trials:
+            return study
+        trials = [study.ask() for _ in range(min(cfg.generation, cfg.trials - done))]
+        for batch_size, group in _by_batch_size(trials).items():
+            _run_group(study, group, batch_size, data, cfg, evaluate, base, callbacks, precision)
 
-    def objective(trial: optuna.Trial) -> float:
-        params = search_space(trial)
-        config = dataclasses.replace(base, seeds=tuple(range(cfg.seeds)), **params)
-        model = CRR(config, data.inputs)
-        score = float("nan")
-        for epoch in range(cfg.epochs):
-            model.fit(data, cfg.steps_per_epoch)
-            evals = evaluate(model)
-            score = float(np.mean([e["return"] for e in evals]))
-            trial.report(score, epoch)
-            trial.set_user_attr(f"epoch{epoch}", evals)
-            if trial.should_prune():
-                raise optuna.TrialPruned()
-        return score
 
-    finished = (optuna.trial.TrialState.COMPLETE, optuna.trial.TrialState.PRUNED)
-    done = sum(t.state in finished for t in study.trials)
-    if done < cfg.trials:
-        # The cap is checked after every trial against the storage, not only counted here.
-        cap = MaxTrialsCallback(cfg.trials, states=finished)
-        study.optimize(objective, n_trials=cfg.trials - done, callbacks=[cap, *(callbacks or [])])
-    return study
+def _by_batch_size(trials: list[optuna.Trial]) -> dict[int, list[tuple[optuna.Trial, dict]]]:
+    groups: dict[int, list] = {}
+    for t in trials:
+        params = search_space(t)
+        groups.setdefault(params["batch_size"], []).append((t, params))
+    return groups
+
+
+def _run_group(study, group, batch_size: int, data: TensorData, cfg: TuningConfig, evaluate: Evaluate,
+               base: CRRConfig, callbacks: list[Callable], precision: str) -> None:
+    """One ensemble for the trials of one batch size: trial i's seed s is member i·S + s."""
+    S = cfg.seeds
+    config = dataclasses.replace(base, batch_size=batch_size, seeds=tuple(range(S)) * len(group))
+    member_params = tuple({k: v for k, v in params.items() if k != "batch_size"} for _, params in group
+                          for _ in range(S))
+    model = CRR(config, data.inputs, member_params=member_params, precision=precision)
+    alive = list(range(len(group)))  # trials still in the ensemble, in member order
+    rungs, done_epochs = cfg.rungs(), 0
+    for rung in rungs:
+        model.fit(data, (rung - done_epochs) * cfg.steps_per_epoch)
+        done_epochs = rung
+        evals = evaluate(model)
+        keep = []
+        for pos, i in enumerate(alive):
+            trial, rows = group[i][0], evals[pos * S:(pos + 1) * S]
+            score = float(np.mean([r["return"] for r in rows]))
+            trial.report(score, rung)
+            trial.set_user_attr(f"epoch{rung - 1}", [{**r, "member": s} for s, r in enumerate(rows)])
+            if rung == rungs[-1]:
+                _finish(study, trial, callbacks, value=score)
+            elif trial.should_prune():
+                _finish(study, trial, callbacks, state=optuna.trial.TrialState.PRUNED)
+            else:
+                keep.append(pos)
+        if not keep:
+            return
+        if len(keep) < len(alive):
+            model.keep_members([pos * S + s for pos in keep for s in range(S)])
+            alive = [alive[pos] for pos in keep]
+
+
+def _finish(study, trial, callbacks, value: float | None = None, state=None) -> None:
+    if value is not None:
+        study.tell(trial, value)
+    else:
+        study.tell(trial, state=state)
+    frozen = study.trials[trial.number]
+    for cb in callbacks:
+        cb(study, frozen)

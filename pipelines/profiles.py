@@ -32,12 +32,18 @@ class Profile:
     #: Gradient steps of one training run (paper: 250 epochs x 200 steps), and seeds trained together.
     train_steps: int
     train_seeds: int
-    #: Optuna: trials, epochs × steps per epoch of each trial, SUMO episodes per evaluation
-    #: (paper: 100 trials of 5 seeds; seeds per trial are `train_seeds`).
+    #: Optuna: trials, epochs × steps per epoch of a trial never pruned, SUMO episodes per
+    #: evaluation (paper: 100 trials, 250 × 200), seeds per trial during the search (the final
+    #: retrain has `train_seeds`), trials asked at once and trained as one ensemble, and the
+    #: successive-halving schedule: first rung (epochs) and reduction factor η (`models.tuning`).
     tune_trials: int
     tune_epochs: int
     tune_steps_per_epoch: int
     tune_eval_episodes: int
+    tune_seeds: int
+    tune_generation: int
+    tune_min_epochs: int
+    tune_reduction_factor: int
     #: Epochs of a training run (`train_steps` split evenly): after each, `train_eval_episodes`
     #: short SUMO episodes per seed give the training curve of the paper's Fig. 5.
     train_epochs: int
@@ -68,6 +74,7 @@ PROFILES: dict[str, Profile] = {
                      eval_duration_s=240.0, eval_warmup_s=60.0, eval_seeds=1, eval_workers=1,
                      train_steps=50, train_seeds=1,
                      tune_trials=2, tune_epochs=1, tune_steps_per_epoch=10, tune_eval_episodes=1,
+                     tune_seeds=1, tune_generation=2, tune_min_epochs=1, tune_reduction_factor=3,
                      train_epochs=1, train_eval_episodes=1, td3_env_steps=60, td3_start_steps=30,
                      mprs=(0.0, 1.0), volumes=("medium",), ablation_train_steps=20, reward_weights=(1.0,),
                      delay_sweep=(2,), packet_loss_sweep=(0.2,), noise_sweep=(0.5,), decision_samples=200),
@@ -75,6 +82,7 @@ PROFILES: dict[str, Profile] = {
                      eval_duration_s=600.0, eval_warmup_s=120.0, eval_seeds=2, eval_workers=2,
                      train_steps=1500, train_seeds=2,
                      tune_trials=4, tune_epochs=2, tune_steps_per_epoch=200, tune_eval_episodes=1,
+                     tune_seeds=2, tune_generation=4, tune_min_epochs=1, tune_reduction_factor=3,
                      train_epochs=3, train_eval_episodes=1, td3_env_steps=1500, td3_start_steps=500,
                      mprs=(0.0, 0.5, 1.0), volumes=("low", "high"), ablation_train_steps=600,
                      reward_weights=(0.5, 1.0), delay_sweep=(2,), packet_loss_sweep=(0.2,), noise_sweep=(0.5,),
@@ -83,6 +91,7 @@ PROFILES: dict[str, Profile] = {
                      eval_duration_s=3600.0, eval_warmup_s=300.0, eval_seeds=5, eval_workers=2,
                      train_steps=50_000, train_seeds=5,
                      tune_trials=100, tune_epochs=250, tune_steps_per_epoch=200, tune_eval_episodes=3,
+                     tune_seeds=2, tune_generation=16, tune_min_epochs=10, tune_reduction_factor=3,
                      train_epochs=250, train_eval_episodes=3, td3_env_steps=50_000, td3_start_steps=5_000,
                      mprs=(0.0, 0.25, 0.5, 0.75, 1.0), volumes=("low", "medium", "high"),
                      ablation_train_steps=50_000, reward_weights=(0.25, 0.5, 1.0, 2.0),

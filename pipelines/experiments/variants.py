@@ -1,7 +1,7 @@
 """What E3 (ablations) and E4 (reward weights) share: a CRR retrained per variant of the MDP —
 the dataset's own drops rebuilt under the variant's config from their raw lake partitions, the
-champion's hyperparameters, the one training recipe — each registered as its own version with
-its variant dataset, then all evaluated in the same SUMO runs."""
+champion's hyperparameters, the one training recipe, all variants trained as one ensemble — each
+registered as its own version with its variant dataset, then all evaluated in the same SUMO runs."""
 
 from __future__ import annotations
 
@@ -15,7 +15,7 @@ from pipelines.drops.mdp import build_transitions
 from pipelines.evaluation.runs import EpisodeSpec
 from pipelines.experiments.common import Inputs, Outcome, finish, run_episodes
 from pipelines.lake import DROP_MANIFEST, RAW_SIGNAL_TIMING, RAW_TRAJECTORIES
-from pipelines.learning.recipe import offline_version
+from pipelines.learning.recipe import offline_variants
 from pipelines.reports.document import Experiment as Results
 
 
@@ -30,22 +30,28 @@ def _raw_drops(inputs: Inputs) -> dict[str, tuple]:
 
 
 def retrain(inputs: Inputs, variants: dict[str, dict]) -> dict[str, dict]:
-    """One CRR per variant (name → {mdp_variant, w1, w2, w3, …}); returns the variants with their
-    `model_version` and `dataset_id`."""
+    """One CRR per variant (name → {mdp_variant, w1, w2, w3, …}), all trained as one ensemble
+    (`recipe.offline_variants`: each variant's members read its own features and reward); returns
+    the variants with their `model_version` and `dataset_id`."""
     prof, base_cfg = inputs.profile, inputs.mdp
     champion = Registry(inputs.root).card(inputs.champion)
     params = {k: v for k, v in champion["hyperparameters"].items() if k not in ("seeds", "device")}
     params["hidden"] = tuple(params["hidden"])
-    raw, out = _raw_drops(inputs), {}
-    for i, (name, v) in enumerate(variants.items(), 1):
+    raw, datasets = _raw_drops(inputs), {}
+    for name, v in variants.items():
         reward = replace(base_cfg.reward, w1=v["w1"], w2=v["w2"], w3=v["w3"])
         cfg = dataclasses.replace(base_cfg, reward=reward).variant(v["mdp_variant"])
         parts = {d: build_transitions(t, s, meta, cfg).transitions for d, (t, s, meta, _) in raw.items()}
-        ds = build_dataset(parts, {d: h for d, (*_, h) in raw.items()}, cfg, prof.name,
-                           inputs.dataset.manifest.get("site"))
-        write_dataset(inputs.root, ds, variant_table(name))
-        _, card = offline_version(inputs.root, prof, ds, "crr", params=params, optuna=champion.get("optuna"),
-                                  steps=prof.ablation_train_steps, epochs=1, eval_episodes=0)
+        datasets[name] = build_dataset(parts, {d: h for d, (*_, h) in raw.items()}, cfg, prof.name,
+                                       inputs.dataset.manifest.get("site"))
+        write_dataset(inputs.root, datasets[name], variant_table(name))
+    inputs.log(f"{len(datasets)} variant datasets built; training them as one ensemble of "
+               f"{len(datasets) * prof.train_seeds} members for {prof.ablation_train_steps} steps")
+    cards = offline_variants(inputs.root, prof, datasets, params=params, optuna=champion.get("optuna"),
+                             steps=prof.ablation_train_steps)
+    out = {}
+    for i, (name, v) in enumerate(variants.items(), 1):
+        ds, card = datasets[name], cards[name]
         out[name] = {**v, "model_version": card["version"], "dataset_id": ds.dataset_id}
         inputs.log(f"[{i}/{len(variants)}] variant {name}: features {','.join(ds.manifest['state_features'])} "
                    f"-> {card['version']}")

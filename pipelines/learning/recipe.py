@@ -9,11 +9,18 @@ policy's own control zone (`pipelines.evaluation.training_episodes.curve_evaluat
 
 from __future__ import annotations
 
+import contextlib
 from collections.abc import Callable
+
+import polars as pl
+
 from models import algorithm_class
-from models.data import network_input, training_split
+from models.algorithm import precision_for
+from models.crr import CRR, CRRConfig
+from models.data import from_transitions, network_input, training_split, with_rewards
 from models.registry import Registry
 from models.training import TrainingRun, train_offline, train_online_run
+from pipelines import features as F
 from pipelines.drops.dataset import Dataset
 from pipelines.evaluation.training_episodes import curve_evaluator, training_scenario
 from pipelines.learning.studies import StudyStore
@@ -23,42 +30,56 @@ from pipelines.profiles import Profile
 Progress = Callable[[int, int, list[dict]], None]
 
 
-def _evaluator(root: DataRoot, ds: Dataset, episodes: int):
-    return curve_evaluator(episodes, home=str(root.home), site=ds.manifest.get("site")) if episodes else None
+@contextlib.contextmanager
+def _evaluator(root: DataRoot, profile: Profile, ds: Dataset, episodes: int):
+    """The curve's evaluation (None without episodes), its episodes in the profile's `eval_workers`
+    processes, ended when the run is."""
+    ev = curve_evaluator(episodes, home=str(root.home), site=ds.manifest.get("site"),
+                         workers=profile.eval_workers) if episodes else None
+    try:
+        yield ev
+    finally:
+        if ev is not None:
+            ev.close()
 
 
-def _register(root: DataRoot, profile: Profile, ds: Dataset, run: TrainingRun, optuna: dict | None) -> dict:
+def _register(root: DataRoot, profile: Profile, ds: Dataset, run: TrainingRun, optuna: dict | None,
+              training: dict | None = None) -> dict:
     return Registry(root).register(run.model, dataset_manifest=ds.manifest, history=run.history, profile=profile.name,
                                    optuna=optuna, evaluation_curve=run.evaluation_curve,
-                                   evaluation=run.card_evaluation())
+                                   evaluation=run.card_evaluation(), training=training)
 
 
 def offline_version(root: DataRoot, profile: Profile, ds: Dataset, algo: str, *, params: dict | None = None,
                     optuna: dict | None = None, steps: int | None = None, epochs: int | None = None,
                     eval_episodes: int | None = None, seeds: tuple[int, ...] | None = None,
-                    register: bool = True, progress: Progress | None = None) -> tuple[TrainingRun, dict | None]:
+                    register: bool = True, progress: Progress | None = None,
+                    precision: str | None = None) -> tuple[TrainingRun, dict | None]:
     """Train an offline algorithm (crr, bc, bcq) on `ds`'s training split with `params` over its
-    config's defaults; register it unless `register` is False. Returns the run and the card."""
+    config's defaults, in `precision` (default `models.algorithm.DEFAULT_PRECISION` where the
+    algorithm has it); register it unless `register` is False. Returns the run and the card."""
     data = training_split(ds)
     cls = algorithm_class(algo)
     config = cls.config_class(seeds=seeds or tuple(range(profile.train_seeds)), **(params or {}))
-    model = cls(config, data.inputs)
+    model = cls(config, data.inputs, precision=precision_for(cls, precision))
     episodes = profile.train_eval_episodes if eval_episodes is None else eval_episodes
-    run = train_offline(model, data, steps or profile.train_steps, epochs or profile.train_epochs,
-                        _evaluator(root, ds, episodes), progress)
+    with _evaluator(root, profile, ds, episodes) as evaluate:
+        run = train_offline(model, data, steps or profile.train_steps, epochs or profile.train_epochs, evaluate,
+                            progress)
     return run, (_register(root, profile, ds, run, optuna) if register else None)
 
 
 def online_version(root: DataRoot, profile: Profile, ds: Dataset, *, steps: int | None = None,
                    eval_episodes: int | None = None, seeds: tuple[int, ...] | None = None, register: bool = True,
-                   progress: Progress | None = None) -> tuple[TrainingRun, dict | None]:
+                   progress: Progress | None = None, precision: str | None = None) -> tuple[TrainingRun, dict | None]:
     """TD3 online in the SUMO environment, in `ds`'s control zone and reading states through
     `ds`'s encoding (as the offline policies do), `steps` environment steps per seed."""
     from models.online import OnlineConfig
     from models.td3 import TD3, TD3Config
     from pipelines.simulation.gym_env import SpeedGuidanceEnv
 
-    model = TD3(TD3Config(seeds=seeds or tuple(range(profile.train_seeds))), network_input(ds))
+    model = TD3(TD3Config(seeds=seeds or tuple(range(profile.train_seeds))), network_input(ds),
+                precision=precision_for(TD3, precision))
     n = steps or profile.td3_env_steps
     config = OnlineConfig(steps=n, start_steps=min(profile.td3_start_steps, n), log_every=max(1, n // 50))
     scenario = training_scenario(model, ds.manifest.get("site"))
@@ -67,7 +88,8 @@ def online_version(root: DataRoot, profile: Profile, ds: Dataset, *, steps: int 
         return SpeedGuidanceEnv(scenario=scenario, home=str(root.home))
 
     episodes = profile.train_eval_episodes if eval_episodes is None else eval_episodes
-    run = train_online_run(model, env, config, _evaluator(root, ds, episodes), progress)
+    with _evaluator(root, profile, ds, episodes) as evaluate:
+        run = train_online_run(model, env, config, evaluate, progress)
     return run, (_register(root, profile, ds, run, None) if register else None)
 
 
@@ -82,17 +104,77 @@ def study_path(root: DataRoot, name: str) -> str:
 
 
 def tune_crr(root: DataRoot, profile: Profile, ds: Dataset, name: str, *, trials: int | None = None,
-             callbacks: list | None = None):
-    """The Optuna study of CRR on `ds` (continued up to `trials`, default the profile's)."""
-    from models.tuning import TuningConfig, tune
+             callbacks: list | None = None, workers: int = 1):
+    """The Optuna study of CRR on `ds` (continued up to `trials`, default the profile's), in `workers`
+    processes sharing the study's storage (`pipelines.learning.workers`); `callbacks` see every trial.
+    Another process (a worker, or `ilsg tune` on another machine) may take the study's last trials:
+    this one then returns the study as it is."""
+    import optuna
 
-    cfg = TuningConfig(trials=trials or profile.tune_trials, seeds=profile.train_seeds, epochs=profile.tune_epochs,
-                       steps_per_epoch=profile.tune_steps_per_epoch)
-    return tune(training_split(ds), cfg, StudyStore(root).storage(name), name,
-                _evaluator(root, ds, profile.tune_eval_episodes), root, callbacks=callbacks)
+    from models.tuning import TuningConfig, tune
+    from pipelines.learning.studies import StudyFull, release_unrun
+    from pipelines.learning.workers import in_workers
+
+    n = trials or profile.tune_trials
+    if workers > 1:
+        return in_workers(root, name, workers, tune_crr, (root, profile, ds, name), {"trials": n}, callbacks)
+    cfg = TuningConfig(trials=n, seeds=profile.tune_seeds, epochs=profile.tune_epochs,
+                       steps_per_epoch=profile.tune_steps_per_epoch, generation=profile.tune_generation,
+                       min_epochs=profile.tune_min_epochs, reduction_factor=profile.tune_reduction_factor)
+    store = StudyStore(root)
+    try:
+        with _evaluator(root, profile, ds, profile.tune_eval_episodes) as evaluate:
+            return tune(training_split(ds), cfg, store.storage(name, trials=n), name, evaluate, root,
+                        callbacks=callbacks, precision=precision_for(CRR))
+    except StudyFull:
+        release_unrun(store.storage(name), name)
+        return optuna.load_study(study_name=name, storage=store.storage(name))
 
 
 def study_lineage(study, name: str, storage: str) -> dict:
     """What a version trained from a study's best trial records in its card."""
     return {"study": name, "storage": str(storage), "trial": study.best_trial.number, "value": study.best_value,
-            "params": study.best_params}
+            "params": study.best_params, "schedule": study.user_attrs.get("schedule")}
+
+
+def offline_variants(root: DataRoot, profile: Profile, datasets: dict[str, Dataset], *, params: dict | None = None,
+                     optuna: dict | None = None, steps: int | None = None, seeds: tuple[int, ...] | None = None,
+                     progress: Progress | None = None, precision: str | None = None) -> dict[str, dict]:
+    """One CRR per variant dataset (E3's ablations, E4's reward weights), trained as one ensemble:
+    the variants' datasets must hold the same training transitions and differ only in the state
+    features they keep and their reward, so each variant's members read their own features
+    (`member_inputs`) and their own reward (`member_rewards`) from the widest one's tensors —
+    exactly what training on the variant's own dataset would do (tests/models/test_member_ensembles).
+    Each variant is registered as its own version with its own dataset; returns name → card."""
+    names = list(datasets)
+    widest = max(names, key=lambda n: len(datasets[n].manifest["state_features"]))
+    train = {n: d.transitions.filter(pl.col("split") == "train") for n, d in datasets.items()}
+    key = train[widest].select("episode_id", "step", "a", "terminal")
+    for n in names:
+        features = datasets[n].manifest["state_features"]
+        missing = sorted(set(features) - set(datasets[widest].manifest["state_features"]))
+        if missing:
+            raise ValueError(f"variant {n} reads {missing}, which variant {widest} does not: no ensemble holds both")
+        same = [*features, *(f + F.NEXT_SUFFIX for f in features)]
+        if not (train[n].select(key.columns).equals(key) and train[n].select(same).equals(train[widest].select(same))):
+            raise ValueError(f"variant {n}'s training transitions are not variant {widest}'s: train them apart")
+    base = from_transitions(train[widest], network_input(datasets[widest]))
+    data = with_rewards(base, [train[n]["r"].to_numpy() for n in names])
+    encodings = {n: network_input(datasets[n]) for n in names}
+    for n, enc in encodings.items():
+        base.inputs.rows_of(enc)  # the variant's own encoding is the widest one's restricted to its features
+    seeds = seeds or tuple(range(profile.train_seeds))
+    members = [(k, s) for k in range(len(names)) for s in seeds]
+    config = CRRConfig(seeds=tuple(s for _, s in members), **(params or {}))
+    model = CRR(config, base.inputs, precision=precision_for(CRR, precision), member_inputs=tuple(base.inputs.subset(encodings[names[k]].features)
+                                                         for k, _ in members),
+                member_rewards=tuple(k for k, _ in members))
+    train_offline(model, data, steps or profile.train_steps, 1, None, progress)
+    cards = {}
+    for k, n in enumerate(names):
+        own = model.member_model(list(range(k * len(seeds), (k + 1) * len(seeds))))
+        run = TrainingRun(own, history=own.history_of_members())
+        cards[n] = _register(root, profile, datasets[n], run, optuna,
+                             training={"ensemble": {"variants": names, "members": model.members, "seeds": list(seeds),
+                                                    "member": k}})
+    return cards

@@ -15,3 +15,24 @@ def test_policy_returns_per_member_from_sumo(session_root):
     assert training_scenario(model).zone_start_m == 210.0  # unguarded: the site's field of view
     rows = curve_evaluator(1, home=str(session_root.home))(model)
     assert [r["member"] for r in rows] == [0, 1]
+
+
+def test_the_curve_in_worker_processes_is_the_curve_in_this_one(session_root):
+    import numpy as np
+
+    from tests.models.test_algorithms import bandit
+
+    model = CRR(CRRConfig(seeds=(0, 1), hidden=(16,), batch_size=32, actor_lr=1e-3), INPUTS)
+    model.fit(bandit(seed=2), steps=20)  # members that differ
+    here = curve_evaluator(2, home=str(session_root.home))(model)
+    pooled = curve_evaluator(2, home=str(session_root.home), workers=2)
+    try:
+        there = pooled(model)
+        again = pooled(model)  # the same workers, a second epoch
+    finally:
+        pooled.close()
+    assert [r["member"] for r in there] == [0, 1] and there == again
+    for a, b in zip(here, there):
+        assert a.keys() == b.keys()
+        for k in a:
+            assert (a[k] is None and b[k] is None) or np.isclose(a[k], b[k], rtol=1e-6), k

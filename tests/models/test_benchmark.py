@@ -8,12 +8,13 @@ import numpy as np
 import pytest
 from click.testing import CliRunner
 
-from models.training_speed import bench_data, bench_train, d3rlpy_missing, standardise, tensor_data
+from models.training_speed import bench_data, bench_train, bench_tune, d3rlpy_missing, standardise, tensor_data
 from models.inputs import NetworkInput
 from pipelines import features as F
 
 TINY = {"seeds": 2, "steps": 3, "repeats": 1, "batch_size": 32, "hidden": (16, 16), "transitions": 2_000}
-KEYS = {"steps_per_s_per_seed", "seeds", "batch_size", "hidden", "d3rlpy_steps_per_s", "ratio"}
+KEYS = {"algo", "precision", "seed_steps_per_s", "ensemble_steps_per_s", "by_precision", "seeds", "batch_size",
+        "hidden", "d3rlpy_steps_per_s", "ratio", "goal_ratio"}
 
 
 def test_data_is_real_shaped_and_the_same_for_both_sides():
@@ -29,24 +30,35 @@ def test_data_is_real_shaped_and_the_same_for_both_sides():
     assert arrays["terminals"].sum() > 0 and arrays["timeouts"].sum() > 0
 
 
-def test_ours_alone_reports_the_keys_and_says_why_d3rlpy_is_missing():
-    res = bench_train(**TINY, d3rlpy=False)
-    assert KEYS <= set(res)
+@pytest.mark.parametrize("algo", ["crr", "bcq"])
+def test_ours_alone_reports_the_keys_and_says_why_d3rlpy_is_missing(algo):
+    res = bench_train(algo, **TINY, d3rlpy=False)
+    assert KEYS <= set(res) and res["algo"] == algo
     assert res["seeds"] == 2 and res["batch_size"] == 32 and res["hidden"] == [16, 16]
-    assert res["steps_per_s_per_seed"] > 0 and res["bf16_steps_per_s_per_seed"] > 0
+    assert set(res["by_precision"]) == {"fp32", "bf16"}
+    for p in res["by_precision"].values():  # seed-steps: one gradient step of each of the seeds
+        assert p["seed_steps_per_s"] == pytest.approx(p["ensemble_steps_per_s"] * 2, rel=0.01)
+    assert res["seed_steps_per_s"] == res["by_precision"][res["precision"]]["seed_steps_per_s"]
     assert res["d3rlpy_steps_per_s"] is None and res["ratio"] is None
     assert res["d3rlpy_skipped"]
     json.dumps(res)  # one JSON object
 
 
-def test_side_by_side_with_d3rlpy():
+@pytest.mark.parametrize("algo", ["crr", "bcq"])
+def test_side_by_side_with_d3rlpy(algo):
     why = d3rlpy_missing()
     if why:
         pytest.skip(f"d3rlpy side not run: {why}")
-    res = bench_train(**TINY, d3rlpy=True)
-    assert res["d3rlpy"] == "2.8.1" and res["d3rlpy_skipped"] is None
-    assert res["d3rlpy_steps_per_s"] > 0 and res["d3rlpy_update_steps_per_s"] > 0
-    assert res["ratio"] == pytest.approx(res["steps_per_s_per_seed"] / res["d3rlpy_steps_per_s"], rel=0.01)
+    res = bench_train(algo, **TINY, d3rlpy=True)
+    assert res["d3rlpy"] == "2.8.1" and res["d3rlpy_skipped"] is None and res["d3rlpy_steps_per_s"] > 0
+    assert res["ratio"] == pytest.approx(res["seed_steps_per_s"] / res["d3rlpy_steps_per_s"], rel=0.01, abs=0.006)  # rounded to 2 decimals
+
+
+def test_tuning_generation_benchmark_times_the_same_trials_both_ways():
+    res = bench_tune(trials=3, seeds=2, steps=2, transitions=2_000, hidden=(16, 16))
+    assert sum(res["batch_size_groups"].values()) == 3
+    assert res["ensemble_trials_per_hour"] > 0 and res["sequential_trials_per_hour"] > 0
+    assert res["ratio"] == pytest.approx(res["ensemble_trials_per_hour"] / res["sequential_trials_per_hour"], rel=0.02, abs=0.006)
 
 
 def test_requiring_d3rlpy_without_it_is_a_clear_error(monkeypatch):
@@ -102,9 +114,19 @@ def test_bf16_keeps_the_ensemble_exact_and_finds_the_best_action():
 
 
 def test_an_unsupported_precision_is_refused():
-    from models.bc import BC, BCConfig
-
-    with pytest.raises(ValueError, match="bf16"):
-        BC(BCConfig(), NetworkInput.unguarded(tuple(F.STATE_NAMES), np.zeros(8), np.ones(8)), precision="bf16")
     with pytest.raises(ValueError, match="fp16"):
         _bandit_crr(precision="fp16")
+
+
+@pytest.mark.parametrize("name", ["bc", "bcq", "crr", "td3"])
+def test_every_algorithm_trains_in_bf16_member_for_member(name):
+    from models import algorithm_class
+    from tests.models.test_algorithms import INPUTS, SMALL
+
+    cls, data, states = algorithm_class(name), bandit(seed=3, terminal_share=0.5), np.random.default_rng(4).normal(size=(50, 8))
+    both = cls(cls.config_class(**SMALL, seeds=(4, 9)), INPUTS, precision="bf16")
+    both.fit(data, 10)
+    alone = cls(cls.config_class(**SMALL, seeds=(9,)), INPUTS, precision="bf16")
+    alone.fit(data, 10)
+    np.testing.assert_allclose(alone.act(states, member=0), both.act(states)[1], atol=1e-4)
+    assert np.isfinite(both.act(states)).all()

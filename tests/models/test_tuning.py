@@ -63,3 +63,27 @@ def test_a_study_never_exceeds_its_trials_however_many_tune_it(tmp_path):
     assert len(finished) == 2 and len(states) == 3
     again = tune(data, CFG, journal(path), "crr-test", bandit_return, root, base=BASE)
     assert len(again.trials) == 3  # already complete: nothing more
+
+
+def test_a_generation_is_one_ensemble_whose_trials_score_as_their_lone_runs(tmp_path):
+    """Four trials asked at once, trained together (one ensemble per batch size), evaluated on the
+    successive-halving schedule; a pruned trial leaves, and a finished one scores what its lone run
+    with the same settings and seeds scores."""
+    from models.crr import CRR
+
+    data = bandit(n=400, terminal_share=0.5)
+    cfg = TuningConfig(trials=4, seeds=2, epochs=3, steps_per_epoch=4, generation=4, min_epochs=1,
+                       reduction_factor=3)
+    assert cfg.rungs() == [1, 3]
+    study = tune(data, cfg, journal(tmp_path / "s.journal"), "gen", bandit_return, DataRoot(tmp_path), base=BASE)
+    states = [t.state for t in study.trials]
+    assert len(states) == 4 and optuna.trial.TrialState.PRUNED in states
+    assert study.user_attrs["schedule"]["rungs"] == [1, 3] and study.user_attrs["schedule"]["seeds_per_trial"] == 2
+    done = [t for t in study.trials if t.state == optuna.trial.TrialState.COMPLETE]
+    assert done
+    for t in done:
+        params = {k: v for k, v in t.params.items() if k != "batch_size"}
+        lone = CRR(CRRConfig(hidden=(16,), batch_size=t.params["batch_size"], seeds=(0, 1)), data.inputs,
+                   member_params=(params, params))
+        lone.fit(data, cfg.epochs * cfg.steps_per_epoch)
+        assert abs(t.value - np.mean([r["return"] for r in bandit_return(lone)])) < 1e-6
