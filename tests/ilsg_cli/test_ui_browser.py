@@ -144,14 +144,15 @@ def test_the_ui_shows_the_graph_renders_e1s_figure_and_runs_a_partition_from_its
     page.shot("launch_dialog")
     page.click("//*[@role='dialog']//button[normalize-space()='Launch 1 run']", "the launch button")
     # The UI opens the run from the toast it shows for a few seconds; a toast gone before it could be
-    # clicked (a busy machine) leaves the runs list, whose newest run of the drop is the one launched.
+    # clicked (a busy machine) leaves the runs list, whose newest manually launched run is the one launched.
     toast = "//*[contains(., 'Launched run')]/following::button[normalize-space()='View'][1]"
     deadline = time.time() + 15
     while not browser.execute_script(CLICK, toast) and time.time() < deadline:
         time.sleep(0.3)
     if "/runs/" not in browser.current_url:
         page.open("/runs")
-        newest = f"(//tr[.//*[contains(text(), '{UI_DROP}')]]//a[contains(@href, '/runs/')])[1]"
+        # The newest manually launched run's ID link (the list is newest first).
+        newest = "(//*[contains(text(), 'Manually launched')])[1]/preceding::a[contains(@href, '/runs/')][1]"
         page.click(newest, "the launched run in the runs list", timeout_s=120)
     page.wait_for("the run page", lambda: "/runs/" in browser.current_url)
     run_id = browser.current_url.rstrip("/").split("/runs/")[1].split("?")[0]
