@@ -112,8 +112,8 @@ def validate(drop_dir: Path) -> None:
 def mdp(drop_dir: Path, out: Path, config_file: Path | None, variant: str) -> None:
     """Validate a landing-format drop and write its MDP transitions (nothing is written on bad input)."""
     from pipelines.atomic import write_atomic
-    from pipelines.drops.ingest import DropError, read_drop
-    from pipelines.drops.mdp import MdpConfig, MdpError, build_transitions
+    from pipelines.drops.ingest import DropError
+    from pipelines.drops.mdp import MdpConfig, MdpError, drop_transitions
 
     try:
         cfg = MdpConfig.from_dict(json.loads(config_file.read_text())) if config_file else MdpConfig()
@@ -122,8 +122,7 @@ def mdp(drop_dir: Path, out: Path, config_file: Path | None, variant: str) -> No
         sys.exit(2)
     cfg = cfg.variant(variant)
     try:
-        drop = read_drop(drop_dir)
-        build = build_transitions(drop.trajectories, drop.signal_timing, drop.meta, cfg)
+        drop, build = drop_transitions(drop_dir, cfg)  # bounded memory, however long the recording
     except (DropError, MdpError) as e:
         click.echo(f"invalid drop: {e}", err=True)
         sys.exit(1)
@@ -131,7 +130,7 @@ def mdp(drop_dir: Path, out: Path, config_file: Path | None, variant: str) -> No
     write_atomic(out, lambda tmp: t.write_parquet(tmp, compression="zstd"))
     click.echo(json.dumps({
         "out": str(out), "transitions": t.height, "episodes": t["episode_id"].n_unique(),
-        "vehicles": drop.trajectories["car_id"].n_unique(), "dropped": build.drop_counts,
+        "vehicles": drop.summary.vehicles, "dropped": build.drop_counts,
         "signal_repaired_s": round(build.spat.repaired_s, 2), "signal_gaps": build.spat.gaps,
         "state_features": list(cfg.state_features()), "mdp_config_hash": cfg.config_hash(),
     }, indent=2))

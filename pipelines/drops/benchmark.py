@@ -115,18 +115,12 @@ def _ingest(drop: Path, work: Path) -> dict:
 
 
 def _mdp(drop: Path, work: Path) -> dict:
-    """What `ilsg mdp` does, streamed: the drop read and checked into a parquet file piece by piece,
+    """What `ilsg mdp` does: the drop read and checked piece by piece into a scratch parquet file,
     its transitions built bucket by bucket from there, written."""
     from pipelines.atomic import write_atomic
-    from pipelines.drops.ingest import ParquetSink, read_drop
-    from pipelines.drops.mdp import build_transitions
+    from pipelines.drops.mdp import drop_transitions
 
-    sink = ParquetSink(work / "raw.parquet")
-    try:
-        parsed = read_drop(drop, sink=sink)
-    finally:
-        sink.close()
-    build = build_transitions(work / "raw.parquet", parsed.signal_timing, parsed.meta, scratch=work)
+    parsed, build = drop_transitions(drop, scratch=work)
     t = build.transitions
     write_atomic(work / "mdp.parquet", lambda tmp: t.write_parquet(tmp, compression="zstd"))
     return {"rows": t.height, "raw_rows": parsed.summary.rows, "episodes": t["episode_id"].n_unique()}

@@ -460,23 +460,25 @@ def _first_unparsable(path: Path, text: pl.DataFrame, name: str, dtype: pl.DataT
     return None
 
 
+def _unparsed(path: Path, error: BaseException) -> DropError:
+    """A CSV polars could not parse: its first line that is not UTF-8, else what polars said."""
+    line = _first_non_utf8_line(path)
+    if line is not None:
+        return DropError(path, "not UTF-8 text", line=line)
+    return DropError(path, f"could not be parsed as CSV: {_first_line(error)}")
+
+
 def _locate_bad_value(path: Path, columns: dict[str, pl.DataType], error: BaseException) -> DropError:
     """Slow path, only after the typed read failed: find the first value that does not parse."""
     try:
         text = pl.read_csv(path, columns=list(columns), infer_schema=False, encoding="utf8-lossy", glob=False)
     except (pl.exceptions.PolarsError, pl.exceptions.PanicException) as e:
-        line = _first_non_utf8_line(path)
-        if line is not None:
-            return DropError(path, "not UTF-8 text", line=line)
-        return DropError(path, f"could not be parsed as CSV: {_first_line(e)}")
+        return _unparsed(path, e)
     for name, dtype in columns.items():
         bad = _first_unparsable(path, text, name, dtype)
         if bad is not None:
             return bad
-    line = _first_non_utf8_line(path)
-    if line is not None:
-        return DropError(path, "not UTF-8 text", line=line)
-    return DropError(path, f"could not be parsed as CSV: {_first_line(error)}")
+    return _unparsed(path, error)
 
 
 def _read_typed_csv(path: Path, columns: dict[str, pl.DataType]) -> pl.DataFrame:
@@ -617,10 +619,7 @@ def _locate_bad_value_in_pieces(path: Path, columns: dict[str, pl.DataType], err
         try:
             text = pl.read_csv(piece, columns=list(columns), infer_schema=False, encoding="utf8-lossy")
         except (pl.exceptions.PolarsError, pl.exceptions.PanicException) as e:
-            line = _first_non_utf8_line(path)
-            if line is not None:
-                return DropError(path, "not UTF-8 text", line=line)
-            return DropError(path, f"could not be parsed as CSV: {_first_line(e)}")
+            return _unparsed(path, e)
         for name, dtype in columns.items():
             if name not in found:
                 bad = _first_unparsable(path, text, name, dtype, base)
@@ -630,10 +629,7 @@ def _locate_bad_value_in_pieces(path: Path, columns: dict[str, pl.DataType], err
     for name in columns:
         if name in found:
             return found[name]
-    line = _first_non_utf8_line(path)
-    if line is not None:
-        return DropError(path, "not UTF-8 text", line=line)
-    return DropError(path, f"could not be parsed as CSV: {_first_line(error)}")
+    return _unparsed(path, error)
 
 
 @dataclass
@@ -956,19 +952,21 @@ def read_drop(drop_dir: Path, *, sink: Callable[[pl.DataFrame], None] | None = N
 
 
 class ParquetSink:
-    """Converted pieces appended to one parquet file (zstd, with statistics) as they come."""
+    """Converted pieces appended to one parquet file as they come: zstd with statistics (the lake), or
+    for a scratch file only the `columns` someone reads, uncompressed (`compression="none"`)."""
 
-    def __init__(self, path: Path):
+    def __init__(self, path: Path, *, columns: tuple[str, ...] | None = None, compression: str = "zstd"):
         self.path, self._writer = Path(path), None
+        self.columns, self.compression = columns, compression
 
     def __call__(self, df: pl.DataFrame) -> None:
-        table = df.to_arrow()
+        table = (df if self.columns is None else df.select(self.columns)).to_arrow()
         if self._writer is None:
             # Dictionary pages only for the columns of few values: on the float columns they cost
             # half the write (measured on a 480,000-row piece: 0.52 s with, 0.28 s without).
             few = [c for c in ("drop_id", "lane_id") if c in table.schema.names]
-            self._writer = pq.ParquetWriter(self.path, table.schema, compression="zstd", write_statistics=True,
-                                            use_dictionary=few)
+            self._writer = pq.ParquetWriter(self.path, table.schema, compression=self.compression,
+                                            write_statistics=True, use_dictionary=few)
         self._writer.write_table(table)
 
     def close(self) -> None:

@@ -199,6 +199,23 @@ def build_transitions(raw: pl.DataFrame | pl.LazyFrame | Path, signal: pl.DataFr
     return MdpBuild(MdpTransitions.validate(transitions), MdpAccounting.validate(accounting), spat, cfg)
 
 
+def drop_transitions(drop_dir: Path, cfg: MdpConfig = MdpConfig(), *, scratch: Path | None = None):
+    """A landing-format drop read, checked and built into transitions in bounded memory (`ilsg mdp`,
+    `ilsg bench mdp`): trajectories.csv streamed piece by piece into a scratch parquet file of the
+    columns the build reads, then built from there. Returns (the drop, its `MdpBuild`); raises
+    DropError or MdpError, and leaves nothing behind either way."""
+    from pipelines.drops.ingest import ParquetSink, read_drop
+
+    with tempfile.TemporaryDirectory(prefix="ilsg-raw-", dir=scratch) as tmp:
+        raw = Path(tmp) / "raw.parquet"
+        sink = ParquetSink(raw, columns=_RAW_COLUMNS, compression="none")
+        try:
+            drop = read_drop(drop_dir, sink=sink)
+        finally:
+            sink.close()
+        return drop, build_transitions(raw, drop.signal_timing, drop.meta, cfg, scratch=Path(tmp))
+
+
 def _split_by_vehicle(lazy: pl.LazyFrame, buckets: int, tmp: Path) -> list[Path]:
     """The raw rows in `buckets` parquet files by carId (carId mod buckets), streamed batch by batch."""
     paths = [tmp / f"raw_{b}.parquet" for b in range(buckets)]
