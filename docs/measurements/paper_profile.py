@@ -1,0 +1,808 @@
+"""How long `--profile paper` takes on this machine, stage by stage: each stage timed through the
+project's own code paths at full size where that fits in minutes, else at full size for a fraction
+of its steps / episodes / trials, and extrapolated to the whole stage with the arithmetic written
+out in the output.
+
+    .venv/bin/python docs/measurements/paper_profile.py --out docs/measurements/paper_profile.json
+
+writes the JSON and, beside it, the Markdown table (`paper_profile.md`). Everything is produced
+under a scratch data root (`--home`, default /tmp/ilsg_paper_measure, emptied first), never the
+checkout's `.ilsg/`. Nothing in the project is changed: the few timers below wrap methods of the
+project's classes inside this process only (`Meter`), so that e.g. the gradient steps and the SUMO
+curve evaluation of one `offline_version` call can be told apart.
+
+Stages (the `paper` profile, `pipelines/profiles.py`):
+  1 data      synthetic drop (synth_minutes) + ingest + MDP transitions + dataset, run fully
+  2 tuning    one generation (tune_generation trials asked from the TPE study, split by batch size into
+              ensembles as `models.tuning._run_group` does), a fraction of its first rung's steps, its
+              first-rung SUMO evaluation at full size; extrapolated with successive halving
+  3 training  CRR, BC, BCQ (`recipe.offline_version`, 2 epochs: cold and warm curve evaluation)
+  4 td3       TD3 online (`recipe.online_version`), a fraction of its environment steps
+  5 episodes  one shorter evaluation episode per kind of controller (`runs.evaluate`, eval_workers),
+              scaled by simulated seconds to the episode counts of the gate and E1–E5; E6's decisions
+  6 variants  E3 and E4 retraining (`recipe.offline_variants`, the real ensemble size), a fraction of steps
+  7 report    experiment tables, report sections and the warehouse on the stage-5 episodes, scaled by rows
+Every timing records the load average at its start and end: other processes share this 2-core machine.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import functools
+import json
+import os
+import platform
+import shutil
+import subprocess
+import sys
+import time
+import traceback
+from collections import defaultdict
+from contextlib import contextmanager
+from dataclasses import replace
+from datetime import datetime, timezone
+from pathlib import Path
+
+H = 3600.0
+
+
+# ----------------------------------------------------------------------------------------- recording
+
+def machine_load() -> dict:
+    up = subprocess.run(["uptime"], capture_output=True, text=True).stdout.strip()
+    return {"utc": datetime.now(timezone.utc).isoformat(timespec="seconds"),
+            "loadavg_1_5_15": [round(x, 2) for x in os.getloadavg()], "uptime": up}
+
+
+class Recorder:
+    """The JSON being written: machine, profile, one entry per stage row; saved after every stage."""
+
+    def __init__(self, out: Path):
+        self.out = out
+        self.data: dict = {"rows": {}, "errors": {}}
+
+    def save(self) -> None:
+        self.out.parent.mkdir(parents=True, exist_ok=True)
+        tmp = self.out.with_suffix(".json.tmp")
+        tmp.write_text(json.dumps(self.data, indent=2, default=str) + "\n")
+        tmp.replace(self.out)
+
+    @contextmanager
+    def timing(self, bucket: dict, name: str):
+        """Time a block into bucket["timings"][name]: seconds, machine load at start and end."""
+        entry = {"load_start": machine_load()}
+        bucket.setdefault("timings", {})[name] = entry
+        t0 = time.perf_counter()
+        try:
+            yield entry
+        finally:
+            entry["seconds"] = round(time.perf_counter() - t0, 3)
+            entry["load_end"] = machine_load()
+            print(f"    {name}: {entry['seconds']:.1f} s (load {entry['load_start']['loadavg_1_5_15'][0]} -> "
+                  f"{entry['load_end']['loadavg_1_5_15'][0]})", flush=True)
+
+    def row(self, key: str, stage: str, timed: str, timed_s: float, extrapolated_s: float, how: str,
+            bucket: dict, **details) -> None:
+        self.data["rows"][key] = {"stage": stage, "what_was_timed": timed, "timed_s": round(timed_s, 2),
+                                  "extrapolated_s": round(extrapolated_s, 1),
+                                  "extrapolated_h": round(extrapolated_s / H, 3), "how": how,
+                                  "timings": bucket.get("timings", {}), "details": details}
+        print(f"  => {stage}: timed {timed_s:.1f} s -> {extrapolated_s / H:.2f} h", flush=True)
+        self.save()
+
+    def error(self, key: str, e: BaseException) -> None:
+        self.data["errors"][key] = {"error": f"{type(e).__name__}: {e}", "traceback": traceback.format_exc()[-4000:]}
+        print(f"  !! {key} failed: {type(e).__name__}: {e}", flush=True)
+        self.save()
+
+
+class Meter:
+    """Accumulated wall time and call count of wrapped methods (in this process only), restorable."""
+
+    def __init__(self):
+        self.seconds: dict[str, float] = defaultdict(float)
+        self.calls: dict[str, int] = defaultdict(int)
+        self.each: dict[str, list[float]] = defaultdict(list)
+        self._undo: list = []
+
+    def wrap(self, owner, attr: str, key: str) -> None:
+        original = getattr(owner, attr)
+        meter = self
+
+        @functools.wraps(original)
+        def timed(*a, **k):
+            t0 = time.perf_counter()
+            try:
+                return original(*a, **k)
+            finally:
+                dt = time.perf_counter() - t0
+                meter.seconds[key] += dt
+                meter.calls[key] += 1
+                meter.each[key].append(dt)
+
+        setattr(owner, attr, timed)
+        self._undo.append((owner, attr, original))
+
+    def reset(self) -> None:
+        self.seconds.clear(), self.calls.clear(), self.each.clear()
+
+    def restore(self) -> None:
+        for owner, attr, original in reversed(self._undo):
+            setattr(owner, attr, original)
+        self._undo.clear()
+
+
+def s(x: float) -> str:
+    return f"{x:,.1f} s"
+
+
+def h(x: float) -> str:
+    return f"{x / H:,.2f} h"
+
+
+# ------------------------------------------------------------------------------------------ context
+
+@dataclasses.dataclass
+class Ctx:
+    rec: Recorder
+    root: object
+    profile: object
+    args: argparse.Namespace
+    meter: Meter
+    ds: object = None
+    versions: dict = dataclasses.field(default_factory=dict)
+    #: From stage 3: a warm curve evaluation per member-episode, and the evaluator pool's start.
+    curve_member_episode_s: float | None = None
+    curve_pool_start_s: float | None = None
+    #: From stage 5: scaled 3600-s episode costs per kind, and the evaluation it ran.
+    episode_cost: dict = dataclasses.field(default_factory=dict)
+    eval_result: object = None
+    eval_specs: list = dataclasses.field(default_factory=list)
+
+
+# ----------------------------------------------------------------------------------- 1: data
+
+def stage_data(c: Ctx) -> None:
+    from ilsg_assets.defs.mdp.assets import _state_figure
+    from ilsg_assets.defs.mdp.resources import MdpResource
+    from pipelines import lake
+    from pipelines.drops.dataset import dataset_over_drops, write_dataset
+    from pipelines.drops.ingest import DropMeta, ingest_drop
+    from pipelines.drops.mdp import build_transitions
+    from pipelines.drops.synth import SynthConfig, synthesize_drop
+
+    p, root, b = c.profile, c.root, {}
+    drop = f"synthetic_s{p.synth_seed}"
+    cfg = MdpResource().config()  # what the mdp assets build with
+    with c.rec.timing(b, f"synth {p.synth_minutes:g} min"):
+        summary = synthesize_drop(root.landing / drop, SynthConfig(minutes=p.synth_minutes, seed=p.synth_seed), root)
+    with c.rec.timing(b, "ingest (raw_drop)"):
+        ingested = ingest_drop(root, drop)
+    with c.rec.timing(b, "mdp_transitions (build + write)"):
+        meta = DropMeta.from_manifest(lake.DROP_MANIFEST.read(root, drop))
+        build = build_transitions(lake.RAW_TRAJECTORIES.read(root, drop), lake.RAW_SIGNAL_TIMING.read(root, drop),
+                                  meta, cfg)
+        lake.MDP_TRANSITIONS.write(root, drop, build.transitions)
+        lake.MDP_ACCOUNTING.write(root, drop, build.accounting)
+    with c.rec.timing(b, "mdp_transitions state figure"):
+        _state_figure(root, drop, build.transitions)
+    with c.rec.timing(b, "mdp_dataset"):
+        c.ds = dataset_over_drops(root, [drop], cfg, p.name)
+        write_dataset(root, c.ds)
+    total = sum(t["seconds"] for t in b["timings"].values())
+    csv = root.landing / drop / "trajectories.csv"
+    c.rec.row("1_data", "1. synthetic drop + ingest + MDP dataset", f"all of it ({p.synth_minutes:g} min drop)", total,
+              total, "run fully: timed = whole stage", b,
+              drop_rows=summary.rows, trajectories=summary.trajectories, csv_bytes=csv.stat().st_size,
+              raw_rows=ingested.drop.trajectories.height, transitions=build.transitions.height,
+              episodes=c.ds.manifest["episodes"], control_zone=c.ds.manifest["control_zone"])
+
+
+def load_dataset(c: Ctx) -> None:
+    from pipelines.drops.dataset import read_dataset
+
+    c.ds = read_dataset(c.root)
+
+
+# ----------------------------------------------------------------------------------- 2: tuning
+
+def stage_tuning(c: Ctx) -> None:
+    import numpy as np
+    import optuna
+
+    from models.algorithm import DEFAULT_PRECISION, precision_for
+    from models.crr import CRR, CRRConfig
+    from models.data import training_split
+    from models.tuning import TuningConfig, _by_batch_size, _run_group
+    from pipelines.learning import recipe
+    from pipelines.learning.studies import StudyStore
+
+    p, b = c.profile, {}
+    F = c.args.tune_steps
+    cfg = TuningConfig(trials=p.tune_trials, seeds=p.tune_seeds, epochs=p.tune_epochs,
+                       steps_per_epoch=p.tune_steps_per_epoch, generation=p.tune_generation,
+                       min_epochs=p.tune_min_epochs, reduction_factor=p.tune_reduction_factor)
+    rungs, eta = cfg.rungs(), cfg.reduction_factor
+    first_rung_steps = rungs[0] * cfg.steps_per_epoch
+    precision = precision_for(CRR)
+    data = training_split(c.ds)
+    name = recipe.study_name(c.ds, p)
+    optuna.logging.set_verbosity(optuna.logging.WARNING)
+    study = optuna.create_study(study_name=name, storage=StudyStore(c.root).storage(name, trials=cfg.trials),
+                                direction="maximize", load_if_exists=True,
+                                sampler=optuna.samplers.TPESampler(seed=0), pruner=cfg.pruner())
+    trials = [study.ask() for _ in range(cfg.generation)]
+    groups = _by_batch_size(trials)
+    # One rung of F steps: `_run_group` trains it, evaluates every member (the real evaluation), tells.
+    frac = dataclasses.replace(cfg, epochs=1, min_epochs=1, steps_per_epoch=F)
+    evals: list[float] = []
+    per_group = []
+    with recipe._evaluator(c.root, p, c.ds, p.tune_eval_episodes) as evaluate:
+        # The evaluator's worker pool starts on its first call, once per study (`tune_crr`): start it
+        # here on a one-member model, so that the generation's evaluations are timed warm.
+        with c.rec.timing(b, f"evaluator pool start + {p.tune_eval_episodes} episodes of a 1-member model") as tw:
+            evaluate(CRR(CRRConfig(seeds=(0,)), data.inputs, precision=precision))
+        pool_warmup = tw["seconds"]
+
+        def timed_evaluate(model):
+            t0 = time.perf_counter()
+            try:
+                return evaluate(model)
+            finally:
+                evals.append(time.perf_counter() - t0)
+
+        for batch_size, group in sorted(groups.items()):
+            before = len(evals)
+            with c.rec.timing(b, f"ensemble batch {batch_size}: {len(group)} trials x {cfg.seeds} seeds, "
+                                 f"{F} steps + evaluation") as t:
+                _run_group(study, group, batch_size, data, frac, timed_evaluate, CRRConfig(), [], precision)
+            ev = sum(evals[before:])
+            per_group.append({"batch_size": batch_size, "trials": len(group), "members": len(group) * cfg.seeds,
+                              "steps": F, "group_s": t["seconds"], "eval_s": round(ev, 2),
+                              "train_s": round(t["seconds"] - ev, 2),
+                              "s_per_step": round((t["seconds"] - ev) / F, 4),
+                              "member_episodes": len(group) * cfg.seeds * p.tune_eval_episodes})
+    n_gen = sum(g["trials"] for g in per_group)
+    step_sum = sum(g["s_per_step"] for g in per_group)  # one step of every ensemble of the generation
+    eval_sum = sum(g["eval_s"] for g in per_group)
+    per_trial_epoch = step_sum * cfg.steps_per_epoch / n_gen
+    per_trial_rung_eval = eval_sum / n_gen
+    # Successive halving: every trial runs to rung 0; about 1/η of those at rung k go on to rung k+1.
+    epochs_terms = [rungs[0]] + [(rungs[k] - rungs[k - 1]) / eta ** k for k in range(1, len(rungs))]
+    exp_epochs = sum(epochs_terms)
+    exp_evals = sum(1 / eta ** k for k in range(len(rungs)))
+    train_total = cfg.trials * exp_epochs * per_trial_epoch
+    eval_total = cfg.trials * exp_evals * per_trial_rung_eval + pool_warmup
+    timed = sum(g["group_s"] for g in per_group) + pool_warmup
+    gen_first_rung = step_sum * first_rung_steps + eval_sum
+    e_str = " + ".join([f"{rungs[0]}"] + [f"{rungs[k] - rungs[k - 1]}/{eta ** k}" for k in range(1, len(rungs))])
+    m_str = " + ".join(["1"] + [f"1/{eta ** k}" for k in range(1, len(rungs))])
+    groups_str = ", ".join(f"{g['batch_size']}: {g['trials']} trials" for g in per_group)
+    how = (f"generation of {n_gen} trials (TPE seed 0) -> {len(per_group)} ensembles by batch size "
+           f"({groups_str}); {F} of the first rung's "
+           f"{first_rung_steps:,} steps timed per ensemble: one step of every ensemble = {step_sum:.3f} s -> "
+           f"{per_trial_epoch:.1f} s per trial-epoch ({cfg.steps_per_epoch} steps, / {n_gen} trials); first-rung "
+           f"evaluation at full size ({n_gen} trials x {cfg.seeds} seeds x {p.tune_eval_episodes} episodes = "
+           f"{n_gen * cfg.seeds * p.tune_eval_episodes} episodes, {p.eval_workers} workers) = {s(eval_sum)} -> "
+           f"{per_trial_rung_eval:.1f} s per trial-rung. So one generation's first rung = {step_sum:.3f} x "
+           f"{first_rung_steps:,} + {eval_sum:.0f} = {s(gen_first_rung)}. Successive halving on rungs {rungs} "
+           f"(eta {eta}, ~1/{eta} of the trials go on at each rung): expected epochs per trial = {e_str} = "
+           f"{exp_epochs:.2f}, rung evaluations per trial = {m_str} = {exp_evals:.3f}; "
+           f"{cfg.trials} trials x ({exp_epochs:.2f} x {per_trial_epoch:.1f} s + {exp_evals:.3f} x "
+           f"{per_trial_rung_eval:.1f} s) + the evaluator's start once ({s(pool_warmup)}, timed with 3 episodes of "
+           f"a 1-member model) = {s(train_total)} training + {s(eval_total)} evaluation = "
+           f"{h(train_total + eval_total)}. Precision {precision} (models.algorithm.DEFAULT_PRECISION = "
+           f"{DEFAULT_PRECISION}). Lower bound for training: later rungs hold ~1/{eta} of the members, so each "
+           "step batches fewer of them (the per-member cost of a step rises).")
+    c.rec.row("2_tuning", "2. tuning (Optuna, 100 trials)",
+              f"1 generation, first rung: {F}/{first_rung_steps:,} steps per ensemble + full evaluation", timed,
+              train_total + eval_total, how, b, groups=per_group, rungs=rungs, expected_epochs_per_trial=exp_epochs,
+              expected_rung_evals_per_trial=exp_evals, generation_first_rung_s=gen_first_rung,
+              train_s=train_total, eval_s=eval_total, precision=precision, default_precision=DEFAULT_PRECISION,
+              generations=int(np.ceil(cfg.trials / cfg.generation)))
+
+
+# ----------------------------------------------------------------------------------- 3: training
+
+def stage_training(c: Ctx) -> None:
+    from models.algorithm import Algorithm, precision_for
+    from models import algorithm_class
+    from pipelines.evaluation.training_episodes import CurveEvaluator
+    from pipelines.learning import recipe
+
+    p = c.profile
+    m = c.meter
+    m.wrap(Algorithm, "fit", "fit")
+    m.wrap(CurveEvaluator, "__call__", "curve")
+    try:
+        for algo, steps in (("crr", c.args.crr_steps), ("bc", c.args.bc_steps), ("bcq", c.args.bcq_steps)):
+            b = {}
+            m.reset()
+            try:
+                with c.rec.timing(b, f"{algo}: offline_version {steps} steps x {p.train_seeds} seeds, 2 epochs "
+                                     f"(each + {p.train_eval_episodes} curve episodes x {p.train_seeds} members)") as t:
+                    run, card = recipe.offline_version(c.root, p, c.ds, algo, steps=steps, epochs=2)
+            except Exception as e:  # noqa: BLE001
+                c.rec.error(f"3_train_{algo}", e)
+                continue
+            c.versions[algo] = card["version"]
+            fit_s, ev = m.seconds["fit"], m.each["curve"]
+            cold, warm = ev[0], ev[-1]
+            other = t["seconds"] - fit_s - sum(ev)
+            per_step = fit_s / steps
+            member_eps = p.train_seeds * p.train_eval_episodes
+            if algo == "crr":
+                c.curve_member_episode_s, c.curve_pool_start_s = warm / member_eps, max(0.0, cold - warm)
+            train_total = per_step * p.train_steps
+            eval_total = warm * p.train_epochs + max(0.0, cold - warm)
+            total = train_total + eval_total + other
+            how = (f"{steps:,} of {p.train_steps:,} steps x {p.train_seeds} seeds (one ensemble) = {s(fit_s)} -> "
+                   f"{per_step:.4f} s/step x {p.train_steps:,} = {h(train_total)}; one epoch's curve evaluation "
+                   f"({p.train_eval_episodes} episodes x {p.train_seeds} members, {p.eval_workers} workers) "
+                   f"timed warm = {s(warm)} (cold, with the worker pool's start: {s(cold)}) x {p.train_epochs} epochs "
+                   f"+ pool start {s(max(0.0, cold - warm))} = {h(eval_total)}; registration etc. {s(other)}; "
+                   f"total {h(total)}. Precision {precision_for(algorithm_class(algo))}.")
+            c.rec.row(f"3_train_{algo}", f"3. final training {algo.upper()}",
+                      f"{steps:,} steps x {p.train_seeds} seeds + 2 curve evaluations", t["seconds"], total, how, b,
+                      fit_s=fit_s, steps=steps, s_per_step=per_step, eval_calls_s=ev, version=card["version"],
+                      train_s=train_total, eval_s=eval_total)
+    finally:
+        m.restore()
+
+
+# ----------------------------------------------------------------------------------- 4: TD3
+
+def stage_td3(c: Ctx) -> None:
+    from models.algorithm import Algorithm
+    from models.td3 import TD3
+    from pipelines.learning import recipe
+    from pipelines.simulation.gym_env import SpeedGuidanceEnv
+
+    p, m, b = c.profile, c.meter, {}
+    n, start = c.args.td3_steps, c.args.td3_start
+    m.reset()
+    m.wrap(SpeedGuidanceEnv, "reset", "reset")
+    m.wrap(SpeedGuidanceEnv, "step", "step")
+    m.wrap(TD3, "update", "update")
+    m.wrap(Algorithm, "act", "act")
+    try:
+        prof = replace(p, td3_start_steps=start)
+        with c.rec.timing(b, f"td3: online_version {n} env steps x {p.train_seeds} seeds ({start} random first), "
+                             "no evaluation") as t:
+            run, card = recipe.online_version(c.root, prof, c.ds, steps=n, eval_episodes=0)
+        c.versions["td3"] = card["version"]
+        sec, calls = dict(m.seconds), dict(m.calls)
+    finally:
+        m.restore()
+    E = p.train_seeds
+    step_c, reset_c = sec["step"] / calls["step"], sec["reset"] / calls["reset"]
+    mean_len = calls["step"] / calls["reset"]
+    upd_c = sec.get("update", 0.0) / max(1, calls.get("update", 0))
+    act_c = sec.get("act", 0.0) / max(1, calls.get("act", 0))
+    other = t["seconds"] - sum(sec.values())
+    other_c = other / calls["step"]
+    batch = run.model.config.batch_size
+    N, S = p.td3_env_steps, p.td3_start_steps
+    env_full = E * N
+    resets_full = env_full / mean_len
+    updates_full = N - max(S + 1, batch) + 1
+    acts_full = E * (N - S)
+    eval_s = 0.0
+    if c.curve_member_episode_s is not None:
+        eval_s = c.curve_member_episode_s * E * p.train_eval_episodes + (c.curve_pool_start_s or 0.0)
+    parts = {"env steps": env_full * step_c, "resets": resets_full * reset_c, "updates": updates_full * upd_c,
+             "policy actions": acts_full * act_c, "loop overhead": env_full * other_c, "final evaluation": eval_s}
+    total = sum(parts.values())
+    how = (f"{n} of {N:,} env steps per seed x {E} seeds ({start} random) timed = {s(t['seconds'])}: "
+           f"env.step {step_c * 1e3:.1f} ms x {E} x {N:,} = {h(parts['env steps'])}; env.reset (new SUMO, "
+           f"60 s warm-up, drive to the zone) {reset_c:.2f} s every {mean_len:.0f} steps -> {resets_full:,.0f} resets "
+           f"= {h(parts['resets'])}; {calls.get('update', 0)} batched updates timed, {upd_c * 1e3:.0f} ms x "
+           f"({N:,} - max({S:,} + 1, {batch}) + 1 = {updates_full:,}) = {h(parts['updates'])}; policy actions "
+           f"{act_c * 1e3:.2f} ms x {acts_full:,} = {h(parts['policy actions'])}; loop overhead "
+           f"{other_c * 1e3:.2f} ms/step x {env_full:,} = {h(parts['loop overhead'])}; final evaluation "
+           f"({p.train_eval_episodes} episodes x {E} members, from stage 3's per-episode cost) {s(eval_s)}; "
+           f"total {h(total)}.")
+    c.rec.row("4_td3", "4. TD3 online", f"{n}/{N:,} env steps x {E} seeds", t["seconds"], total, how, b,
+              calls=calls, seconds=sec, mean_episode_steps=mean_len, parts_s=parts)
+
+
+# ----------------------------------------------------------------------------------- 5: episodes
+
+def episode_counts(p, e4_variants: int, e3_variants: int, e1_methods: int) -> dict:
+    from pipelines.experiments.e5_robustness import faults
+
+    return {"gate": 2 * p.eval_seeds, "e1": e1_methods * p.eval_seeds,
+            "e2": len(p.mprs) * len(p.volumes) * p.eval_seeds, "e3": e3_variants * p.eval_seeds,
+            "e4": e4_variants * p.eval_seeds, "e5": len(faults(p)) * p.eval_seeds}
+
+
+def stage_episodes(c: Ctx) -> None:
+    import polars as pl
+
+    from pipelines.evaluation.runs import EpisodeSpec, base_scenario, evaluate
+    from pipelines.experiments.common import Inputs
+    from pipelines.experiments.e3_ablations import ABLATIONS
+    from pipelines.experiments.e4_reward_weights import weight_grid
+    from pipelines.experiments.e5_robustness import faults
+    from pipelines.experiments.e6_decision_time import sample_states, time_decisions
+    from pipelines.methods import METHODS
+    from pipelines.simulation.controllers import make_controller
+
+    p, b = c.profile, {}
+    D = c.args.episode_s
+    zone = c.ds.manifest["control_zone"]["start_m"]
+    base = replace(base_scenario(p, zone), duration_s=D)
+    crr = c.versions.get("crr")
+    if crr is None:
+        raise RuntimeError("stage 5 needs the CRR version registered in stage 3")
+    pol = {k: f"policy:{v}" for k, v in c.versions.items()}
+    want = [("mpc", "mpc", 1.0, "medium"), ("idm", "idm", 1.0, "medium"), ("glosa", "glosa", 1.0, "medium"),
+            *[(f"{a}", pol[a], 1.0, "medium") for a in ("crr", "bc", "bcq", "td3") if a in pol],
+            ("crr@high", pol["crr"], 1.0, "high"), ("crr@low", pol["crr"], 1.0, "low"),
+            ("crr@mpr0.5", pol["crr"], 0.5, "medium"), ("crr@mpr0", pol["crr"], 0.0, "medium")]
+    specs = [EpisodeSpec(ctl, replace(base, mpr=mpr, volume=vol), label=lab) for lab, ctl, mpr, vol in want]
+    with c.rec.timing(b, f"runs.evaluate: {len(specs)} episodes of {D:g} s (warm-up {base.warmup_s:g} s) in "
+                         f"{p.eval_workers} workers") as t:
+        result = evaluate(specs, c.root, workers=p.eval_workers)
+    c.eval_result, c.eval_specs = result, specs
+    per = {}
+    for (lab, _, mpr, vol), r in zip(want, result.decisions.iter_rows(named=True)):
+        per[lab] = {"wall_s": r["wall_s"], "decisions": r["decisions"], "decision_time_s": r["decision_time_s"],
+                    "mpr": mpr, "volume": vol, "scaled_3600_s": r["wall_s"] * p.eval_duration_s / D}
+    serial = sum(v["wall_s"] for v in per.values())
+    parallelism = serial / t["seconds"]
+    cost = {k: v["scaled_3600_s"] for k, v in per.items()}
+    c.episode_cost = cost
+    W = p.eval_workers
+
+    def crr_at(mpr: float, vol: str) -> float:
+        """CRR at (mpr, volume): the medium-volume curve over MPR (0, 0.5, 1; linear between), times the
+        volume's ratio at MPR 1."""
+        pts = [(0.0, cost["crr@mpr0"]), (0.5, cost["crr@mpr0.5"]), (1.0, cost["crr"])]
+        lo = max(x for x in pts if x[0] <= mpr)
+        hi = min(x for x in pts if x[0] >= mpr)
+        med = lo[1] if hi[0] == lo[0] else lo[1] + (hi[1] - lo[1]) * (mpr - lo[0]) / (hi[0] - lo[0])
+        ratio = {"medium": 1.0, "high": cost["crr@high"] / cost["crr"], "low": cost["crr@low"] / cost["crr"]}[vol]
+        return med * ratio
+
+    e1 = [m for m in METHODS]
+    learned_cost = {a: cost.get(a, cost["crr"]) for a in ("crr", "bc", "bcq", "td3")}
+    n = episode_counts(p, len(weight_grid(p)), len(ABLATIONS), len(e1))
+    e2_serial = sum(crr_at(m_, v) for m_ in p.mprs for v in p.volumes) * p.eval_seeds
+    exps = {
+        "gate": (n["gate"], (cost["crr"] + cost["idm"]) * p.eval_seeds,
+                 f"(crr + idm) x {p.eval_seeds} seeds = ({cost['crr']:.0f} + {cost['idm']:.0f}) x {p.eval_seeds}"),
+        "e1": (n["e1"], sum({**learned_cost, "mpc": cost["mpc"], "glosa": cost["glosa"], "idm": cost["idm"]}[m_]
+                            for m_ in e1) * p.eval_seeds,
+               f"({' + '.join(f'{m_} {({**learned_cost, **cost})[m_]:.0f}' for m_ in e1)}) x {p.eval_seeds} seeds"),
+        "e2": (n["e2"], e2_serial,
+               f"{len(p.mprs)} MPRs x {len(p.volumes)} volumes x {p.eval_seeds} seeds, each CRR at its MPR (medium "
+               f"volume: MPR 0 {cost['crr@mpr0']:.0f}, 0.5 {cost['crr@mpr0.5']:.0f}, 1 {cost['crr']:.0f} s, linear "
+               f"between) x its volume's ratio at MPR 1 (low {cost['crr@low'] / cost['crr']:.2f}, high "
+               f"{cost['crr@high'] / cost['crr']:.2f})"),
+        "e3": (n["e3"], n["e3"] * cost["crr"], f"{len(ABLATIONS)} variants x {p.eval_seeds} seeds x crr {cost['crr']:.0f}"),
+        "e4": (n["e4"], n["e4"] * cost["crr"], f"{len(weight_grid(p))} weight pairs x {p.eval_seeds} seeds x crr "
+                                                f"{cost['crr']:.0f}"),
+        "e5": (n["e5"], n["e5"] * cost["crr"], f"{len(faults(p))} faults x {p.eval_seeds} seeds x crr {cost['crr']:.0f} "
+                                                "(a fault changes what the policy sees, not the simulation's cost)"),
+    }
+    common = (f"one episode per kind timed at {D:g} s of simulation ({D - base.warmup_s:g} s after the "
+              f"{base.warmup_s:g} s warm-up), scaled x {p.eval_duration_s:g}/{D:g}: "
+              + ", ".join(f"{k} {v['wall_s']:.1f} -> {v['scaled_3600_s']:.0f} s" for k, v in per.items())
+              + f"; {len(specs)} episodes took {s(t['seconds'])} in {W} workers for {s(serial)} of episode time "
+              f"(parallelism {parallelism:.2f} of {W})")
+    titles = {"gate": "5. promotion gate (champion)", "e1": "5. E1 methods", "e2": "5. E2 mixed traffic",
+              "e3": "5. E3 ablations: SUMO episodes", "e4": "5. E4 reward weights: SUMO episodes",
+              "e5": "5. E5 robustness"}
+    share = t["seconds"] / len(exps)
+    for k, (count, serial_s, arith) in exps.items():
+        total = serial_s / W
+        how = f"{count} episodes of {p.eval_duration_s:g} s: {arith} = {s(serial_s)} of episodes / {W} workers = {h(total)}"
+        c.rec.row(f"5_{k}", titles[k], f"{count} episodes counted; costs from the shared timing (below)",
+                  share, total, how, b if k == "gate" else {}, episodes=count, serial_s=serial_s,
+                  shared_timing="5_gate")
+    c.rec.data["episode_timing"] = {"how": common, "per_kind": per, "parallelism": parallelism,
+                                    "wall_s": t["seconds"], "note": "timed_s of the E rows is this one timing split evenly"}
+    c.rec.save()
+    print("  " + common, flush=True)
+
+    # E6: decisions one at a time.
+    b6 = {}
+    k = c.args.decisions
+    prof = replace(p, decision_samples=k)
+    states = sample_states(Inputs(c.root, prof, c.ds, crr))
+    with c.rec.timing(b6, f"e6: {k:,} decisions each, crr and mpc") as t6:
+        times = time_decisions({"crr": make_controller(f"policy:{crr}", c.root), "mpc": make_controller("mpc", c.root)},
+                               states)
+    total = t6["seconds"] * p.decision_samples / k
+    means = times.group_by("method").agg(pl.col("time_ms").mean()).to_dicts()
+    c.rec.row("5_e6", "5. E6 decision time", f"{k:,} of {p.decision_samples:,} decisions x (crr, mpc)", t6["seconds"],
+              total, f"{s(t6['seconds'])} x {p.decision_samples:,}/{k:,} = {s(total)} (mean ms per decision: "
+              + ", ".join(f"{r['method']} {r['time_ms']:.2f}" for r in means) + ")", b6, mean_ms=means)
+
+
+# ----------------------------------------------------------------------------------- 6: variants
+
+def stage_variants(c: Ctx) -> None:
+    from dataclasses import replace as dc_replace
+
+    from models.algorithm import Algorithm
+    from models.registry import Registry
+    from pipelines.drops.dataset import build_dataset, variant_table, write_dataset
+    from pipelines.drops.mdp import build_transitions
+    from pipelines.experiments.common import Inputs
+    from pipelines.experiments.e3_ablations import ABLATIONS
+    from pipelines.experiments.e4_reward_weights import weight_grid
+    from pipelines.experiments.variants import _raw_drops
+    from pipelines.learning import recipe
+
+    p, m = c.profile, c.meter
+    crr = c.versions.get("crr")
+    if crr is None:
+        raise RuntimeError("stage 6 needs the CRR version registered in stage 3 (the champion's hyperparameters)")
+    inputs = Inputs(c.root, p, c.ds, crr)
+    champion = Registry(c.root).card(crr)
+    params = {k: v for k, v in champion["hyperparameters"].items() if k not in ("seeds", "device")}
+    params["hidden"] = tuple(params["hidden"])
+    base_cfg = inputs.mdp
+    b0 = {}
+    with c.rec.timing(b0, "variants._raw_drops (read the raw lake once)"):
+        raw = _raw_drops(inputs)
+    raw_s = b0["timings"]["variants._raw_drops (read the raw lake once)"]["seconds"]
+    e3 = {v: {"mdp_variant": v, "w1": base_cfg.reward.w1, "w2": base_cfg.reward.w2, "w3": base_cfg.reward.w3}
+          for v in ABLATIONS}
+    e4 = {name: {"mdp_variant": "full", **w} for name, w in weight_grid(p).items()}
+    for key, title, variants, steps, builds in (("6_e3", "6. E3 retraining (5 ablations)", e3, c.args.e3_steps, len(e3)),
+                                                ("6_e4", "6. E4 retraining (reward grid)", e4, c.args.e4_steps,
+                                                 min(len(e4), c.args.e4_builds))):
+        b = {"timings": dict(b0["timings"])}
+        datasets, build_s = {}, []
+        try:
+            for i, (name, v) in enumerate(variants.items()):
+                if i >= builds:  # the same transitions and reward shape as a built one: its cost is known
+                    datasets[name] = datasets[list(variants)[i % builds]]
+                    continue
+                with c.rec.timing(b, f"build + write variant dataset {name}") as tb:
+                    reward = dc_replace(base_cfg.reward, w1=v["w1"], w2=v["w2"], w3=v["w3"])
+                    cfg = dc_replace(base_cfg, reward=reward).variant(v["mdp_variant"])
+                    parts = {d: build_transitions(t, s_, meta, cfg).transitions for d, (t, s_, meta, _) in raw.items()}
+                    datasets[name] = build_dataset(parts, {d: hh for d, (*_, hh) in raw.items()}, cfg, p.name,
+                                                   inputs.dataset.manifest.get("site"))
+                    write_dataset(c.root, datasets[name], variant_table(name))
+                build_s.append(tb["seconds"])
+            members = len(variants) * p.train_seeds
+            m.reset()
+            m.wrap(Algorithm, "fit", "fit")
+            try:
+                with c.rec.timing(b, f"offline_variants: {len(variants)} variants x {p.train_seeds} seeds = {members} "
+                                     f"members, {steps} steps, then {len(variants)} registrations") as t:
+                    cards = recipe.offline_variants(c.root, p, datasets, params=params, steps=steps)
+                fit_s = m.seconds["fit"]
+            finally:
+                m.restore()
+        except Exception as e:  # noqa: BLE001
+            c.rec.error(key, e)
+            continue
+        per_step = fit_s / steps
+        other = t["seconds"] - fit_s
+        per_build = sum(build_s) / len(build_s)
+        train_total = per_step * p.ablation_train_steps
+        builds_total = per_build * len(variants)
+        total = raw_s + builds_total + train_total + other
+        timed = raw_s + sum(build_s) + t["seconds"]
+        how = (f"read raw lake {s(raw_s)}; {len(build_s)} variant datasets built ({per_build:.1f} s each) x "
+               f"{len(variants)} = {s(builds_total)}; {steps} of {p.ablation_train_steps:,} steps of the {members}-member "
+               f"ensemble (batch {params.get('batch_size')}) = {s(fit_s)} -> {per_step:.3f} s/step x "
+               f"{p.ablation_train_steps:,} = {h(train_total)}; ensemble set-up + {len(variants)} registrations "
+               f"{s(other)}; total {h(total)} (its SUMO episodes are in stage 5).")
+        c.rec.row(key, title, f"{steps} steps x {members} members + {len(build_s)} dataset builds", timed, total, how, b,
+                  members=members, s_per_step=per_step, build_s=build_s, versions={k_: v["version"] for k_, v in cards.items()},
+                  train_s=train_total)
+
+
+# ----------------------------------------------------------------------------------- 7: report
+
+def stage_report(c: Ctx) -> None:
+    from models.registry import Registry
+    from pipelines import experiments as X
+    from pipelines import reports
+    from pipelines.experiments.common import Inputs, finish, method_run
+    from pipelines.experiments.e3_ablations import ABLATIONS
+    from pipelines.experiments.e4_reward_weights import weight_grid
+    from pipelines.methods import METHODS
+    from warehouse.load import load_warehouse
+
+    p, b = c.profile, {}
+    if c.eval_result is None:
+        raise RuntimeError("stage 7 needs stage 5's evaluation")
+    res, D = c.eval_result, c.args.episode_s
+    inputs = Inputs(c.root, p, c.ds, c.versions["crr"], {k: v for k, v in c.versions.items() if k != "crr"})
+    run = {"mprs": [1.0], "volumes": ["medium"],
+           "methods": {s_.method_name: method_run(s_.method, None) for s_ in c.eval_specs}}
+    left_out = []
+    try:
+        with c.rec.timing(b, f"experiment tables: finish() on the {len(c.eval_specs)} stage-5 episodes") as tw:
+            out = finish(inputs, "e1_methods", run, res)
+    except Exception as e:  # noqa: BLE001 - a project error: recorded, then the episodes that validate
+        c.rec.error("7_report_tables_all_episodes", e)
+        res, left_out = _valid_episodes(res)
+        b["timings"].pop(f"experiment tables: finish() on the {len(c.eval_specs)} stage-5 episodes", None)
+        with c.rec.timing(b, f"experiment tables: finish() on {res.decisions.height} stage-5 episodes "
+                             f"(left out, NaN in their episode rows: {', '.join(left_out)})") as tw:
+            out = finish(inputs, "e1_methods", run, res)
+    episodes_written = res.decisions.height
+    with c.rec.timing(b, "E1 report section on them") as tr:
+        X.BY_NAME["e1_methods"].report(out.path, c.root.reports / "e1_methods", None)
+    cards = [Registry(c.root).card(v) for v in c.versions.values()]
+    with c.rec.timing(b, f"training report ({len(cards)} cards, 2 epochs each)") as tt:
+        reports.report_training(cards, c.root.reports / "training")
+    with c.rec.timing(b, "warehouse load (all sources of this scratch root)") as th:
+        load_warehouse(c.root, p.name, notes=[])
+    n = episode_counts(p, len(weight_grid(p)), len(ABLATIONS), len(METHODS))
+    written = sum(v for k, v in n.items() if k != "gate")
+    factor = written * p.eval_duration_s / (episodes_written * D)
+    tables = tw["seconds"] * factor
+    report = tr["seconds"] * factor + tt["seconds"]
+    wh = th["seconds"] * factor
+    total = tables + report + wh
+    timed = tw["seconds"] + tr["seconds"] + tt["seconds"] + th["seconds"]
+    how = (f"on {episodes_written} stage-5 episodes of {D:g} s ({res.steps.height:,} step rows, "
+           f"{res.vehicles.height:,} vehicle rows): tables {s(tw['seconds'])}, E1 section {s(tr['seconds'])}, "
+           f"warehouse {s(th['seconds'])}, scaled by episode-seconds to E1-E5's {written} episodes of "
+           f"{p.eval_duration_s:g} s (x {factor:.1f}; rows grow with simulated time): tables {s(tables)}, report "
+           f"sections {s(tr['seconds'] * factor)} + training report {s(tt['seconds'])} (grows with epochs), "
+           f"warehouse {s(wh)}; total {h(total)}. Rough: linear in rows, every section costed like E1's.")
+    c.rec.row("7_report", "7. experiment tables + report + warehouse", "the stage-5 episodes as E1, its section, "
+              "the warehouse", timed, total, how, b, factor=factor, step_rows=res.steps.height, left_out=left_out)
+
+
+def _valid_episodes(res):
+    """The evaluation without the episodes whose episode rows hold a NaN (which the schema refuses)."""
+    import polars as pl
+
+    from pipelines.evaluation.runs import EvaluationResult
+
+    floats = [k for k, t in res.episodes.schema.items() if t in (pl.Float64, pl.Float32)]
+    bad = res.episodes.filter(pl.any_horizontal([pl.col(k).is_nan() for k in floats]))["eval_id"].unique().to_list()
+    labels = res.decisions.filter(pl.col("eval_id").is_in(bad)).select(
+        pl.format("{} (mpr {}, {})", "method", "mpr", "volume"))[:, 0].to_list()
+    keep = lambda df: df.filter(~pl.col("eval_id").is_in(bad))  # noqa: E731
+    return EvaluationResult(*(keep(getattr(res, t)) for t in ("steps", "vehicles", "episodes", "collisions",
+                                                              "decisions"))), labels
+
+
+# ----------------------------------------------------------------------------------------- markdown
+
+ORDER = ["1_data", "2_tuning", "3_train_crr", "3_train_bc", "3_train_bcq", "4_td3", "5_gate", "5_e1", "5_e2", "5_e3",
+         "5_e4", "5_e5", "5_e6", "6_e3", "6_e4", "7_report"]
+
+
+def write_markdown(data: dict, path: Path) -> None:
+    rows = data["rows"]
+    keys = [k for k in ORDER if k in rows] + [k for k in rows if k not in ORDER]
+    total = sum(rows[k]["extrapolated_s"] for k in keys)
+    loads = [t[f"load_{w}"]["loadavg_1_5_15"][0] for r in rows.values() for t in r["timings"].values()
+             for w in ("start", "end")]
+    lines = [
+        "# `--profile paper` on this machine: time per stage",
+        "",
+        f"Measured {data.get('started_utc')} – {data.get('finished_utc')} by `docs/measurements/paper_profile.py` "
+        f"({data.get('measurement_wall_s', 0) / 60:.0f} min of wall time), code version `{data.get('code_version')}`, "
+        f"on {data['machine']['cpus']} CPUs, no GPU, torch {data['machine']['torch']} with "
+        f"{data['machine']['torch_threads']} thread(s). The full arithmetic of each row is in `paper_profile.json` "
+        "(`rows.<key>.how`), with every timing's load average at its start and end.",
+        "",
+        f"**Machine load.** 1-minute load average {min(loads):.1f}–{max(loads):.1f} (median "
+        f"{sorted(loads)[len(loads) // 2]:.1f}) at the timings' starts and ends, on 2 cores: mostly the "
+        "measurement's own processes (its two SUMO evaluation workers, polars' threads). A figure taken beside "
+        "other work is inflated by up to about load/2; see the episode timing's measured parallelism.",
+        "",
+        "| stage | what was timed | timed [s] | extrapolated [h] | how extrapolated |",
+        "| --- | --- | ---: | ---: | --- |",
+    ]
+    for k in keys:
+        r = rows[k]
+        lines.append(f"| {r['stage']} | {r['what_was_timed']} | {r['timed_s']:,.1f} | {r['extrapolated_h']:,.2f} | "
+                     f"{r['how'].replace('|', '/')} |")
+    lines.append(f"| **end to end** | | {sum(rows[k]['timed_s'] for k in keys):,.1f} | **{total / H:,.1f}** | "
+                 "sum of the rows (the main job runs its assets one after another) |")
+    lines += ["", f"End to end: **{total / H:,.1f} h** against a 6-hour target "
+              f"({'met' if total <= 6 * H else f'missed by {total / H - 6:,.1f} h, {total / (6 * H):.1f} x'})."]
+    top = sorted(keys, key=lambda k: -rows[k]["extrapolated_s"])[:5]
+    lines += ["", "Largest stages: " + "; ".join(f"{rows[k]['stage']} {rows[k]['extrapolated_h']:,.2f} h "
+                                                  f"({100 * rows[k]['extrapolated_s'] / total:.0f} %)" for k in top) + "."]
+    if "episode_timing" in data:
+        lines += ["", "**Episode timing (stage 5).** " + data["episode_timing"]["how"] + "."]
+    if data.get("errors"):
+        lines += ["", "**Errors.**"] + [f"- `{k}`: {v['error']}" for k, v in data["errors"].items()]
+    lines += ["", "Caveats: fractions were timed at the real ensemble sizes and batch sizes; the curve episodes' "
+              "length depends on how the policy drives (an early policy that creeps runs the 240-step limit), so the "
+              "evaluation rows hold for policies like the barely trained ones timed; the tuning's training is a lower "
+              "bound (later rungs batch fewer members); the report/warehouse row is linear in rows and rough.", ""]
+    path.write_text("\n".join(lines))
+
+
+# --------------------------------------------------------------------------------------------- main
+
+STAGES = {"1": stage_data, "2": stage_tuning, "3": stage_training, "4": stage_td3, "5": stage_episodes,
+          "6": stage_variants, "7": stage_report}
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--out", type=Path, default=Path("docs/measurements/paper_profile.json"))
+    ap.add_argument("--md", type=Path, default=None, help="Markdown table (default: --out with .md)")
+    ap.add_argument("--home", type=Path, default=Path("/tmp/ilsg_paper_measure"), help="scratch data root (emptied)")
+    ap.add_argument("--reuse-home", action="store_true", help="keep --home and its dataset (skips stage 1 if absent)")
+    ap.add_argument("--stages", default="1234567")
+    ap.add_argument("--tune-steps", type=int, default=100, help="steps timed per tuning ensemble (of 2,000)")
+    ap.add_argument("--crr-steps", type=int, default=1000)
+    ap.add_argument("--bc-steps", type=int, default=1000)
+    ap.add_argument("--bcq-steps", type=int, default=300)
+    ap.add_argument("--td3-steps", type=int, default=400, help="env steps per seed timed")
+    ap.add_argument("--td3-start", type=int, default=100, help="random steps per seed in the timed run")
+    ap.add_argument("--episode-s", type=float, default=900.0, help="simulated seconds of each timed episode")
+    ap.add_argument("--decisions", type=int, default=1000)
+    ap.add_argument("--e3-steps", type=int, default=40)
+    ap.add_argument("--e4-steps", type=int, default=20)
+    ap.add_argument("--e4-builds", type=int, default=2, help="E4 variant datasets actually built (the rest reuse them)")
+    ap.add_argument("--keep", action="store_true", help="keep the scratch data root afterwards")
+    ap.add_argument("--override", action="append", default=[], metavar="FIELD=VALUE",
+                    help="change a paper-profile field (only to try the script quickly; the output then says so)")
+    args = ap.parse_args()
+
+    if args.home.resolve() == (Path(__file__).resolve().parents[2] / ".ilsg").resolve():
+        raise SystemExit("refusing to measure in the checkout's own data root")
+    if args.home.exists() and not args.reuse_home:
+        shutil.rmtree(args.home)
+    os.environ["ILSG_HOME"] = str(args.home)  # anything that resolves the default root finds the scratch one
+    os.environ.pop("ILSG_POSTGRES_URL", None)  # studies in the scratch root's journal files
+
+    import torch
+
+    from models.algorithm import TORCH_THREADS
+    from pipelines.paths import DataRoot, code_version
+    from pipelines.profiles import get_profile
+
+    rec = Recorder(args.out)
+    profile = get_profile("paper")
+    for item in args.override:
+        field, value = item.split("=", 1)
+        kind = type(getattr(profile, field))
+        profile = replace(profile, **{field: tuple(float(x) if kind is tuple and x[0].isdigit() else x
+                                                   for x in value.split(",")) if kind is tuple else kind(value)})
+    t_start = time.perf_counter()
+    rec.data.update({"started_utc": datetime.now(timezone.utc).isoformat(timespec="seconds"),
+                     "command": " ".join([Path(sys.executable).name, *sys.argv]), "args": {k: str(v) for k, v in vars(args).items()},
+                     "code_version": code_version(), "profile": profile.as_dict(), "home": str(args.home),
+                     "machine": {"cpus": os.cpu_count(), "platform": platform.platform(), "torch": torch.__version__,
+                                 "torch_threads": TORCH_THREADS, "cuda": torch.cuda.is_available(),
+                                 "load_at_start": machine_load()}})
+    rec.save()
+    c = Ctx(rec, DataRoot.resolve(args.home), profile, args, Meter())
+    for key in args.stages:
+        fn = STAGES[key]
+        print(f"stage {key}: {fn.__name__} (load {os.getloadavg()[0]:.1f})", flush=True)
+        try:
+            if key != "1" and c.ds is None:
+                load_dataset(c)
+            fn(c)
+        except Exception as e:  # noqa: BLE001 - record and go on
+            rec.error(f"stage_{key}", e)
+    rec.data["finished_utc"] = datetime.now(timezone.utc).isoformat(timespec="seconds")
+    rec.data["measurement_wall_s"] = round(time.perf_counter() - t_start, 1)
+    rec.data["machine"]["load_at_end"] = machine_load()
+    rows = rec.data["rows"]
+    rec.data["end_to_end_h"] = round(sum(r["extrapolated_s"] for r in rows.values()) / H, 2)
+    rec.data["target_h"] = 6.0
+    rec.save()
+    write_markdown(rec.data, args.md or args.out.with_suffix(".md"))
+    print(f"end to end: {rec.data['end_to_end_h']} h; wrote {args.out}", flush=True)
+    if not args.keep:
+        shutil.rmtree(args.home, ignore_errors=True)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
