@@ -592,8 +592,9 @@ def stage_variants(c: Ctx) -> None:
         total = raw_s + builds_total + train_total + other
         timed = raw_s + sum(build_s) + t["seconds"]
         how = (f"read raw lake {s(raw_s)}; {len(build_s)} variant datasets built ({per_build:.1f} s each) x "
-               f"{len(variants)} = {s(builds_total)}; {steps} of {p.ablation_train_steps:,} steps of the {members}-member "
-               f"ensemble (batch {params.get('batch_size')}) = {s(fit_s)} -> {per_step:.3f} s/step x "
+               f"{len(variants)} = {s(builds_total)}; {steps} of {p.ablation_train_steps:,} steps of the {members} members "
+               f"(ensembles of at most {recipe.VARIANT_ENSEMBLE_MEMBERS}, whole variants; batch "
+               f"{params.get('batch_size')}) = {s(fit_s)} -> {per_step:.3f} s/step x "
                f"{p.ablation_train_steps:,} = {h(train_total)}; ensemble set-up + {len(variants)} registrations "
                f"{s(other)}; total {h(total)} (its SUMO episodes are in stage 5).")
         c.rec.row(key, title, f"{steps} steps x {members} members + {len(build_s)} dataset builds", timed, total, how, b,

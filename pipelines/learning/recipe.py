@@ -137,15 +137,24 @@ def study_lineage(study, name: str, storage: str) -> dict:
             "params": study.best_params, "schedule": study.user_attrs.get("schedule")}
 
 
+#: The most members one variant ensemble holds; more variants train as several ensembles, one after
+#: another. Past about 25 members a step's activations leave this CPU's caches and each member's step
+#: gets slower (bf16 seed-steps/s: 16 → 178, 25 → 210, 40 → 180, 80 → 150; `ilsg bench train --seeds N`),
+#: so E4's 16 cells × 5 seeds train as four ensembles of 20 (README "Benchmarks", the paper profile).
+VARIANT_ENSEMBLE_MEMBERS = 25
+
+
 def offline_variants(root: DataRoot, profile: Profile, datasets: dict[str, Dataset], *, params: dict | None = None,
                      optuna: dict | None = None, steps: int | None = None, seeds: tuple[int, ...] | None = None,
-                     progress: Progress | None = None, precision: str | None = None) -> dict[str, dict]:
-    """One CRR per variant dataset (E3's ablations, E4's reward weights), trained as one ensemble:
-    the variants' datasets must hold the same training transitions and differ only in the state
-    features they keep and their reward, so each variant's members read their own features
-    (`member_inputs`) and their own reward (`member_rewards`) from the widest one's tensors —
-    exactly what training on the variant's own dataset would do (tests/models/test_member_ensembles).
-    Each variant is registered as its own version with its own dataset; returns name → card."""
+                     progress: Progress | None = None, precision: str | None = None,
+                     max_members: int = VARIANT_ENSEMBLE_MEMBERS) -> dict[str, dict]:
+    """One CRR per variant dataset (E3's ablations, E4's reward weights), trained as ensembles of
+    variants × seeds (at most `max_members` members each, whole variants): the variants' datasets
+    must hold the same training transitions and differ only in the state features they keep and
+    their reward, so each variant's members read their own features (`member_inputs`) and their own
+    reward (`member_rewards`) from the widest one's tensors — exactly what training on the variant's
+    own dataset would do (tests/models/test_member_ensembles). Each variant is registered as its own
+    version with its own dataset; returns name → card."""
     names = list(datasets)
     widest = max(names, key=lambda n: len(datasets[n].manifest["state_features"]))
     train = {n: d.transitions.filter(pl.col("split") == "train") for n, d in datasets.items()}
@@ -159,22 +168,25 @@ def offline_variants(root: DataRoot, profile: Profile, datasets: dict[str, Datas
         if not (train[n].select(key.columns).equals(key) and train[n].select(same).equals(train[widest].select(same))):
             raise ValueError(f"variant {n}'s training transitions are not variant {widest}'s: train them apart")
     base = from_transitions(train[widest], network_input(datasets[widest]))
-    data = with_rewards(base, [train[n]["r"].to_numpy() for n in names])
     encodings = {n: network_input(datasets[n]) for n in names}
     for n, enc in encodings.items():
         base.inputs.rows_of(enc)  # the variant's own encoding is the widest one's restricted to its features
     seeds = seeds or tuple(range(profile.train_seeds))
-    members = [(k, s) for k in range(len(names)) for s in seeds]
-    config = CRRConfig(seeds=tuple(s for _, s in members), **(params or {}))
-    model = CRR(config, base.inputs, precision=precision_for(CRR, precision), member_inputs=tuple(base.inputs.subset(encodings[names[k]].features)
-                                                         for k, _ in members),
-                member_rewards=tuple(k for k, _ in members))
-    train_offline(model, data, steps or profile.train_steps, 1, None, progress)
+    per_group = max(1, max_members // len(seeds))
     cards = {}
-    for k, n in enumerate(names):
-        own = model.member_model(list(range(k * len(seeds), (k + 1) * len(seeds))))
-        run = TrainingRun(own, history=own.history_of_members())
-        cards[n] = _register(root, profile, datasets[n], run, optuna,
-                             training={"ensemble": {"variants": names, "members": model.members, "seeds": list(seeds),
-                                                    "member": k}})
+    for start in range(0, len(names), per_group):
+        group = names[start:start + per_group]
+        data = with_rewards(base, [train[n]["r"].to_numpy() for n in group])
+        members = [(k, s) for k in range(len(group)) for s in seeds]
+        config = CRRConfig(seeds=tuple(s for _, s in members), **(params or {}))
+        model = CRR(config, base.inputs, precision=precision_for(CRR, precision),
+                    member_inputs=tuple(base.inputs.subset(encodings[group[k]].features) for k, _ in members),
+                    member_rewards=tuple(k for k, _ in members))
+        train_offline(model, data, steps or profile.train_steps, 1, None, progress)
+        for k, n in enumerate(group):
+            own = model.member_model(list(range(k * len(seeds), (k + 1) * len(seeds))))
+            run = TrainingRun(own, history=own.history_of_members())
+            cards[n] = _register(root, profile, datasets[n], run, optuna,
+                                 training={"ensemble": {"variants": group, "members": model.members,
+                                                        "seeds": list(seeds), "member": k}})
     return cards

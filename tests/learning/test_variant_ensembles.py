@@ -61,3 +61,22 @@ def test_variants_whose_transitions_differ_are_refused(variant_datasets, tmp_pat
     with pytest.raises(ValueError, match="training transitions are not"):
         offline_variants(DataRoot(tmp_path / "home"), get_profile("smoke"),
                          {"full": variant_datasets["spat_minus"], "odd": fewer}, params=PARAMS, steps=2, seeds=(0,))
+
+
+def test_many_variants_train_as_several_ensembles_of_at_most_max_members(variant_datasets, tmp_path):
+    """Past `max_members` the variants are split into ensembles of whole variants (the CPU's caches):
+    each variant's version is the same as when all train as one ensemble."""
+    profile = get_profile("smoke")
+    one = offline_variants(DataRoot(tmp_path / "one"), profile, variant_datasets, params=PARAMS, steps=20, seeds=(0, 1))
+    split = offline_variants(DataRoot(tmp_path / "split"), profile, variant_datasets, params=PARAMS, steps=20,
+                             seeds=(0, 1), max_members=4)
+    names = list(variant_datasets)
+    assert [split[n]["training"]["ensemble"]["variants"] for n in names] == \
+        [names[0:2], names[0:2], names[2:4], names[2:4], names[4:5]]
+    assert [split[n]["training"]["ensemble"]["members"] for n in names] == [4, 4, 4, 4, 2]
+    states = variant_datasets["full"].transitions[:300]
+    for n in names:
+        a = Registry(DataRoot(tmp_path / "one")).load(one[n]["version"])
+        b = Registry(DataRoot(tmp_path / "split")).load(split[n]["version"])
+        x = states.select(a.features).to_numpy()
+        np.testing.assert_allclose(a.act(x), b.act(x), atol=1e-4)
