@@ -29,6 +29,7 @@ import optuna
 
 from models.crr import CRR, CRRConfig
 from models.data import TensorData
+from models.shared_studies import NoTrialLeft
 from models.training import Evaluate
 from pipelines.paths import DataRoot
 from pipelines.writer_lock import one_writer
@@ -104,9 +105,17 @@ def _tune(data, cfg: TuningConfig, storage, study_name, evaluate, base, callback
         done = len(study.get_trials(deepcopy=False, states=FINISHED))
         if done >= cfg.trials:
             return study
-        trials = [study.ask() for _ in range(min(cfg.generation, cfg.trials - done))]
+        trials, full = [], False
+        for _ in range(min(cfg.generation, cfg.trials - done)):
+            try:
+                trials.append(study.ask())
+            except NoTrialLeft:  # other tuners hold the rest: run what this one got, then stop
+                full = True
+                break
         for batch_size, group in _by_batch_size(trials).items():
             _run_group(study, group, batch_size, data, cfg, evaluate, base, callbacks, precision)
+        if full:
+            return study
 
 
 def _by_batch_size(trials: list[optuna.Trial]) -> dict[int, list[tuple[optuna.Trial, dict]]]:

@@ -38,6 +38,7 @@ from optuna.storages import RDBStorage, RetryHeartbeatStaleTrialCallback
 from optuna.storages.journal import JournalFileBackend, JournalFileOpenLock, JournalStorage
 from optuna.trial import FrozenTrial, TrialState, create_trial
 
+from models.shared_studies import NoTrialLeft
 from pipelines.paths import DataRoot
 
 #: The environment variable that puts every study (and the Dagster instance) in PostgreSQL.
@@ -58,7 +59,7 @@ _log = logging.getLogger(__name__)
 _SCHEMA_READY: set[str] = set()
 
 
-class StudyFull(RuntimeError):
+class StudyFull(NoTrialLeft):
     """The study already holds its trials: nothing left for this worker to run."""
 
 

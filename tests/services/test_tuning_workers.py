@@ -104,3 +104,22 @@ def test_tuners_of_two_machines_on_one_postgresql_study_never_exceed_its_trials(
     trials = _trials(pg_url, "shared")
     assert sum(state in FINISHED for _, state, _ in trials) == 3, trials
     assert not [t for t in trials if t[1] == "RUNNING"]
+
+
+def test_a_tuner_that_finds_the_study_full_mid_generation_runs_the_trials_it_got(dataset, tmp_path):
+    """Smoke generations are two trials. With one of a study's two trials running in another live
+    process (this one), a tuner gets one trial, then the study is full: it runs that trial to the
+    end — giving it up would leave the study short of its trials once the other finishes."""
+    home = _home(tmp_path, "home", dataset)
+    store = StudyStore(DataRoot(home), url=None)
+    study = optuna.create_study(study_name="mid", storage=store.storage("mid", trials=2), direction="maximize")
+    held = study.ask()  # RUNNING, owned by this process, which outlives the tuner
+    exe = Path(sys.executable).with_name("ilsg")
+    run = subprocess.run([str(exe), "--home", str(home), "--profile", "smoke", "tune", "--study", "mid", "--trials", "2"],
+                         env={k: v for k, v in os.environ.items() if k != POSTGRES_ENV}, capture_output=True,
+                         text=True, timeout=600)
+    assert run.returncode == 0, run.stdout + run.stderr
+    trials = optuna.load_study(study_name="mid", storage=store.storage("mid")).trials
+    assert [t.state.name for t in trials] == ["RUNNING", trials[1].state.name] and trials[1].state.name in FINISHED
+    assert trials[1].system_attrs[WORKER_ATTR]["pid"] != os.getpid()
+    study.tell(held, state=optuna.trial.TrialState.FAIL)
