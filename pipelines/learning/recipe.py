@@ -140,7 +140,7 @@ def study_lineage(study, name: str, storage: str) -> dict:
 #: The most members one variant ensemble holds; more variants train as several ensembles, one after
 #: another. Past about 25 members a step's activations leave this CPU's caches and each member's step
 #: gets slower (bf16 seed-steps/s: 16 → 178, 25 → 210, 40 → 180, 80 → 150; `ilsg bench train --seeds N`),
-#: so E4's 16 cells × 5 seeds train as four ensembles of 20 (README "Benchmarks", the paper profile).
+#: so E4's 16 cells × 5 seeds train as ensembles of 25, 25, 25 and 5 (README "Benchmarks", the paper profile).
 VARIANT_ENSEMBLE_MEMBERS = 25
 
 
