@@ -93,8 +93,8 @@ def _tune(data, cfg: TuningConfig, storage, study_name, evaluate, base, callback
     study = optuna.create_study(study_name=study_name, storage=storage, direction="maximize",
                                 load_if_exists=True, sampler=optuna.samplers.TPESampler(seed=0),
                                 pruner=cfg.pruner())
-    # A trial still RUNNING now was left by a process that died (kill -9): no other writer can be
-    # running it while this one holds the lock, and a journal has no heartbeat to expire it.
+    # A trial still RUNNING now was left by a process that died (kill -9), or runs in another tuner
+    # of a shared study: a shared storage (`pipelines.learning.studies`) fails only the first kind.
     for t in study.get_trials(deepcopy=False, states=(optuna.trial.TrialState.RUNNING,)):
         study.tell(t.number, state=optuna.trial.TrialState.FAIL)
     study.set_user_attr("schedule", {"generation": cfg.generation, "seeds_per_trial": cfg.seeds,

@@ -108,11 +108,8 @@ def tune_crr(root: DataRoot, profile: Profile, ds: Dataset, name: str, *, trials
     """The Optuna study of CRR on `ds` (continued up to `trials`, default the profile's), in `workers`
     processes sharing the study's storage (`pipelines.learning.workers`); `callbacks` see every trial.
     Another process (a worker, or `ilsg tune` on another machine) may take the study's last trials:
-    this one then returns the study as it is."""
-    import optuna
-
+    this one then runs the trials it got and returns the study as it is."""
     from models.tuning import TuningConfig, tune
-    from pipelines.learning.studies import StudyFull, release_unrun
     from pipelines.learning.workers import in_workers
 
     n = trials or profile.tune_trials
@@ -122,13 +119,9 @@ def tune_crr(root: DataRoot, profile: Profile, ds: Dataset, name: str, *, trials
                        steps_per_epoch=profile.tune_steps_per_epoch, generation=profile.tune_generation,
                        min_epochs=profile.tune_min_epochs, reduction_factor=profile.tune_reduction_factor)
     store = StudyStore(root)
-    try:
-        with _evaluator(root, profile, ds, profile.tune_eval_episodes) as evaluate:
-            return tune(training_split(ds), cfg, store.storage(name, trials=n), name, evaluate, root,
-                        callbacks=callbacks, precision=precision_for(CRR))
-    except StudyFull:
-        release_unrun(store.storage(name), name)
-        return optuna.load_study(study_name=name, storage=store.storage(name))
+    with _evaluator(root, profile, ds, profile.tune_eval_episodes) as evaluate:
+        return tune(training_split(ds), cfg, store.storage(name, trials=n), name, evaluate, root,
+                    callbacks=callbacks, precision=precision_for(CRR))
 
 
 def study_lineage(study, name: str, storage: str) -> dict:

@@ -319,20 +319,6 @@ class SharedRDB(_SharedTrials, RDBStorage):
         return study is not None and trial._trial_id in self._get_stale_trial_ids(int(study))
 
 
-def release_unrun(storage, name: str) -> list[int]:
-    """Mark failed the trials of study `name` that this process asked for and still holds RUNNING — what
-    a tuner leaves when the study filled up (`StudyFull`) half-way through asking a generation, so
-    that they hold no place. Returns their numbers."""
-    study = optuna.load_study(study_name=name, storage=storage)
-    me, out = this_worker(), []
-    for t in study.get_trials(deepcopy=False, states=(TrialState.RUNNING,)):
-        owner = t.system_attrs.get(WORKER_ATTR) or {}
-        if {k: owner.get(k) for k in ("host", "pid", "start")} == me:
-            study.tell(t.number, state=TrialState.FAIL)
-            out.append(t.number)
-    return out
-
-
 def journal(path: Path, trials: int | None = None) -> SharedJournal:
     """A study journal file, locked so that processes of one machine can share it."""
     return SharedJournal(path, trials)
