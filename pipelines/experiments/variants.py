@@ -15,22 +15,23 @@ from pipelines.drops.mdp import build_transitions
 from pipelines.evaluation.runs import EpisodeSpec
 from pipelines.experiments.common import Inputs, Outcome, finish, run_episodes
 from pipelines.lake import DROP_MANIFEST, RAW_SIGNAL_TIMING, RAW_TRAJECTORIES
-from pipelines.learning.recipe import offline_variants
+from pipelines.learning.recipe import VARIANT_ENSEMBLE_MEMBERS, offline_variants
 from pipelines.reports.document import Experiment as Results
 
 
 def _raw_drops(inputs: Inputs) -> dict[str, tuple]:
-    """The dataset's drops as their raw tables, meta and file hashes (read once for every variant)."""
+    """The dataset's drops as their raw partitions' files (built from bucket by bucket, never held
+    whole), signal tables, meta and file hashes."""
     out = {}
     for d in sorted(inputs.dataset.manifest["drops"]):
         manifest = DROP_MANIFEST.read(inputs.root, d)
-        out[d] = (RAW_TRAJECTORIES.read(inputs.root, d), RAW_SIGNAL_TIMING.read(inputs.root, d),
+        out[d] = (RAW_TRAJECTORIES.path(inputs.root, d), RAW_SIGNAL_TIMING.read(inputs.root, d),
                   DropMeta.from_manifest(manifest), DropMeta.file_hashes(manifest))
     return out
 
 
 def retrain(inputs: Inputs, variants: dict[str, dict]) -> dict[str, dict]:
-    """One CRR per variant (name → {mdp_variant, w1, w2, w3, …}), all trained as one ensemble
+    """One CRR per variant (name → {mdp_variant, w1, w2, w3, …}), trained as ensembles of variants
     (`recipe.offline_variants`: each variant's members read its own features and reward); returns
     the variants with their `model_version` and `dataset_id`."""
     prof, base_cfg = inputs.profile, inputs.mdp
@@ -45,8 +46,8 @@ def retrain(inputs: Inputs, variants: dict[str, dict]) -> dict[str, dict]:
         datasets[name] = build_dataset(parts, {d: h for d, (*_, h) in raw.items()}, cfg, prof.name,
                                        inputs.dataset.manifest.get("site"))
         write_dataset(inputs.root, datasets[name], variant_table(name))
-    inputs.log(f"{len(datasets)} variant datasets built; training them as one ensemble of "
-               f"{len(datasets) * prof.train_seeds} members for {prof.ablation_train_steps} steps")
+    inputs.log(f"{len(datasets)} variant datasets built; training their {len(datasets) * prof.train_seeds} "
+               f"members in ensembles of at most {VARIANT_ENSEMBLE_MEMBERS} for {prof.ablation_train_steps} steps")
     cards = offline_variants(inputs.root, prof, datasets, params=params, optuna=champion.get("optuna"),
                              steps=prof.ablation_train_steps)
     out = {}

@@ -53,14 +53,15 @@ def _state_figure(root, drop: str, t) -> dict:
 def mdp_transitions(context: dg.AssetExecutionContext, ilsg: IlsgResource, mdp: MdpResource) -> dg.MaterializeResult:
     """The drop's (s, a, r, s') rows at 2 Hz for the study approach; every vehicle kept or dropped with a reason."""
     root, drop, cfg = ilsg.root(), context.partition_key, mdp.config()
-    meta = DropMeta.from_manifest(lake.DROP_MANIFEST.read(root, drop))
-    raw = lake.RAW_TRAJECTORIES.read(root, drop)
-    build = build_transitions(raw, lake.RAW_SIGNAL_TIMING.read(root, drop), meta, cfg)
+    manifest = lake.DROP_MANIFEST.read(root, drop)
+    meta, vehicles = DropMeta.from_manifest(manifest), int(manifest["vehicles"][0])
+    # From the partition's file, bucket by bucket: the raw table is never held whole.
+    build = build_transitions(lake.RAW_TRAJECTORIES.path(root, drop), lake.RAW_SIGNAL_TIMING.read(root, drop), meta, cfg)
     t = build.transitions
     path = lake.MDP_TRANSITIONS.write(root, drop, t)
     lake.MDP_ACCOUNTING.write(root, drop, build.accounting)
     episodes = t["episode_id"].n_unique()
-    context.log.info(f"drop {drop}: {raw['car_id'].n_unique():,} vehicles -> {episodes:,} episodes, "
+    context.log.info(f"drop {drop}: {vehicles:,} vehicles -> {episodes:,} episodes, "
                      f"{t.height:,} transitions; dropped {build.drop_counts}; "
                      f"signal repaired {build.spat.repaired_s:.1f} s in {build.spat.gaps} gaps")
     if not t.height:
@@ -72,7 +73,7 @@ def mdp_transitions(context: dg.AssetExecutionContext, ilsg: IlsgResource, mdp: 
         "terminal_episodes": int(t["terminal"].sum()),
         "truncated_episodes": int(t["truncated"].sum()),
         "share_with_leader": round(float(t["leader_id"].is_not_null().mean() or 0.0), 4),
-        "vehicles_in": raw["car_id"].n_unique(),
+        "vehicles_in": vehicles,
         **{f"dropped {k}": v for k, v in build.drop_counts.items()},
         "signal_repaired_s": round(build.spat.repaired_s, 2),
         "signal_gaps": build.spat.gaps,
