@@ -291,10 +291,10 @@ def _study_or_exit(root: DataRoot, name: str):
 @cli.command()
 @click.option("--trials", type=int, default=None, help="Finished trials the study should hold (default: the profile's).")
 @click.option("--study", "study_name", default="crr", show_default=True, help="Study name (its journal file too).")
-@click.option("--workers", type=click.IntRange(min=1), default=1, show_default=True,
-              help="Worker processes sharing the study (with ILSG_POSTGRES_URL, `ilsg tune --study NAME` on "
-                   "other machines joins them).")
-def tune(trials: int | None, study_name: str, workers: int) -> None:
+@click.option("--workers", type=click.IntRange(min=1), default=None,
+              help="Worker processes sharing the study, one torch thread each (default: the profile's "
+                   "tune_workers; with ILSG_POSTGRES_URL, `ilsg tune --study NAME` on other machines joins them).")
+def tune(trials: int | None, study_name: str, workers: int | None) -> None:
     """Tune CRR with Optuna on the lake's MDP dataset; the study resumes from $ILSG_HOME/optuna/NAME.journal,
     or from the PostgreSQL database of ILSG_POSTGRES_URL."""
     from pipelines.learning.recipe import study_path, tune_crr

@@ -29,6 +29,12 @@ class Profile:
     eval_seeds: int
     #: Worker processes for SUMO episodes (libsumo holds one simulation per process).
     eval_workers: int
+    #: Processes, one torch thread each, that train independent ensembles side by side (E3/E4's
+    #: variant groups, `pipelines.learning.ensemble_pool`); and tuning workers on the study's
+    #: storage by default (`pipelines.learning.workers`). One training alone keeps one thread: two
+    #: threads beside a busy process collapse (`models.algorithm.TORCH_THREADS`).
+    train_workers: int
+    tune_workers: int
     #: Gradient steps of one training run (paper: 250 epochs x 200 steps), and seeds trained together.
     train_steps: int
     train_seeds: int
@@ -72,6 +78,7 @@ class Profile:
 PROFILES: dict[str, Profile] = {
     "smoke": Profile(name="smoke", synth_minutes=2.0, synth_seed=7,
                      eval_duration_s=240.0, eval_warmup_s=60.0, eval_seeds=1, eval_workers=1,
+                     train_workers=1, tune_workers=1,
                      train_steps=50, train_seeds=1,
                      tune_trials=2, tune_epochs=1, tune_steps_per_epoch=10, tune_eval_episodes=1,
                      tune_seeds=1, tune_generation=2, tune_min_epochs=1, tune_reduction_factor=3,
@@ -80,6 +87,7 @@ PROFILES: dict[str, Profile] = {
                      delay_sweep=(2,), packet_loss_sweep=(0.2,), noise_sweep=(0.5,), decision_samples=200),
     "quick": Profile(name="quick", synth_minutes=10.0, synth_seed=7,
                      eval_duration_s=600.0, eval_warmup_s=120.0, eval_seeds=2, eval_workers=2,
+                     train_workers=2, tune_workers=1,
                      train_steps=1500, train_seeds=2,
                      tune_trials=4, tune_epochs=2, tune_steps_per_epoch=200, tune_eval_episodes=1,
                      tune_seeds=2, tune_generation=4, tune_min_epochs=1, tune_reduction_factor=3,
@@ -89,6 +97,7 @@ PROFILES: dict[str, Profile] = {
                      decision_samples=2000),
     "paper": Profile(name="paper", synth_minutes=60.0, synth_seed=7,
                      eval_duration_s=3600.0, eval_warmup_s=300.0, eval_seeds=5, eval_workers=2,
+                     train_workers=2, tune_workers=2,
                      train_steps=50_000, train_seeds=5,
                      tune_trials=100, tune_epochs=250, tune_steps_per_epoch=200, tune_eval_episodes=3,
                      tune_seeds=2, tune_generation=16, tune_min_epochs=10, tune_reduction_factor=3,

@@ -15,7 +15,7 @@ from pipelines.drops.mdp import build_transitions
 from pipelines.evaluation.runs import EpisodeSpec
 from pipelines.experiments.common import Inputs, Outcome, finish, run_episodes
 from pipelines.lake import DROP_MANIFEST, RAW_SIGNAL_TIMING, RAW_TRAJECTORIES
-from pipelines.learning.recipe import VARIANT_ENSEMBLE_MEMBERS, offline_variants
+from pipelines.learning.recipe import offline_variants, variant_groups
 from pipelines.reports.document import Experiment as Results
 
 
@@ -46,10 +46,16 @@ def retrain(inputs: Inputs, variants: dict[str, dict]) -> dict[str, dict]:
         datasets[name] = build_dataset(parts, {d: h for d, (*_, h) in raw.items()}, cfg, prof.name,
                                        inputs.dataset.manifest.get("site"))
         write_dataset(inputs.root, datasets[name], variant_table(name))
+    groups = variant_groups(list(datasets), prof.train_seeds, workers=prof.train_workers)
     inputs.log(f"{len(datasets)} variant datasets built; training their {len(datasets) * prof.train_seeds} "
-               f"members in ensembles of at most {VARIANT_ENSEMBLE_MEMBERS} for {prof.ablation_train_steps} steps")
+               f"members as {len(groups)} ensembles ({', '.join(str(len(g) * prof.train_seeds) for g in groups)} "
+               f"members) in {prof.train_workers} worker process(es) for {prof.ablation_train_steps} steps")
+
+    def progress(k: int, n: int, rows: list[dict]) -> None:
+        inputs.log(f"[{k}/{n}] ensembles trained")
+
     cards = offline_variants(inputs.root, prof, datasets, params=params, optuna=champion.get("optuna"),
-                             steps=prof.ablation_train_steps)
+                             steps=prof.ablation_train_steps, progress=progress)
     out = {}
     for i, (name, v) in enumerate(variants.items(), 1):
         ds, card = datasets[name], cards[name]

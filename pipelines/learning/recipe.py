@@ -104,17 +104,20 @@ def study_path(root: DataRoot, name: str) -> str:
 
 
 def tune_crr(root: DataRoot, profile: Profile, ds: Dataset, name: str, *, trials: int | None = None,
-             callbacks: list | None = None, workers: int = 1):
+             callbacks: list | None = None, workers: int | None = None):
     """The Optuna study of CRR on `ds` (continued up to `trials`, default the profile's), in `workers`
-    processes sharing the study's storage (`pipelines.learning.workers`); `callbacks` see every trial.
+    processes (default the profile's `tune_workers`) sharing the study's storage
+    (`pipelines.learning.workers`), one torch thread each; `callbacks` see every trial.
     Another process (a worker, or `ilsg tune` on another machine) may take the study's last trials:
     this one then runs the trials it got and returns the study as it is."""
     from models.tuning import TuningConfig, tune
     from pipelines.learning.workers import in_workers
 
     n = trials or profile.tune_trials
+    workers = workers or profile.tune_workers
     if workers > 1:
-        return in_workers(root, name, workers, tune_crr, (root, profile, ds, name), {"trials": n}, callbacks)
+        return in_workers(root, name, workers, tune_crr, (root, profile, ds, name), {"trials": n, "workers": 1},
+                          callbacks)
     cfg = TuningConfig(trials=n, seeds=profile.tune_seeds, epochs=profile.tune_epochs,
                        steps_per_epoch=profile.tune_steps_per_epoch, generation=profile.tune_generation,
                        min_epochs=profile.tune_min_epochs, reduction_factor=profile.tune_reduction_factor)
@@ -130,24 +133,44 @@ def study_lineage(study, name: str, storage: str) -> dict:
             "params": study.best_params, "schedule": study.user_attrs.get("schedule")}
 
 
-#: The most members one variant ensemble holds; more variants train as several ensembles, one after
-#: another. Past about 25 members a step's activations leave this CPU's caches and each member's step
-#: gets slower (bf16 seed-steps/s: 16 → 178, 25 → 210, 40 → 180, 80 → 150; `ilsg bench train --seeds N`),
-#: so E4's 16 cells × 5 seeds train as ensembles of 25, 25, 25 and 5 (README "Benchmarks", the paper profile).
+#: The most members one variant ensemble holds; more variants train as several ensembles. Past about
+#: 25 members a step's activations leave this CPU's caches and each member's step gets slower (bf16
+#: seed-steps/s: 16 → 178, 25 → 210, 40 → 180, 80 → 150; `ilsg bench train --seeds N`), so E4's 16
+#: cells × 5 seeds train as four ensembles of 20 (README "Benchmarks", the paper profile).
 VARIANT_ENSEMBLE_MEMBERS = 25
+
+
+def variant_groups(names: list[str], seeds: int, max_members: int = VARIANT_ENSEMBLE_MEMBERS,
+                   workers: int = 1) -> list[list[str]]:
+    """The variants split into ensembles of whole variants: as few as keep each at `max_members`
+    members or fewer, but at least one per worker (while there are variants), of near-equal size,
+    in the variants' order. A member trains the same whatever ensemble it is in."""
+    per = max(1, max_members // seeds)
+    groups = max(-(-len(names) // per), min(workers, len(names)))
+    size, extra = divmod(len(names), groups)
+    out, start = [], 0
+    for g in range(groups):
+        n = size + (1 if g < extra else 0)
+        out.append(names[start:start + n])
+        start += n
+    return out
 
 
 def offline_variants(root: DataRoot, profile: Profile, datasets: dict[str, Dataset], *, params: dict | None = None,
                      optuna: dict | None = None, steps: int | None = None, seeds: tuple[int, ...] | None = None,
                      progress: Progress | None = None, precision: str | None = None,
-                     max_members: int = VARIANT_ENSEMBLE_MEMBERS) -> dict[str, dict]:
+                     max_members: int = VARIANT_ENSEMBLE_MEMBERS, workers: int | None = None) -> dict[str, dict]:
     """One CRR per variant dataset (E3's ablations, E4's reward weights), trained as ensembles of
-    variants × seeds (at most `max_members` members each, whole variants): the variants' datasets
+    variants × seeds (`variant_groups`), the ensembles side by side in `workers` processes (default
+    the profile's `train_workers`; `pipelines.learning.ensemble_pool`): the variants' datasets
     must hold the same training transitions and differ only in the state features they keep and
     their reward, so each variant's members read their own features (`member_inputs`) and their own
     reward (`member_rewards`) from the widest one's tensors — exactly what training on the variant's
     own dataset would do (tests/models/test_member_ensembles). Each variant is registered as its own
-    version with its own dataset; returns name → card."""
+    version with its own dataset; `progress(k, n, [])` as the k-th of n ensembles ends. Returns
+    name → card."""
+    from pipelines.learning.ensemble_pool import EnsembleJob, train_ensembles
+
     names = list(datasets)
     widest = max(names, key=lambda n: len(datasets[n].manifest["state_features"]))
     train = {n: d.transitions.filter(pl.col("split") == "train") for n, d in datasets.items()}
@@ -165,21 +188,33 @@ def offline_variants(root: DataRoot, profile: Profile, datasets: dict[str, Datas
     for n, enc in encodings.items():
         base.inputs.rows_of(enc)  # the variant's own encoding is the widest one's restricted to its features
     seeds = seeds or tuple(range(profile.train_seeds))
-    per_group = max(1, max_members // len(seeds))
-    cards = {}
-    for start in range(0, len(names), per_group):
-        group = names[start:start + per_group]
-        data = with_rewards(base, [train[n]["r"].to_numpy() for n in group])
+    workers = workers or profile.train_workers
+    groups = variant_groups(names, len(seeds), max_members, workers)
+    jobs = []
+    for group in groups:
         members = [(k, s) for k in range(len(group)) for s in seeds]
-        config = CRRConfig(seeds=tuple(s for _, s in members), **(params or {}))
-        model = CRR(config, base.inputs, precision=precision_for(CRR, precision),
-                    member_inputs=tuple(base.inputs.subset(encodings[group[k]].features) for k, _ in members),
-                    member_rewards=tuple(k for k, _ in members))
-        train_offline(model, data, steps or profile.train_steps, 1, None, progress)
+        job = EnsembleJob("crr", CRRConfig(seeds=tuple(s for _, s in members), **(params or {})), base.inputs,
+                          precision_for(CRR, precision), steps or profile.train_steps,
+                          member_inputs=tuple(base.inputs.subset(encodings[group[k]].features) for k, _ in members),
+                          member_rewards=tuple(k for k, _ in members))
+        jobs.append((job, with_rewards(base, [train[n]["r"].to_numpy() for n in group])))
+    finished = []
+
+    def done(i: int, trained) -> None:
+        finished.append(i)
+        if progress:
+            progress(len(finished), len(jobs), [])
+
+    trained = train_ensembles(jobs, workers, done)
+    cards = {}
+    for group, ensemble in zip(groups, trained):
+        model = ensemble.model
         for k, n in enumerate(group):
             own = model.member_model(list(range(k * len(seeds), (k + 1) * len(seeds))))
             run = TrainingRun(own, history=own.history_of_members())
             cards[n] = _register(root, profile, datasets[n], run, optuna,
                                  training={"ensemble": {"variants": group, "members": model.members,
-                                                        "seeds": list(seeds), "member": k}})
+                                                        "seeds": list(seeds), "member": k,
+                                                        "ensembles": len(groups), "workers": workers,
+                                                        **ensemble.timing()}})
     return cards

@@ -36,7 +36,7 @@ class WorkerFailed(RuntimeError):
     """A tuning worker raised or died; the message names it and why."""
 
 
-def _die_with_parent() -> None:
+def die_with_parent() -> None:
     """Ask the kernel to end this process when its parent ends (Linux), so no worker outlives the lock."""
     try:
         ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
@@ -48,7 +48,7 @@ def _work(index: int, tune: Callable, args: tuple, kwargs: dict, threads: int, s
     """One worker: the tuner, with a callback that reports each trial it finishes to the parent."""
     import torch
 
-    _die_with_parent()
+    die_with_parent()
     torch.set_num_threads(threads)  # the machine's cores shared among the workers
 
     def report(study: optuna.Study, trial: optuna.trial.FrozenTrial) -> None:

@@ -4,6 +4,7 @@ registered version acts as the lone run on its own dataset does, and carries its
 from __future__ import annotations
 
 import dataclasses
+import os
 
 import numpy as np
 import polars as pl
@@ -13,7 +14,7 @@ from models.registry import Registry
 from pipelines.drops.dataset import build_dataset
 from pipelines.drops.ingest import read_drop
 from pipelines.drops.mdp import MdpConfig, build_transitions
-from pipelines.learning.recipe import offline_variants, offline_version
+from pipelines.learning.recipe import offline_variants, offline_version, variant_groups
 from pipelines.paths import DataRoot
 from pipelines.profiles import get_profile
 
@@ -80,3 +81,50 @@ def test_many_variants_train_as_several_ensembles_of_at_most_max_members(variant
         b = Registry(DataRoot(tmp_path / "split")).load(split[n]["version"])
         x = states.select(a.features).to_numpy()
         np.testing.assert_allclose(a.act(x), b.act(x), atol=1e-4)
+
+
+def test_variant_groups_are_whole_variants_of_near_equal_size_at_least_one_per_worker():
+    names = [f"v{i}" for i in range(16)]
+    sizes = [len(g) for g in variant_groups(names, 5)]  # E4: 16 cells x 5 seeds, at most 25 members
+    assert sizes == [4, 4, 4, 4]
+    assert [len(g) for g in variant_groups(names[:5], 5, workers=2)] == [3, 2]  # E3: one per core
+    assert [len(g) for g in variant_groups(names[:5], 5, workers=1)] == [5]
+    assert variant_groups(names[:1], 5, workers=2) == [["v0"]]
+    assert [v for g in variant_groups(names, 3, 10, 2) for v in g] == names
+
+
+def test_ensembles_trained_in_worker_processes_are_the_ones_trained_here(variant_datasets, tmp_path):
+    """Two workers, one torch thread each, against training in this process: the same versions."""
+    profile = get_profile("smoke")
+    here = offline_variants(DataRoot(tmp_path / "here"), profile, variant_datasets, params=PARAMS, steps=20,
+                            seeds=(0, 1), workers=1, max_members=6)
+    ends = []
+    apart = offline_variants(DataRoot(tmp_path / "apart"), profile, variant_datasets, params=PARAMS, steps=20,
+                             seeds=(0, 1), workers=2, max_members=6, progress=lambda k, n, rows: ends.append((k, n)))
+    assert ends == [(1, 2), (2, 2)]
+    names = list(variant_datasets)
+    for cards in (here, apart):
+        assert [cards[n]["training"]["ensemble"]["variants"] for n in names] == \
+            [names[0:3]] * 3 + [names[3:5]] * 2
+    assert len({apart[n]["training"]["ensemble"]["pid"] for n in names}) == 2  # two processes trained them
+    assert {here[n]["training"]["ensemble"]["pid"] for n in names} == {os.getpid()}
+    states = variant_datasets["full"].transitions[:300]
+    for n in names:
+        a = Registry(DataRoot(tmp_path / "here")).load(here[n]["version"])
+        b = Registry(DataRoot(tmp_path / "apart")).load(apart[n]["version"])
+        x = states.select(a.features).to_numpy()
+        np.testing.assert_allclose(a.act(x), b.act(x), atol=1e-5)
+        assert here[n]["training_curve"] == apart[n]["training_curve"]
+
+
+def test_a_failing_worker_names_its_ensemble(variant_datasets):
+    from pipelines.learning.ensemble_pool import EnsembleJob, train_ensembles
+    from models.crr import CRRConfig
+    from models.data import training_split
+
+    data = training_split(variant_datasets["full"])
+    good = EnsembleJob("crr", CRRConfig(seeds=(0,), hidden=(8,), batch_size=16), data.inputs, "fp32", 2)
+    bad = EnsembleJob("crr", CRRConfig(seeds=(0, 1), hidden=(8,), batch_size=16), data.inputs, "fp32", 2,
+                      member_rewards=(0, 5))  # reward rows the data does not have
+    with pytest.raises(RuntimeError, match=r"ensemble 2 of 2 \(crr, 2 members\) failed in its worker"):
+        train_ensembles([(good, data), (bad, data)], workers=2)

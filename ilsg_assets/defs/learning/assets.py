@@ -87,9 +87,9 @@ def _trial_table(study) -> str:
 class CrrTuningConfig(dg.Config):
     """How the study runs its trials."""
 
-    #: Worker processes sharing the study's storage (pipelines/learning/workers.py); with PostgreSQL,
-    #: `ilsg tune --study NAME` on other machines joins them.
-    workers: int = 1
+    #: Worker processes sharing the study's storage (pipelines/learning/workers.py), by default the
+    #: profile's `tune_workers`; with PostgreSQL, `ilsg tune --study NAME` on other machines joins them.
+    workers: int | None = None
 
 
 @dg.asset(ins=DATASET, group_name=GROUP, kinds={"optuna", "pytorch"}, io_manager_key="json_io",
