@@ -263,6 +263,30 @@ def stage_tuning(c: Ctx) -> None:
                               "train_s": round(t["seconds"] - ev, 2),
                               "s_per_step": round((t["seconds"] - ev) / F, 4),
                               "member_episodes": len(group) * cfg.seeds * p.tune_eval_episodes})
+    # Tuning workers (`tune_workers` processes, one torch thread each) run a generation each, side by
+    # side: the same ensembles trained here in that many processes at once give the slowdown of a
+    # step when the other core is busy too.
+    W, slow, pool = p.tune_workers, 1.0, None
+    if W > 1:
+        from pipelines.learning.ensemble_pool import EnsembleJob, train_ensembles
+
+        jobs = [(EnsembleJob("crr", dataclasses.replace(CRRConfig(), batch_size=bs, seeds=tuple(range(cfg.seeds)) * len(g)),
+                             data.inputs, precision, F,
+                             member_params=tuple({k: v for k, v in prm.items() if k != "batch_size"}
+                                                 for _, prm in g for _ in range(cfg.seeds))), data)
+                for bs, g in sorted(groups.items())]
+        with c.rec.timing(b, f"the generation's {len(jobs)} ensembles, {F} steps, in {W} worker processes at once") as tp:
+            trained = train_ensembles(jobs, W)
+        pooled = [t_.timing() for t_ in trained]
+        slow = sum(t_["fit_s"] for t_ in pooled) / sum(g["train_s"] for g in per_group)
+        spans = {}
+        for t_ in pooled:
+            a_, e_ = spans.get(t_["pid"], (t_["started"], t_["ended"]))
+            spans[t_["pid"]] = (min(a_, t_["started"]), max(e_, t_["ended"]))
+        lo, hi = max(a_ for a_, _ in spans.values()), min(e_ for _, e_ in spans.values())
+        wall = max(e_ for _, e_ in spans.values()) - min(a_ for a_, _ in spans.values())
+        pool = {"workers": W, "ensembles": pooled, "slowdown": round(slow, 3), "both_busy": round(max(0.0, hi - lo) / wall, 3),
+                "wall_s": round(tp["seconds"], 2)}
     n_gen = sum(g["trials"] for g in per_group)
     step_sum = sum(g["s_per_step"] for g in per_group)  # one step of every ensemble of the generation
     eval_sum = sum(g["eval_s"] for g in per_group)
@@ -272,9 +296,15 @@ def stage_tuning(c: Ctx) -> None:
     epochs_terms = [rungs[0]] + [(rungs[k] - rungs[k - 1]) / eta ** k for k in range(1, len(rungs))]
     exp_epochs = sum(epochs_terms)
     exp_evals = sum(1 / eta ** k for k in range(len(rungs)))
-    train_total = cfg.trials * exp_epochs * per_trial_epoch
+    train_serial = cfg.trials * exp_epochs * per_trial_epoch
+    # The workers take generations in turn: the busiest one runs this share of the trials.
+    loads = [0] * W
+    for k in range(int(np.ceil(cfg.trials / cfg.generation))):
+        loads[loads.index(min(loads))] += min(cfg.generation, cfg.trials - k * cfg.generation)
+    busiest = max(loads) / cfg.trials
+    train_total = train_serial * slow * busiest
     eval_total = cfg.trials * exp_evals * per_trial_rung_eval + pool_warmup
-    timed = sum(g["group_s"] for g in per_group) + pool_warmup
+    timed = sum(g["group_s"] for g in per_group) + pool_warmup + (pool["wall_s"] if pool else 0.0)
     gen_first_rung = step_sum * first_rung_steps + eval_sum
     e_str = " + ".join([f"{rungs[0]}"] + [f"{rungs[k] - rungs[k - 1]}/{eta ** k}" for k in range(1, len(rungs))])
     m_str = " + ".join(["1"] + [f"1/{eta ** k}" for k in range(1, len(rungs))])
@@ -291,15 +321,22 @@ def stage_tuning(c: Ctx) -> None:
            f"{exp_epochs:.2f}, rung evaluations per trial = {m_str} = {exp_evals:.3f}; "
            f"{cfg.trials} trials x ({exp_epochs:.2f} x {per_trial_epoch:.1f} s + {exp_evals:.3f} x "
            f"{per_trial_rung_eval:.1f} s) + the evaluator's start once ({s(pool_warmup)}, timed with 3 episodes of "
-           f"a 1-member model) = {s(train_total)} training + {s(eval_total)} evaluation = "
-           f"{h(train_total + eval_total)}. Precision {precision} (models.algorithm.DEFAULT_PRECISION = "
+           f"a 1-member model) = {s(train_serial)} training in one process + {s(eval_total)} evaluation. "
+           + (f"In {W} tuning workers (tune_workers; one generation each, side by side): the generation's ensembles "
+              f"trained in {W} processes at once took {slow:.2f}x their time alone (both busy "
+              f"{pool['both_busy']:.0%} of the time), and the busiest worker runs {max(loads)} of the "
+              f"{cfg.trials} trials (generations of {cfg.generation} taken in turn), so training = "
+              f"{s(train_serial)} x {slow:.2f} x {max(loads)}/{cfg.trials} = {s(train_total)}; evaluation counted as in one process (each worker's 2 SUMO workers share the "
+              f"same 2 cores). " if pool else "")
+           + f"Total {h(train_total + eval_total)}. Precision {precision} (models.algorithm.DEFAULT_PRECISION = "
            f"{DEFAULT_PRECISION}). Lower bound for training: later rungs hold ~1/{eta} of the members, so each "
            "step batches fewer of them (the per-member cost of a step rises).")
     c.rec.row("2_tuning", "2. tuning (Optuna, 100 trials)",
               f"1 generation, first rung: {F}/{first_rung_steps:,} steps per ensemble + full evaluation", timed,
               train_total + eval_total, how, b, groups=per_group, rungs=rungs, expected_epochs_per_trial=exp_epochs,
               expected_rung_evals_per_trial=exp_evals, generation_first_rung_s=gen_first_rung,
-              train_s=train_total, eval_s=eval_total, precision=precision, default_precision=DEFAULT_PRECISION,
+              train_s=train_total, train_serial_s=train_serial, tune_workers=W, workers_pool=pool,
+              eval_s=eval_total, precision=precision, default_precision=DEFAULT_PRECISION,
               generations=int(np.ceil(cfg.trials / cfg.generation)))
 
 
@@ -527,7 +564,6 @@ def stage_episodes(c: Ctx) -> None:
 def stage_variants(c: Ctx) -> None:
     from dataclasses import replace as dc_replace
 
-    from models.algorithm import Algorithm
     from models.registry import Registry
     from pipelines.drops.dataset import build_dataset, variant_table, write_dataset
     from pipelines.drops.mdp import build_transitions
@@ -535,9 +571,9 @@ def stage_variants(c: Ctx) -> None:
     from pipelines.experiments.e3_ablations import ABLATIONS
     from pipelines.experiments.e4_reward_weights import weight_grid
     from pipelines.experiments.variants import _raw_drops
-    from pipelines.learning import recipe
+    from pipelines.learning import ensemble_pool, recipe
 
-    p, m = c.profile, c.meter
+    p = c.profile
     crr = c.versions.get("crr")
     if crr is None:
         raise RuntimeError("stage 6 needs the CRR version registered in stage 3 (the champion's hyperparameters)")
@@ -572,34 +608,65 @@ def stage_variants(c: Ctx) -> None:
                     write_dataset(c.root, datasets[name], variant_table(name))
                 build_s.append(tb["seconds"])
             members = len(variants) * p.train_seeds
-            m.reset()
-            m.wrap(Algorithm, "fit", "fit")
+            # Each ensemble's fit, timed in its worker (`ensemble_pool.TrainedEnsemble.timing`), as
+            # `train_ensembles` returns them (the cards cannot say: E4's variants that reuse a built
+            # dataset train to the same weights, and the registry gives them one version).
+            ensembles, real = [], ensemble_pool.train_ensembles
+
+            def capture(*a, **k):
+                out = real(*a, **k)
+                ensembles.extend({**t_.timing(), "members": t_.model.members} for t_ in out)
+                return out
+
+            ensemble_pool.train_ensembles = capture
             try:
                 with c.rec.timing(b, f"offline_variants: {len(variants)} variants x {p.train_seeds} seeds = {members} "
-                                     f"members, {steps} steps, then {len(variants)} registrations") as t:
+                                     f"members, {steps} steps in {p.train_workers} worker processes, then "
+                                     f"{len(variants)} registrations") as t:
                     cards = recipe.offline_variants(c.root, p, datasets, params=params, steps=steps)
-                fit_s = m.seconds["fit"]
             finally:
-                m.restore()
+                ensemble_pool.train_ensembles = real
         except Exception as e:  # noqa: BLE001
             c.rec.error(key, e)
             continue
-        per_step = fit_s / steps
-        other = t["seconds"] - fit_s
+        # Seconds per step summed per worker process; the stage's training is the busiest worker's.
+        per_worker = defaultdict(list)
+        for g in ensembles:
+            per_worker[g["pid"]].append(g)
+        worker_s_per_step = {pid: sum(g["fit_s"] for g in gs) / steps for pid, gs in per_worker.items()}
+        per_step = max(worker_s_per_step.values())
+        # How much of the fitting ran with both workers busy (the figure is for that case).
+        busy = sorted((g["started"], g["ended"]) for g in ensembles)
+        t0_, t1_ = busy[0][0], max(e for _, e in busy)
+        both = 0.0
+        if len(per_worker) > 1:
+            firsts = {pid: (min(g["started"] for g in gs), max(g["ended"] for g in gs)) for pid, gs in per_worker.items()}
+            lo, hi = max(a for a, _ in firsts.values()), min(b_ for _, b_ in firsts.values())
+            both = max(0.0, hi - lo) / max(1e-9, t1_ - t0_)
+        fit_total = sum(g["fit_s"] for g in ensembles)
+        other = t["seconds"] - (t1_ - t0_)
         per_build = sum(build_s) / len(build_s)
         train_total = per_step * p.ablation_train_steps
         builds_total = per_build * len(variants)
         total = raw_s + builds_total + train_total + other
         timed = raw_s + sum(build_s) + t["seconds"]
+        sizes = ", ".join(str(g["members"]) for g in ensembles)
+        seed_rate = members * steps / (t1_ - t0_)
         how = (f"read raw lake {s(raw_s)}; {len(build_s)} variant datasets built ({per_build:.1f} s each) x "
                f"{len(variants)} = {s(builds_total)}; {steps} of {p.ablation_train_steps:,} steps of the {members} members "
-               f"(ensembles of at most {recipe.VARIANT_ENSEMBLE_MEMBERS}, whole variants; batch "
-               f"{params.get('batch_size')}) = {s(fit_s)} -> {per_step:.3f} s/step x "
-               f"{p.ablation_train_steps:,} = {h(train_total)}; ensemble set-up + {len(variants)} registrations "
-               f"{s(other)}; total {h(total)} (its SUMO episodes are in stage 5).")
-        c.rec.row(key, title, f"{steps} steps x {members} members + {len(build_s)} dataset builds", timed, total, how, b,
-                  members=members, s_per_step=per_step, build_s=build_s, versions={k_: v["version"] for k_, v in cards.items()},
-                  train_s=train_total)
+               f"as {len(ensembles)} ensembles of {sizes} members (`recipe.variant_groups`, at most "
+               f"{recipe.VARIANT_ENSEMBLE_MEMBERS}, at least one per worker) in {len(per_worker)} worker processes of "
+               f"one torch thread (train_workers = {p.train_workers}; batch {params.get('batch_size')}): the workers' "
+               f"fits took " + ", ".join(f"{v:.3f}" for v in worker_s_per_step.values()) + " s/step "
+               f"({s(fit_total)} of fitting in {s(t1_ - t0_)} of wall time, both workers busy {both:.0%} of it; "
+               f"{seed_rate:.0f} seed-steps/s together) -> the busiest {per_step:.3f} s/step x "
+               f"{p.ablation_train_steps:,} = {h(train_total)}; worker start, transfers and {len(variants)} "
+               f"registrations {s(other)}; total {h(total)} (its SUMO episodes are in stage 5).")
+        c.rec.row(key, title, f"{steps} steps x {members} members in {len(per_worker)} workers + {len(build_s)} "
+                              f"dataset builds", timed, total, how, b,
+                  members=members, s_per_step=per_step, worker_s_per_step=list(worker_s_per_step.values()),
+                  both_busy=both, ensembles=ensembles, build_s=build_s,
+                  versions={k_: v["version"] for k_, v in cards.items()}, train_s=train_total)
 
 
 # ----------------------------------------------------------------------------------- 7: report
@@ -745,8 +812,8 @@ def main() -> int:
     ap.add_argument("--td3-start", type=int, default=100, help="random steps per seed in the timed run")
     ap.add_argument("--episode-s", type=float, default=900.0, help="simulated seconds of each timed episode")
     ap.add_argument("--decisions", type=int, default=1000)
-    ap.add_argument("--e3-steps", type=int, default=40)
-    ap.add_argument("--e4-steps", type=int, default=20)
+    ap.add_argument("--e3-steps", type=int, default=100)
+    ap.add_argument("--e4-steps", type=int, default=60)
     ap.add_argument("--e4-builds", type=int, default=2, help="E4 variant datasets actually built (the rest reuse them)")
     ap.add_argument("--keep", action="store_true", help="keep the scratch data root afterwards")
     ap.add_argument("--override", action="append", default=[], metavar="FIELD=VALUE",
