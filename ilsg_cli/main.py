@@ -228,8 +228,12 @@ def _dataset_or_exit(root: DataRoot):
               help="Take the hyperparameters of this Optuna study's best trial (crr only); recorded in the card.")
 @click.option("--precision", type=click.Choice(["bf16", "fp32"]), default=None,
               help="Network passes in bfloat16 autocast or float32 (default: bf16 where the algorithm has it).")
+@click.option("--workers", type=click.IntRange(min=1), default=None,
+              help="Processes the seeds of an offline algorithm train in, side by side (default: the profile's "
+                   "train_workers); the same model either way.")
 def train(algo: str, steps: int | None, epochs: int | None, no_eval: bool, seeds: str | None, batch_size: int,
-          out: Path | None, register: bool, study_name: str | None, precision: str | None) -> None:
+          out: Path | None, register: bool, study_name: str | None, precision: str | None,
+          workers: int | None) -> None:
     """Train an algorithm on the MDP dataset in the lake (the training split; td3 online in SUMO)."""
     from pipelines.learning import recipe
 
@@ -260,7 +264,7 @@ def train(algo: str, steps: int | None, epochs: int | None, no_eval: bool, seeds
             run, card = recipe.offline_version(root, prof, ds, algo, params=params, optuna=lineage, steps=n,
                                                epochs=epochs, eval_episodes=episodes, seeds=seed_list,
                                                register=register, progress=lambda k, total, rows: update(k, total),
-                                               precision=precision)
+                                               precision=precision, workers=workers)
         finally:
             bar.close()
     summary = {"algorithm": algo, "steps": n, "seeds": list(seed_list), "precision": run.model.precision,

@@ -263,6 +263,32 @@ class Algorithm:
                                for h in self.member_history]
         return lone
 
+    @classmethod
+    def join_members(cls, parts: list["Algorithm"]) -> "Algorithm":
+        """Ensembles trained apart (the same config and encoding but their seeds) as one, members in
+        the parts' order: `member_model`'s inverse, what a training split over processes gives back.
+        A member trains the same in whatever ensemble it is, so the joined model is the one the
+        seeds would have made together (tests/learning/test_ensemble_pool.py)."""
+        first = parts[0]
+        if any(type(p) is not cls for p in parts):
+            raise ValueError(f"only {cls.name} ensembles join into a {cls.name} ensemble")
+        for p in parts[1:]:
+            if (dataclasses.replace(p.config, seeds=first.config.seeds) != first.config or p.inputs != first.inputs
+                    or p.precision != first.precision or p.steps != first.steps
+                    or (p.member_params, p.member_inputs, p.member_rewards) != (None, None, None)):
+                raise ValueError("ensembles join only when they differ in their seeds alone")
+        if (first.member_params, first.member_inputs, first.member_rewards) != (None, None, None):
+            raise ValueError("ensembles join only when they differ in their seeds alone")
+        seeds = tuple(s for p in parts for s in p.config.seeds)
+        joined = cls(dataclasses.replace(first.config, seeds=seeds), first.inputs, precision=first.precision)
+        for name, module in joined.modules().items():
+            states = [p.modules()[name].state_dict() for p in parts]
+            module.load_state_dict({k: torch.cat([st[k] for st in states]) for k in states[0]})
+        joined.steps = first.steps
+        joined.member_history = [{k: (v if k == "step" else [x for h in hs for x in h[k]]) for k, v in hs[0].items()}
+                                 for hs in zip(*(p.member_history for p in parts))]
+        return joined
+
     def history_of_members(self) -> list[dict]:
         """`member_history` as a run's history: each logged step's losses averaged over the members."""
         return [{k: (v if k == "step" else sum(v) / len(v)) for k, v in h.items()} for h in self.member_history]

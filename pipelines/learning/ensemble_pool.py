@@ -1,5 +1,5 @@
 """Independent ensembles trained side by side in worker processes, one torch thread each: how E3 and
-E4's variant groups use every core of the machine.
+E4's variant groups, the tuning's and a final training's seeds use every core of the machine.
 
 Why processes and not threads: a training step is a chain of small matmuls and elementwise passes,
 and torch's intra-op threads share each of them; two processes of one thread each keep their own
@@ -7,20 +7,24 @@ caches busy. Measured on this 2-core machine with 25-member CRR ensembles in bf1
 (`ilsg bench train --seeds 25 --no-d3rlpy`): one process, one thread 207 seed-steps/s; one process,
 two threads 290 (1.40×); two processes side by side 190 + 194 = 384 (1.85×).
 
-A job is everything its worker needs to build the ensemble (`EnsembleJob`) and the data it trains
-on; both travel to the worker, and the trained weights back, as `torch.save` bytes (no shared file
-descriptors to outlive a worker). The parent rebuilds the ensemble from the job and loads them, so
-what it gets is what training in the parent would have given (tests/learning/test_ensemble_pool.py).
+A job is everything its worker needs to build the ensemble (`EnsembleJob`), its epochs and curve
+episodes (run in the worker), and the data it trains on; both travel to the worker, and the trained
+weights back, as `torch.save` bytes (no shared file descriptors to outlive a worker); each epoch's
+curve rows come back on a queue as the epoch ends, for the caller's progress. The parent rebuilds the
+ensemble from the job and loads them, so what it gets is what training in the parent would have
+given (tests/learning/test_variant_ensembles.py, test_ensemble_pool.py).
 """
 
 from __future__ import annotations
 
+import contextlib
 import io
 import multiprocessing as mp
 import os
+import queue
 import time
 from collections.abc import Callable, Iterator
-from concurrent.futures import ProcessPoolExecutor, as_completed
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from dataclasses import dataclass
 
 import torch
@@ -29,7 +33,7 @@ from models import algorithm_class
 from models.algorithm import Algorithm, AlgorithmConfig
 from models.data import TensorData
 from models.inputs import NetworkInput
-from models.training import train_offline
+from models.training import epoch_sizes, train_offline
 
 
 @dataclass(frozen=True)
@@ -44,6 +48,10 @@ class EnsembleJob:
     member_inputs: tuple[NetworkInput, ...] | None = None
     member_rewards: tuple[int, ...] | None = None
     member_params: tuple[dict, ...] | None = None
+    #: Epochs of the steps, and the curve's evaluation after each (`curve_evaluator`'s keyword
+    #: arguments, its episodes run in the worker; None: no curve).
+    epochs: int = 1
+    curve: dict | None = None
 
     def build(self) -> Algorithm:
         return algorithm_class(self.algo)(self.config, self.inputs, precision=self.precision,
@@ -57,15 +65,19 @@ class TrainedEnsemble:
 
     model: Algorithm
     history: list[dict]
-    #: Seconds of `fit` in the worker (without its start and the transfers), its process id and
-    #: the wall-clock interval (time.time()) the fit ran in.
+    evaluation_curve: list[dict]
+    #: Seconds of gradient steps in the worker (without its start, the transfers and the curve),
+    #: the curve evaluation's seconds after each epoch, the worker's process id and the wall-clock
+    #: interval (time.time()) the training ran in.
     fit_s: float
+    curve_s: list[float]
     pid: int
     started: float
     ended: float
 
     def timing(self) -> dict:
-        return {"fit_s": round(self.fit_s, 3), "pid": self.pid, "started": self.started, "ended": self.ended}
+        return {"fit_s": round(self.fit_s, 3), "curve_s": [round(x, 3) for x in self.curve_s], "pid": self.pid,
+                "started": self.started, "ended": self.ended}
 
 
 def _dumps(obj) -> bytes:
@@ -78,13 +90,35 @@ def _loads(blob: bytes):
     return torch.load(io.BytesIO(blob), weights_only=False)
 
 
-def _train(job: EnsembleJob, data: TensorData) -> dict:
+#: Called after each epoch of a job: (job index, epoch, epochs, the epoch's curve rows).
+EpochDone = Callable[[int, int, int, list[dict]], None]
+
+
+def _train(index: int, job: EnsembleJob, data: TensorData, epoch_done: EpochDone | None = None) -> dict:
+    from pipelines.evaluation.training_episodes import curve_evaluator
+
     model = job.build()
+    evaluator = curve_evaluator(**job.curve) if job.curve else None
+    curve_s: list[float] = []
+
+    def evaluate(m) -> list[dict]:
+        t = time.perf_counter()
+        try:
+            return evaluator(m)
+        finally:
+            curve_s.append(time.perf_counter() - t)
+
     started, t0 = time.time(), time.perf_counter()
-    run = train_offline(model, data, job.steps, 1)
-    fit_s = time.perf_counter() - t0
+    try:
+        run = train_offline(model, data, job.steps, job.epochs, evaluate if evaluator else None,
+                            (lambda e, n, rows: epoch_done(index, e, n, rows)) if epoch_done else None)
+    finally:
+        if evaluator is not None:
+            evaluator.close()
+    fit_s = time.perf_counter() - t0 - sum(curve_s)
     return {"state": {name: m.state_dict() for name, m in model.modules().items()}, "steps": model.steps,
-            "member_history": model.member_history, "history": run.history, "fit_s": fit_s, "pid": os.getpid(),
+            "member_history": model.member_history, "history": run.history,
+            "evaluation_curve": run.evaluation_curve, "fit_s": fit_s, "curve_s": curve_s, "pid": os.getpid(),
             "started": started, "ended": time.time()}
 
 
@@ -93,58 +127,94 @@ def _finish(job: EnsembleJob, out: dict) -> TrainedEnsemble:
     for name, m in model.modules().items():
         m.load_state_dict(out["state"][name])
     model.steps, model.member_history = out["steps"], out["member_history"]
-    return TrainedEnsemble(model, out["history"], out["fit_s"], out["pid"], out["started"], out["ended"])
+    return TrainedEnsemble(model, out["history"], out["evaluation_curve"], out["fit_s"], out["curve_s"],
+                           out["pid"], out["started"], out["ended"])
 
 
-def _work(blob: bytes) -> bytes:
+#: In a worker: the queue its epochs are reported on (set by `_start_worker`).
+_EPOCHS = None
+
+
+def _report_epoch(index: int, epoch: int, epochs: int, rows: list[dict]) -> None:
+    _EPOCHS.put((index, epoch, epochs, rows))
+
+
+def _work(index: int, blob: bytes) -> bytes:
     job, data = _loads(blob)
-    return _dumps(_train(job, data))
+    return _dumps(_train(index, job, data, _report_epoch))
 
 
-def _start_worker() -> None:
+def _start_worker(epochs_queue) -> None:
     from pipelines.learning.workers import die_with_parent
 
+    global _EPOCHS
+    _EPOCHS = epochs_queue
     die_with_parent()
     torch.set_num_threads(1)
 
 
 def train_ensembles(jobs: list[tuple[EnsembleJob, TensorData]], workers: int,
-                    done: Callable[[int, TrainedEnsemble], None] | None = None) -> list[TrainedEnsemble]:
+                    done: Callable[[int, TrainedEnsemble], None] | None = None,
+                    epoch_done: EpochDone | None = None) -> list[TrainedEnsemble]:
     """Train every (job, data) — in this process one after another when `workers` is 1 or there is
     one job, else in min(workers, jobs) spawned processes of one torch thread each, longest job
-    first. `done(index, trained)` as each ends (in the order they end). Returns them in the jobs'
-    order; a worker's error is raised here, naming the job."""
+    first. `epoch_done(index, epoch, epochs, rows)` after each epoch of a job and `done(index,
+    trained)` as each job ends, both here, in the order they happen. Returns the jobs' results in
+    their order; a worker's error is raised here, naming the job."""
     if workers < 1:
         raise ValueError(f"workers must be at least 1, not {workers}")
     results: list[TrainedEnsemble | None] = [None] * len(jobs)
-    for i, trained in _run(jobs, workers):
+    for i, trained in _run(jobs, workers, epoch_done):
         results[i] = trained
         if done:
             done(i, trained)
     return results  # type: ignore[return-value]
 
 
-def _run(jobs, workers) -> Iterator[tuple[int, TrainedEnsemble]]:
+def _run(jobs, workers, epoch_done) -> Iterator[tuple[int, TrainedEnsemble]]:
     if workers == 1 or len(jobs) <= 1:
         for i, (job, data) in enumerate(jobs):
-            yield i, _finish(job, _train(job, data))
+            yield i, _finish(job, _train(i, job, data, epoch_done))
         return
     # The biggest ensembles first, so that the last job to start is a small one.
     order = sorted(range(len(jobs)), key=lambda i: -len(jobs[i][0].config.seeds))
-    with ProcessPoolExecutor(max_workers=min(workers, len(jobs)), mp_context=mp.get_context("spawn"),
-                             initializer=_start_worker) as pool:
-        futures = {pool.submit(_work, _dumps(jobs[i])): i for i in order}
+    ctx = mp.get_context("spawn")
+    epochs = ctx.Queue()
+    reported = [0] * len(jobs)
+
+    def take(item) -> None:
+        reported[item[0]] += 1
+        if epoch_done:
+            epoch_done(*item)
+
+    with ProcessPoolExecutor(max_workers=min(workers, len(jobs)), mp_context=ctx, initializer=_start_worker,
+                             initargs=(epochs,)) as pool:
+        futures = {pool.submit(_work, i, _dumps(jobs[i])): i for i in order}
+        pending = set(futures)
         try:
-            for future in as_completed(futures):
-                i = futures[future]
-                try:
-                    out = _loads(future.result())
-                except Exception as e:
-                    job = jobs[i][0]
-                    raise RuntimeError(f"training ensemble {i + 1} of {len(jobs)} ({job.algo}, "
-                                       f"{len(job.config.seeds)} members) failed in its worker: "
-                                       f"{type(e).__name__}: {e}") from e
-                yield i, _finish(jobs[i][0], out)
+            while pending:
+                finished, pending = wait(pending, timeout=POLL_S, return_when=FIRST_COMPLETED)
+                with contextlib.suppress(queue.Empty):
+                    while True:
+                        take(epochs.get_nowait())
+                for future in finished:
+                    i = futures[future]
+                    try:
+                        out = _loads(future.result())
+                    except Exception as e:
+                        job = jobs[i][0]
+                        raise RuntimeError(f"training ensemble {i + 1} of {len(jobs)} ({job.algo}, "
+                                           f"{len(job.config.seeds)} members) failed in its worker: "
+                                           f"{type(e).__name__}: {e}") from e
+                    # Its epochs were put on the queue before it returned; they may still be on the way.
+                    while reported[i] < len(epoch_sizes(jobs[i][0].steps, jobs[i][0].epochs)):
+                        take(epochs.get(timeout=EPOCH_WAIT_S))
+                    yield i, _finish(jobs[i][0], out)
         finally:
             for f in futures:
                 f.cancel()
+
+
+#: Seconds between two looks at the workers for reported epochs; the longest a finished job's last
+#: epoch may take to arrive.
+POLL_S, EPOCH_WAIT_S = 0.5, 60.0

@@ -54,19 +54,73 @@ def offline_version(root: DataRoot, profile: Profile, ds: Dataset, algo: str, *,
                     optuna: dict | None = None, steps: int | None = None, epochs: int | None = None,
                     eval_episodes: int | None = None, seeds: tuple[int, ...] | None = None,
                     register: bool = True, progress: Progress | None = None,
-                    precision: str | None = None) -> tuple[TrainingRun, dict | None]:
+                    precision: str | None = None, workers: int | None = None) -> tuple[TrainingRun, dict | None]:
     """Train an offline algorithm (crr, bc, bcq) on `ds`'s training split with `params` over its
     config's defaults, in `precision` (default `models.algorithm.DEFAULT_PRECISION` where the
-    algorithm has it); register it unless `register` is False. Returns the run and the card."""
+    algorithm has it); register it unless `register` is False. Returns the run and the card.
+    With `workers` > 1 (default the profile's `train_workers`) the seeds train in that many parts
+    side by side (`seed_parts`), each in its own process with its own curve episodes, joined
+    into one ensemble afterwards (`Algorithm.join_members`): the same version either way."""
     data = training_split(ds)
     cls = algorithm_class(algo)
-    config = cls.config_class(seeds=seeds or tuple(range(profile.train_seeds)), **(params or {}))
-    model = cls(config, data.inputs, precision=precision_for(cls, precision))
+    seeds = seeds or tuple(range(profile.train_seeds))
+    precision = precision_for(cls, precision)
     episodes = profile.train_eval_episodes if eval_episodes is None else eval_episodes
-    with _evaluator(root, profile, ds, episodes) as evaluate:
-        run = train_offline(model, data, steps or profile.train_steps, epochs or profile.train_epochs, evaluate,
-                            progress)
-    return run, (_register(root, profile, ds, run, optuna) if register else None)
+    steps, epochs = steps or profile.train_steps, epochs or profile.train_epochs
+    parts = seed_parts(seeds, workers or profile.train_workers)
+    training = None
+    if len(parts) > 1:
+        run, training = _offline_in_parts(root, profile, ds, data, algo, params or {}, parts, precision, steps,
+                                          epochs, episodes, progress)
+    else:
+        model = cls(cls.config_class(seeds=seeds, **(params or {})), data.inputs, precision=precision)
+        with _evaluator(root, profile, ds, episodes) as evaluate:
+            run = train_offline(model, data, steps, epochs, evaluate, progress)
+    return run, (_register(root, profile, ds, run, optuna, training) if register else None)
+
+
+def seed_parts(seeds: tuple[int, ...], workers: int) -> list[tuple[int, ...]]:
+    """The seeds in min(workers, seeds) near-equal runs, in order: (0, 1, 2, 3, 4), 2 → (0, 1, 2), (3, 4)."""
+    n = max(1, min(workers, len(seeds)))
+    size, extra = divmod(len(seeds), n)
+    out, start = [], 0
+    for k in range(n):
+        stop = start + size + (1 if k < extra else 0)
+        out.append(tuple(seeds[start:stop]))
+        start = stop
+    return out
+
+
+def _offline_in_parts(root: DataRoot, profile: Profile, ds: Dataset, data, algo: str, params: dict,
+                      parts: list[tuple[int, ...]], precision: str, steps: int, epochs: int, episodes: int,
+                      progress: Progress | None) -> tuple[TrainingRun, dict]:
+    """One training's seeds in `parts`, each in a worker process with its curve episodes there (the
+    profile's evaluation workers shared among the parts), joined into one ensemble and one run."""
+    from pipelines.learning.ensemble_pool import EnsembleJob, train_ensembles
+
+    cls = algorithm_class(algo)
+    curve = {"episodes": episodes, "home": str(root.home), "site": ds.manifest.get("site"),
+             "workers": max(1, profile.eval_workers // len(parts))} if episodes else None
+    jobs = [(EnsembleJob(algo, cls.config_class(seeds=part, **params), data.inputs, precision, steps, epochs=epochs,
+                         curve=curve), data) for part in parts]
+    offsets = [sum(len(p) for p in parts[:k]) for k in range(len(parts))]
+    epochs_seen: dict[int, dict[int, list[dict]]] = {}
+
+    def epoch_done(i: int, epoch: int, n: int, rows: list[dict]) -> None:
+        # The epoch's rows as the one ensemble numbers its members; reported once every part has it.
+        epochs_seen.setdefault(epoch, {})[i] = [{**r, "member": r["member"] + offsets[i]} for r in rows]
+        if len(epochs_seen[epoch]) == len(parts) and progress:
+            progress(epoch, n, [r for k in sorted(epochs_seen[epoch]) for r in epochs_seen[epoch][k]])
+
+    trained = train_ensembles(jobs, len(parts), epoch_done=epoch_done)
+    model = cls.join_members([t.model for t in trained])
+    members = [len(p) for p in parts]
+    history = [{k: (v if k == "step" else sum(m * h[k] for m, h in zip(members, hs)) / sum(members))
+                for k, v in hs[0].items()} for hs in zip(*(t.history for t in trained))]
+    curve_rows = sorted(({**r, "member": r["member"] + offsets[i]} for i, t in enumerate(trained)
+                         for r in t.evaluation_curve), key=lambda r: (r["epoch"], r["member"]))
+    run = TrainingRun(model, history=history, evaluation_curve=curve_rows)
+    return run, {"parts": [{"seeds": list(p), **t.timing()} for p, t in zip(parts, trained)], "workers": len(parts)}
 
 
 def online_version(root: DataRoot, profile: Profile, ds: Dataset, *, steps: int | None = None,

@@ -1,0 +1,80 @@
+"""A final training split over worker processes by seeds, on a real dataset with real SUMO curve
+episodes: the joined ensemble is the version one process makes, with the same curve."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from models.bcq import BCQ
+from models.crr import CRR, CRRConfig
+from models.data import training_split
+from pipelines.drops.dataset import build_dataset
+from pipelines.drops.ingest import read_drop
+from pipelines.drops.mdp import MdpConfig, build_transitions
+from pipelines.learning.recipe import offline_version, seed_parts
+from pipelines.paths import DataRoot
+from pipelines.profiles import get_profile
+
+PARAMS = {"hidden": (32, 32), "batch_size": 64}
+
+
+@pytest.fixture(scope="module")
+def dataset(small_drop):
+    drop = read_drop(small_drop)
+    cfg = MdpConfig()
+    return build_dataset({"small": build_transitions(drop.trajectories, drop.signal_timing, drop.meta, cfg).transitions},
+                         {"small": drop.sha256}, cfg, "smoke")
+
+
+def test_seed_parts_are_near_equal_runs_in_order():
+    assert seed_parts((0, 1, 2, 3, 4), 2) == [(0, 1, 2), (3, 4)]
+    assert seed_parts((0, 1), 2) == [(0,), (1,)]
+    assert seed_parts((7,), 2) == [(7,)]
+    assert seed_parts((0, 1, 2), 1) == [(0, 1, 2)]
+
+
+@pytest.mark.parametrize("algo", ["crr", "bcq"])
+def test_seeds_trained_in_two_worker_processes_are_the_version_one_process_trains(dataset, tmp_path, algo):
+    profile = get_profile("smoke")
+    kw = dict(params=PARAMS, steps=40, epochs=2, eval_episodes=1, seeds=(0, 1, 2))
+    _, here = offline_version(DataRoot(tmp_path / "here"), profile, dataset, algo, workers=1, **kw)
+    epochs = []
+    _, apart = offline_version(DataRoot(tmp_path / "apart"), profile, dataset, algo, workers=2,
+                               progress=lambda e, n, rows: epochs.append((e, n, [r["member"] for r in rows])), **kw)
+    assert epochs == [(1, 2, [0, 1, 2]), (2, 2, [0, 1, 2])]  # each epoch once, when every part has it
+    assert here.get("training") is None
+    parts = apart["training"]["parts"]
+    assert [p["seeds"] for p in parts] == [[0, 1], [2]] and len({p["pid"] for p in parts}) == 2
+    assert apart["hyperparameters"] == here["hyperparameters"] and apart["seeds"] == here["seeds"]
+    from models.registry import Registry
+
+    a, b = Registry(DataRoot(tmp_path / "here")).load(here["version"]), Registry(DataRoot(tmp_path / "apart")).load(apart["version"])
+    states = dataset.transitions.select(a.features).to_numpy()[:300]
+    np.testing.assert_allclose(a.act(states), b.act(states), atol=1e-5)
+    key = [(r["epoch"], r["member"], r["seed"], r["step"]) for r in here["evaluation_curve"]]
+    assert [(r["epoch"], r["member"], r["seed"], r["step"]) for r in apart["evaluation_curve"]] == key
+    for r, s in zip(here["evaluation_curve"], apart["evaluation_curve"]):
+        assert s["return"] == pytest.approx(r["return"], rel=1e-4, abs=1e-3)
+        assert s["reached_share"] == r["reached_share"]
+    assert [h["step"] for h in apart["training_curve"]] == [h["step"] for h in here["training_curve"]]
+    for h, g in zip(here["training_curve"], apart["training_curve"]):
+        for k in h:
+            assert g[k] == pytest.approx(h[k], rel=1e-4, abs=1e-6), k
+
+
+def test_only_ensembles_that_differ_in_their_seeds_join(dataset):
+    data = training_split(dataset)
+    one = CRR(CRRConfig(seeds=(0,), hidden=(8,)), data.inputs)
+    other = CRR(CRRConfig(seeds=(1,), hidden=(8,)), data.inputs)
+    joined = CRR.join_members([one, other])
+    assert joined.config.seeds == (0, 1)
+    states = dataset.transitions.select(one.features).to_numpy()[:50]
+    np.testing.assert_allclose(joined.act(states)[1], other.act(states, member=0), atol=1e-6)
+    wider = CRR(dataclasses.replace(CRRConfig(seeds=(1,), hidden=(8,)), beta=2.0), data.inputs)
+    with pytest.raises(ValueError, match="differ in their seeds alone"):
+        CRR.join_members([one, wider])
+    with pytest.raises(ValueError, match="only crr ensembles"):
+        CRR.join_members([one, BCQ(BCQ.config_class(seeds=(1,), hidden=(8,)), data.inputs)])
