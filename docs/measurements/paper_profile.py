@@ -364,22 +364,43 @@ def stage_training(c: Ctx) -> None:
                 c.rec.error(f"3_train_{algo}", e)
                 continue
             c.versions[algo] = card["version"]
-            fit_s, ev = m.seconds["fit"], m.each["curve"]
-            cold, warm = ev[0], ev[-1]
-            other = t["seconds"] - fit_s - sum(ev)
+            parts = (card.get("training") or {}).get("parts")
+            if parts:
+                # Seeds trained in parts side by side (`recipe.seed_parts`), each timed in its worker:
+                # fit and per-epoch curve seconds; the stage lasts as long as its slowest part.
+                per_part = []
+                for q in parts:
+                    cold_q, warm_q = q["curve_s"][0], q["curve_s"][-1]
+                    total_q = (q["fit_s"] / steps * p.train_steps + warm_q * p.train_epochs + max(0.0, cold_q - warm_q))
+                    per_part.append((total_q, q))
+                slowest = max(per_part, key=lambda x: x[0])[1]
+                fit_s, ev = slowest["fit_s"], slowest["curve_s"]
+                cold, warm = ev[0], ev[-1]
+                wall = max(q["ended"] for q in parts) - min(q["started"] for q in parts)
+                other = t["seconds"] - wall
+                layout = (f"{len(parts)} parts of " + " + ".join(str(len(q['seeds'])) for q in parts) + " seeds in "
+                          f"{len(parts)} worker processes side by side, each with its own curve episodes "
+                          f"({max(1, p.eval_workers // len(parts))} worker(s)); the slowest part's")
+                eval_workers = max(1, p.eval_workers // len(parts))
+                eval_members = len(slowest["seeds"])
+            else:
+                fit_s, ev = m.seconds["fit"], m.each["curve"]
+                cold, warm = ev[0], ev[-1]
+                other = t["seconds"] - fit_s - sum(ev)
+                layout, eval_workers, eval_members = f"{p.train_seeds} seeds (one ensemble)", p.eval_workers, p.train_seeds
             per_step = fit_s / steps
-            member_eps = p.train_seeds * p.train_eval_episodes
             if algo == "crr":
-                c.curve_member_episode_s, c.curve_pool_start_s = warm / member_eps, max(0.0, cold - warm)
+                c.curve_member_episode_s, c.curve_pool_start_s = warm / (eval_members * p.train_eval_episodes), \
+                    max(0.0, cold - warm)
             train_total = per_step * p.train_steps
             eval_total = warm * p.train_epochs + max(0.0, cold - warm)
             total = train_total + eval_total + other
-            how = (f"{steps:,} of {p.train_steps:,} steps x {p.train_seeds} seeds (one ensemble) = {s(fit_s)} -> "
+            how = (f"{steps:,} of {p.train_steps:,} steps x {layout} = {s(fit_s)} -> "
                    f"{per_step:.4f} s/step x {p.train_steps:,} = {h(train_total)}; one epoch's curve evaluation "
-                   f"({p.train_eval_episodes} episodes x {p.train_seeds} members, {p.eval_workers} workers) "
+                   f"({p.train_eval_episodes} episodes x {eval_members} members, {eval_workers} worker(s)) "
                    f"timed warm = {s(warm)} (cold, with the worker pool's start: {s(cold)}) x {p.train_epochs} epochs "
-                   f"+ pool start {s(max(0.0, cold - warm))} = {h(eval_total)}; registration etc. {s(other)}; "
-                   f"total {h(total)}. Precision {precision_for(algorithm_class(algo))}.")
+                   f"+ pool start {s(max(0.0, cold - warm))} = {h(eval_total)}; worker start, registration etc. "
+                   f"{s(other)}; total {h(total)}. Precision {precision_for(algorithm_class(algo))}.")
             c.rec.row(f"3_train_{algo}", f"3. final training {algo.upper()}",
                       f"{steps:,} steps x {p.train_seeds} seeds + 2 curve evaluations", t["seconds"], total, how, b,
                       fit_s=fit_s, steps=steps, s_per_step=per_step, eval_calls_s=ev, version=card["version"],
