@@ -75,12 +75,17 @@ def test_many_variants_train_as_several_ensembles_of_at_most_max_members(variant
     assert [split[n]["training"]["ensemble"]["variants"] for n in names] == \
         [names[0:2], names[0:2], names[2:4], names[2:4], names[4:5]]
     assert [split[n]["training"]["ensemble"]["members"] for n in names] == [4, 4, 4, 4, 2]
+    _assert_same_versions(variant_datasets, (tmp_path / "one", one), (tmp_path / "split", split), atol=1e-4)
+
+
+def _assert_same_versions(variant_datasets, first, second, atol: float) -> None:
+    """Each variant's version in (root, cards) `first` acts as its version in `second` does."""
     states = variant_datasets["full"].transitions[:300]
-    for n in names:
-        a = Registry(DataRoot(tmp_path / "one")).load(one[n]["version"])
-        b = Registry(DataRoot(tmp_path / "split")).load(split[n]["version"])
+    for n in variant_datasets:
+        a = Registry(DataRoot(first[0])).load(first[1][n]["version"])
+        b = Registry(DataRoot(second[0])).load(second[1][n]["version"])
         x = states.select(a.features).to_numpy()
-        np.testing.assert_allclose(a.act(x), b.act(x), atol=1e-4)
+        np.testing.assert_allclose(a.act(x), b.act(x), atol=atol)
 
 
 def test_variant_groups_are_whole_variants_of_near_equal_size_at_least_one_per_worker():
@@ -108,13 +113,8 @@ def test_ensembles_trained_in_worker_processes_are_the_ones_trained_here(variant
             [names[0:3]] * 3 + [names[3:5]] * 2
     assert len({apart[n]["training"]["ensemble"]["pid"] for n in names}) == 2  # two processes trained them
     assert {here[n]["training"]["ensemble"]["pid"] for n in names} == {os.getpid()}
-    states = variant_datasets["full"].transitions[:300]
-    for n in names:
-        a = Registry(DataRoot(tmp_path / "here")).load(here[n]["version"])
-        b = Registry(DataRoot(tmp_path / "apart")).load(apart[n]["version"])
-        x = states.select(a.features).to_numpy()
-        np.testing.assert_allclose(a.act(x), b.act(x), atol=1e-5)
-        assert here[n]["training_curve"] == apart[n]["training_curve"]
+    _assert_same_versions(variant_datasets, (tmp_path / "here", here), (tmp_path / "apart", apart), atol=1e-5)
+    assert all(here[n]["training_curve"] == apart[n]["training_curve"] for n in names)
 
 
 def test_a_failing_worker_names_its_ensemble(variant_datasets):
