@@ -54,6 +54,7 @@ bench: install
 	$(BIN)/ilsg bench train --json
 	$(BIN)/ilsg bench train --algo bcq --seeds 2 --json
 	$(BIN)/ilsg bench tune --json
+	$(BIN)/ilsg bench pool --json
 
 ## Remove everything produced under the data root (.ilsg/ unless ILSG_HOME is set).
 clean-data:

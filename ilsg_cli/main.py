@@ -640,6 +640,20 @@ def bench_tune(trials: int, seeds: int, steps: int, hidden: str, as_json: bool) 
     click.echo(json.dumps(res) if as_json else "\n".join(f"{k:>26}: {v}" for k, v in res.items()))
 
 
+@bench.command("pool")
+@click.option("--ensembles", type=int, default=4, show_default=True, help="Independent CRR ensembles (E4: 4).")
+@click.option("--members", type=int, default=20, show_default=True, help="Seeds per ensemble (E4: 20).")
+@click.option("--steps", type=int, default=100, show_default=True, help="Gradient steps per ensemble.")
+@click.option("--workers", type=int, default=2, show_default=True, help="Worker processes.")
+@click.option("--json", "as_json", is_flag=True, help="Print one JSON object.")
+def bench_pool(ensembles: int, members: int, steps: int, workers: int, as_json: bool) -> None:
+    """Independent ensembles trained one after another here against side by side in worker processes."""
+    from pipelines.learning.benchmark import bench_pool as run_bench
+
+    res = run_bench(ensembles=ensembles, members=members, steps=steps, workers=workers)
+    click.echo(json.dumps(res) if as_json else "\n".join(f"{k:>26}: {v}" for k, v in res.items()))
+
+
 from ilsg_cli.sql import sql  # noqa: E402  (the warehouse's query command lives in its own module)
 
 cli.add_command(sql)

@@ -95,10 +95,12 @@ EpochDone = Callable[[int, int, int, list[dict]], None]
 
 
 def _train(index: int, job: EnsembleJob, data: TensorData, epoch_done: EpochDone | None = None) -> dict:
-    from pipelines.evaluation.training_episodes import curve_evaluator
-
     model = job.build()
-    evaluator = curve_evaluator(**job.curve) if job.curve else None
+    evaluator = None
+    if job.curve:  # libsumo only where a curve is asked for
+        from pipelines.evaluation.training_episodes import curve_evaluator
+
+        evaluator = curve_evaluator(**job.curve)
     curve_s: list[float] = []
 
     def evaluate(m) -> list[dict]:

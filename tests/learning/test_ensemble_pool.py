@@ -78,3 +78,12 @@ def test_only_ensembles_that_differ_in_their_seeds_join(dataset):
         CRR.join_members([one, wider])
     with pytest.raises(ValueError, match="only crr ensembles"):
         CRR.join_members([one, BCQ(BCQ.config_class(seeds=(1,), hidden=(8,)), data.inputs)])
+
+
+def test_the_pool_benchmark_times_both_sides_in_one_run():
+    from pipelines.learning.benchmark import bench_pool
+
+    res = bench_pool(ensembles=2, members=2, steps=5, transitions=2_000, batch_size=32, hidden=(16,))
+    assert res["one_process"]["processes"] == 1 and res["in_workers"]["processes"] == 2
+    assert len(res["in_workers"]["fit_s"]) == 2 and res["ratio"] > 0 and res["fit_ratio"] > 0
+    assert res["one_process"]["seed_steps_per_s"] > 0 and res["in_workers"]["seed_steps_per_s"] > 0

@@ -1,0 +1,42 @@
+"""The benchmark of training on both cores: the same independent CRR ensembles (as E4's variant
+groups) trained one after another in this process against side by side in worker processes of one
+torch thread each (`pipelines.learning.ensemble_pool`), in the same run. `ratio` is the speed-up of
+the whole call (the workers' start, about 3 s, and the transfers included: short trainings gain
+less); `fit_ratio` compares the busiest process's gradient steps only."""
+
+from __future__ import annotations
+
+import time
+
+import torch
+
+from models.algorithm import DEFAULT_PRECISION
+from models.crr import CRRConfig
+from models.training_speed import bench_data, standardise, tensor_data
+from pipelines.learning.ensemble_pool import EnsembleJob, train_ensembles
+
+
+def bench_pool(ensembles: int = 4, members: int = 20, steps: int = 100, workers: int = 2,
+               transitions: int = 30_000, batch_size: int = 256, hidden: tuple[int, ...] = (256, 256)) -> dict:
+    """`ensembles` CRR ensembles of `members` seeds, `steps` steps each: one after another here, then in
+    `workers` processes; seed-steps/s of both, the fit time per ensemble, and their ratio."""
+    data = tensor_data(standardise(bench_data(transitions)))
+    jobs = [(EnsembleJob("crr", CRRConfig(seeds=tuple(range(k * members, (k + 1) * members)), batch_size=batch_size,
+                                          hidden=tuple(hidden)), data.inputs, DEFAULT_PRECISION, steps), data)
+            for k in range(ensembles)]
+    train_ensembles(jobs[:1], 1)  # warm this process's kernels, as a worker's first steps are not
+    out = {}
+    for name, n in (("one_process", 1), ("in_workers", workers)):
+        t0 = time.perf_counter()
+        trained = train_ensembles(jobs, n)
+        wall = time.perf_counter() - t0
+        fits = [t.fit_s for t in trained]
+        busiest = max(sum(t.fit_s for t in trained if t.pid == pid) for pid in {t.pid for t in trained})
+        out[name] = {"wall_s": round(wall, 2), "fit_s": [round(f, 2) for f in fits], "busiest_fit_s": round(busiest, 2),
+                     "processes": len({t.pid for t in trained}),
+                     "seed_steps_per_s": round(ensembles * members * steps / wall, 1)}
+    return {"ensembles": ensembles, "members": members, "steps": steps, "workers": workers,
+            "precision": DEFAULT_PRECISION, "batch_size": batch_size, "hidden": list(hidden),
+            "ratio": round(out["one_process"]["wall_s"] / out["in_workers"]["wall_s"], 2),
+            "fit_ratio": round(out["one_process"]["busiest_fit_s"] / out["in_workers"]["busiest_fit_s"], 2),
+            **out, "threads": torch.get_num_threads(), "torch": torch.__version__}
