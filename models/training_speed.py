@@ -214,7 +214,7 @@ def bench_tune(trials: int = 16, seeds: int = 2, steps: int = 50, transitions: i
     Training only: the SUMO evaluations between rungs run apart (`pipelines.evaluation`)."""
     import optuna
 
-    from models.tuning import _by_batch_size
+    from models.tuning import _by_batch_size, group_ensemble
 
     precision = precision or DEFAULT_PRECISION
     data = tensor_data(standardise(bench_data(transitions)))
@@ -225,8 +225,7 @@ def bench_tune(trials: int = 16, seeds: int = 2, steps: int = 50, transitions: i
 
     def together():
         for batch_size, group in groups.items():
-            config = dataclasses.replace(base, batch_size=batch_size, seeds=tuple(range(seeds)) * len(group))
-            params = tuple({k: v for k, v in p.items() if k != "batch_size"} for _, p in group for _ in range(seeds))
+            config, params = group_ensemble(group, batch_size, seeds, base)
             CRR(config, data.inputs, member_params=params, precision=precision).fit(data, steps, log_every=10 ** 9)
 
     def one_by_one():

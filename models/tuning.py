@@ -126,13 +126,19 @@ def _by_batch_size(trials: list[optuna.Trial]) -> dict[int, list[tuple[optuna.Tr
     return groups
 
 
+def group_ensemble(group, batch_size: int, seeds: int, base: CRRConfig) -> tuple[CRRConfig, tuple[dict, ...]]:
+    """The config and per-member settings of one batch size's trials as one ensemble: trial i's seed s
+    is member i·S + s, with the trial's learning rates, γ and β."""
+    config = dataclasses.replace(base, batch_size=batch_size, seeds=tuple(range(seeds)) * len(group))
+    return config, tuple({k: v for k, v in params.items() if k != "batch_size"} for _, params in group
+                         for _ in range(seeds))
+
+
 def _run_group(study, group, batch_size: int, data: TensorData, cfg: TuningConfig, evaluate: Evaluate,
                base: CRRConfig, callbacks: list[Callable], precision: str) -> None:
-    """One ensemble for the trials of one batch size: trial i's seed s is member i·S + s."""
+    """One ensemble for the trials of one batch size (`group_ensemble`), pruned rung by rung."""
     S = cfg.seeds
-    config = dataclasses.replace(base, batch_size=batch_size, seeds=tuple(range(S)) * len(group))
-    member_params = tuple({k: v for k, v in params.items() if k != "batch_size"} for _, params in group
-                          for _ in range(S))
+    config, member_params = group_ensemble(group, batch_size, S, base)
     model = CRR(config, data.inputs, member_params=member_params, precision=precision)
     alive = list(range(len(group)))  # trials still in the ensemble, in member order
     rungs, done_epochs = cfg.rungs(), 0

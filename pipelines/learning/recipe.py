@@ -79,16 +79,16 @@ def offline_version(root: DataRoot, profile: Profile, ds: Dataset, algo: str, *,
     return run, (_register(root, profile, ds, run, optuna, training) if register else None)
 
 
+def _runs(items, n: int) -> list:
+    """`items` cut into `n` contiguous runs of near-equal length (the first ones one longer), in order."""
+    size, extra = divmod(len(items), n)
+    starts = [k * size + min(k, extra) for k in range(n + 1)]
+    return [items[a:b] for a, b in zip(starts, starts[1:])]
+
+
 def seed_parts(seeds: tuple[int, ...], workers: int) -> list[tuple[int, ...]]:
     """The seeds in min(workers, seeds) near-equal runs, in order: (0, 1, 2, 3, 4), 2 → (0, 1, 2), (3, 4)."""
-    n = max(1, min(workers, len(seeds)))
-    size, extra = divmod(len(seeds), n)
-    out, start = [], 0
-    for k in range(n):
-        stop = start + size + (1 if k < extra else 0)
-        out.append(tuple(seeds[start:stop]))
-        start = stop
-    return out
+    return _runs(tuple(seeds), max(1, min(workers, len(seeds))))
 
 
 def _offline_in_parts(root: DataRoot, profile: Profile, ds: Dataset, data, algo: str, params: dict,
@@ -200,14 +200,7 @@ def variant_groups(names: list[str], seeds: int, max_members: int = VARIANT_ENSE
     members or fewer, but at least one per worker (while there are variants), of near-equal size,
     in the variants' order. A member trains the same whatever ensemble it is in."""
     per = max(1, max_members // seeds)
-    groups = max(-(-len(names) // per), min(workers, len(names)))
-    size, extra = divmod(len(names), groups)
-    out, start = [], 0
-    for g in range(groups):
-        n = size + (1 if g < extra else 0)
-        out.append(names[start:start + n])
-        start += n
-    return out
+    return _runs(list(names), max(-(-len(names) // per), min(workers, len(names))))
 
 
 def offline_variants(root: DataRoot, profile: Profile, datasets: dict[str, Dataset], *, params: dict | None = None,
