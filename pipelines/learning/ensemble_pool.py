@@ -92,6 +92,9 @@ def _loads(blob: bytes):
 
 #: Called after each epoch of a job: (job index, epoch, epochs, the epoch's curve rows).
 EpochDone = Callable[[int, int, int, list[dict]], None]
+#: Seconds between two looks at the workers for reported epochs; the longest a finished job's last
+#: epoch may take to arrive.
+POLL_S, EPOCH_WAIT_S = 0.5, 60.0
 
 
 def _train(index: int, job: EnsembleJob, data: TensorData, epoch_done: EpochDone | None = None) -> dict:
@@ -189,34 +192,35 @@ def _run(jobs, workers, epoch_done) -> Iterator[tuple[int, TrainedEnsemble]]:
         if epoch_done:
             epoch_done(*item)
 
-    with ProcessPoolExecutor(max_workers=min(workers, len(jobs)), mp_context=ctx, initializer=_start_worker,
-                             initargs=(epochs,)) as pool:
+    pool = ProcessPoolExecutor(max_workers=min(workers, len(jobs)), mp_context=ctx, initializer=_start_worker,
+                               initargs=(epochs,))
+    try:
         futures = {pool.submit(_work, i, _dumps(jobs[i])): i for i in order}
         pending = set(futures)
-        try:
-            while pending:
-                finished, pending = wait(pending, timeout=POLL_S, return_when=FIRST_COMPLETED)
-                with contextlib.suppress(queue.Empty):
-                    while True:
-                        take(epochs.get_nowait())
-                for future in finished:
-                    i = futures[future]
-                    try:
-                        out = _loads(future.result())
-                    except Exception as e:
-                        job = jobs[i][0]
-                        raise RuntimeError(f"training ensemble {i + 1} of {len(jobs)} ({job.algo}, "
-                                           f"{len(job.config.seeds)} members) failed in its worker: "
-                                           f"{type(e).__name__}: {e}") from e
-                    # Its epochs were put on the queue before it returned; they may still be on the way.
-                    while reported[i] < len(epoch_sizes(jobs[i][0].steps, jobs[i][0].epochs)):
-                        take(epochs.get(timeout=EPOCH_WAIT_S))
-                    yield i, _finish(jobs[i][0], out)
-        finally:
-            for f in futures:
-                f.cancel()
+        while pending:
+            finished, pending = wait(pending, timeout=POLL_S, return_when=FIRST_COMPLETED)
+            with contextlib.suppress(queue.Empty):
+                while True:
+                    take(epochs.get_nowait())
+            for future in finished:
+                i = futures[future]
+                try:
+                    out = _loads(future.result())
+                except Exception as e:
+                    job = jobs[i][0]
+                    raise RuntimeError(f"training ensemble {i + 1} of {len(jobs)} ({job.algo}, "
+                                       f"{len(job.config.seeds)} members) failed in its worker: "
+                                       f"{type(e).__name__}: {e}") from e
+                # Its epochs were put on the queue before it returned; they may still be on the way.
+                while reported[i] < len(epoch_sizes(jobs[i][0].steps, jobs[i][0].epochs)):
+                    take(epochs.get(timeout=EPOCH_WAIT_S))
+                yield i, _finish(jobs[i][0], out)
+    except BaseException:
+        # A failed job (or a caller that stops): the other workers' jobs are not waited for, they
+        # may run for hours. The executor has no public way to stop a running task.
+        for process in list(getattr(pool, "_processes", {}).values()):
+            process.terminate()
+        pool.shutdown(wait=False, cancel_futures=True)
+        raise
+    pool.shutdown()
 
-
-#: Seconds between two looks at the workers for reported epochs; the longest a finished job's last
-#: epoch may take to arrive.
-POLL_S, EPOCH_WAIT_S = 0.5, 60.0

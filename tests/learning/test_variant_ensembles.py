@@ -117,14 +117,23 @@ def test_ensembles_trained_in_worker_processes_are_the_ones_trained_here(variant
     assert all(here[n]["training_curve"] == apart[n]["training_curve"] for n in names)
 
 
-def test_a_failing_worker_names_its_ensemble(variant_datasets):
+def test_a_failing_worker_names_its_ensemble_and_stops_the_others(variant_datasets):
+    """The error comes at once: the other worker's long job is stopped, not waited for."""
+    import multiprocessing as mp
+    import time
+
     from pipelines.learning.ensemble_pool import EnsembleJob, train_ensembles
     from models.crr import CRRConfig
     from models.data import training_split
 
     data = training_split(variant_datasets["full"])
-    good = EnsembleJob("crr", CRRConfig(seeds=(0,), hidden=(8,), batch_size=16), data.inputs, "fp32", 2)
+    long = EnsembleJob("crr", CRRConfig(seeds=(0,), hidden=(8,), batch_size=16), data.inputs, "fp32", 10 ** 6)
     bad = EnsembleJob("crr", CRRConfig(seeds=(0, 1), hidden=(8,), batch_size=16), data.inputs, "fp32", 2,
                       member_rewards=(0, 5))  # reward rows the data does not have
+    t0 = time.monotonic()
     with pytest.raises(RuntimeError, match=r"ensemble 2 of 2 \(crr, 2 members\) failed in its worker"):
-        train_ensembles([(good, data), (bad, data)], workers=2)
+        train_ensembles([(long, data), (bad, data)], workers=2)
+    assert time.monotonic() - t0 < 120  # a million steps take far longer than this
+    for child in mp.active_children():
+        child.join(timeout=10)
+    assert not [c for c in mp.active_children() if c.is_alive()]
