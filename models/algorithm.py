@@ -272,13 +272,11 @@ class Algorithm:
         first = parts[0]
         if any(type(p) is not cls for p in parts):
             raise ValueError(f"only {cls.name} ensembles join into a {cls.name} ensemble")
-        for p in parts[1:]:
+        for p in parts:
             if (dataclasses.replace(p.config, seeds=first.config.seeds) != first.config or p.inputs != first.inputs
-                    or p.precision != first.precision or p.steps != first.steps
+                    or (p.precision, p.steps) != (first.precision, first.steps)
                     or (p.member_params, p.member_inputs, p.member_rewards) != (None, None, None)):
                 raise ValueError("ensembles join only when they differ in their seeds alone")
-        if (first.member_params, first.member_inputs, first.member_rewards) != (None, None, None):
-            raise ValueError("ensembles join only when they differ in their seeds alone")
         seeds = tuple(s for p in parts for s in p.config.seeds)
         joined = cls(dataclasses.replace(first.config, seeds=seeds), first.inputs, precision=first.precision)
         for name, module in joined.modules().items():

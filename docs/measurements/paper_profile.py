@@ -205,6 +205,20 @@ def load_dataset(c: Ctx) -> None:
     c.ds = read_dataset(c.root)
 
 
+def both_busy(timings: list[dict]) -> tuple[float, float]:
+    """Worker timings (`ensemble_pool.TrainedEnsemble.timing`): the share of their wall time in which
+    every worker process was training, and that wall time (first start to last end)."""
+    spans: dict[int, tuple[float, float]] = {}
+    for t in timings:
+        a, e = spans.get(t["pid"], (t["started"], t["ended"]))
+        spans[t["pid"]] = (min(a, t["started"]), max(e, t["ended"]))
+    wall = max(e for _, e in spans.values()) - min(a for a, _ in spans.values())
+    if len(spans) < 2:
+        return 0.0, wall
+    overlap = min(e for _, e in spans.values()) - max(a for a, _ in spans.values())
+    return max(0.0, overlap) / max(1e-9, wall), wall
+
+
 # ----------------------------------------------------------------------------------- 2: tuning
 
 def stage_tuning(c: Ctx) -> None:
@@ -214,7 +228,7 @@ def stage_tuning(c: Ctx) -> None:
     from models.algorithm import DEFAULT_PRECISION, precision_for
     from models.crr import CRR, CRRConfig
     from models.data import training_split
-    from models.tuning import TuningConfig, _by_batch_size, _run_group
+    from models.tuning import TuningConfig, _by_batch_size, _run_group, group_ensemble
     from pipelines.learning import recipe
     from pipelines.learning.studies import StudyStore
 
@@ -270,22 +284,15 @@ def stage_tuning(c: Ctx) -> None:
     if W > 1:
         from pipelines.learning.ensemble_pool import EnsembleJob, train_ensembles
 
-        jobs = [(EnsembleJob("crr", dataclasses.replace(CRRConfig(), batch_size=bs, seeds=tuple(range(cfg.seeds)) * len(g)),
-                             data.inputs, precision, F,
-                             member_params=tuple({k: v for k, v in prm.items() if k != "batch_size"}
-                                                 for _, prm in g for _ in range(cfg.seeds))), data)
-                for bs, g in sorted(groups.items())]
+        ensembles = [group_ensemble(g, bs, cfg.seeds, CRRConfig()) for bs, g in sorted(groups.items())]
+        jobs = [(EnsembleJob("crr", config, data.inputs, precision, F, member_params=params), data)
+                for config, params in ensembles]
         with c.rec.timing(b, f"the generation's {len(jobs)} ensembles, {F} steps, in {W} worker processes at once") as tp:
             trained = train_ensembles(jobs, W)
         pooled = [t_.timing() for t_ in trained]
         slow = sum(t_["fit_s"] for t_ in pooled) / sum(g["train_s"] for g in per_group)
-        spans = {}
-        for t_ in pooled:
-            a_, e_ = spans.get(t_["pid"], (t_["started"], t_["ended"]))
-            spans[t_["pid"]] = (min(a_, t_["started"]), max(e_, t_["ended"]))
-        lo, hi = max(a_ for a_, _ in spans.values()), min(e_ for _, e_ in spans.values())
-        wall = max(e_ for _, e_ in spans.values()) - min(a_ for a_, _ in spans.values())
-        pool = {"workers": W, "ensembles": pooled, "slowdown": round(slow, 3), "both_busy": round(max(0.0, hi - lo) / wall, 3),
+        both, _ = both_busy(pooled)
+        pool = {"workers": W, "ensembles": pooled, "slowdown": round(slow, 3), "both_busy": round(both, 3),
                 "wall_s": round(tp["seconds"], 2)}
     n_gen = sum(g["trials"] for g in per_group)
     step_sum = sum(g["s_per_step"] for g in per_group)  # one step of every ensemble of the generation
@@ -657,29 +664,23 @@ def stage_variants(c: Ctx) -> None:
         worker_s_per_step = {pid: sum(g["fit_s"] for g in gs) / steps for pid, gs in per_worker.items()}
         per_step = max(worker_s_per_step.values())
         # How much of the fitting ran with both workers busy (the figure is for that case).
-        busy = sorted((g["started"], g["ended"]) for g in ensembles)
-        t0_, t1_ = busy[0][0], max(e for _, e in busy)
-        both = 0.0
-        if len(per_worker) > 1:
-            firsts = {pid: (min(g["started"] for g in gs), max(g["ended"] for g in gs)) for pid, gs in per_worker.items()}
-            lo, hi = max(a for a, _ in firsts.values()), min(b_ for _, b_ in firsts.values())
-            both = max(0.0, hi - lo) / max(1e-9, t1_ - t0_)
+        both, fit_wall = both_busy(ensembles)
         fit_total = sum(g["fit_s"] for g in ensembles)
-        other = t["seconds"] - (t1_ - t0_)
+        other = t["seconds"] - fit_wall
         per_build = sum(build_s) / len(build_s)
         train_total = per_step * p.ablation_train_steps
         builds_total = per_build * len(variants)
         total = raw_s + builds_total + train_total + other
         timed = raw_s + sum(build_s) + t["seconds"]
         sizes = ", ".join(str(g["members"]) for g in ensembles)
-        seed_rate = members * steps / (t1_ - t0_)
+        seed_rate = members * steps / fit_wall
         how = (f"read raw lake {s(raw_s)}; {len(build_s)} variant datasets built ({per_build:.1f} s each) x "
                f"{len(variants)} = {s(builds_total)}; {steps} of {p.ablation_train_steps:,} steps of the {members} members "
                f"as {len(ensembles)} ensembles of {sizes} members (`recipe.variant_groups`, at most "
                f"{recipe.VARIANT_ENSEMBLE_MEMBERS}, at least one per worker) in {len(per_worker)} worker processes of "
                f"one torch thread (train_workers = {p.train_workers}; batch {params.get('batch_size')}): the workers' "
                f"fits took " + ", ".join(f"{v:.3f}" for v in worker_s_per_step.values()) + " s/step "
-               f"({s(fit_total)} of fitting in {s(t1_ - t0_)} of wall time, both workers busy {both:.0%} of it; "
+               f"({s(fit_total)} of fitting in {s(fit_wall)} of wall time, both workers busy {both:.0%} of it; "
                f"{seed_rate:.0f} seed-steps/s together) -> the busiest {per_step:.3f} s/step x "
                f"{p.ablation_train_steps:,} = {h(train_total)}; worker start, transfers and {len(variants)} "
                f"registrations {s(other)}; total {h(total)} (its SUMO episodes are in stage 5).")

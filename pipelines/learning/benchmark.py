@@ -6,6 +6,7 @@ less); `fit_ratio` compares the busiest process's gradient steps only."""
 
 from __future__ import annotations
 
+import dataclasses
 import time
 
 import torch
@@ -24,7 +25,7 @@ def bench_pool(ensembles: int = 4, members: int = 20, steps: int = 100, workers:
     jobs = [(EnsembleJob("crr", CRRConfig(seeds=tuple(range(k * members, (k + 1) * members)), batch_size=batch_size,
                                           hidden=tuple(hidden)), data.inputs, DEFAULT_PRECISION, steps), data)
             for k in range(ensembles)]
-    train_ensembles(jobs[:1], 1)  # warm this process's kernels, as a worker's first steps are not
+    train_ensembles([(dataclasses.replace(jobs[0][0], steps=3), data)], 1)  # warm this process's kernels
     out = {}
     for name, n in (("one_process", 1), ("in_workers", workers)):
         t0 = time.perf_counter()
