@@ -229,8 +229,8 @@ def _dataset_or_exit(root: DataRoot):
 @click.option("--precision", type=click.Choice(["bf16", "fp32"]), default=None,
               help="Network passes in bfloat16 autocast or float32 (default: bf16 where the algorithm has it).")
 @click.option("--workers", type=click.IntRange(min=1), default=None,
-              help="Processes the seeds of an offline algorithm train in, side by side (default: the profile's "
-                   "train_workers); the same model either way.")
+              help="Processes the seeds train in, side by side (default: the profile's train_workers); "
+                   "the same model either way offline, deterministic per seeds and parts for td3.")
 def train(algo: str, steps: int | None, epochs: int | None, no_eval: bool, seeds: str | None, batch_size: int,
           out: Path | None, register: bool, study_name: str | None, precision: str | None,
           workers: int | None) -> None:
@@ -255,7 +255,8 @@ def train(algo: str, steps: int | None, epochs: int | None, no_eval: bool, seeds
         n = steps or prof.td3_env_steps
         click.echo(f"td3 online: {n} SUMO steps per seed ...", err=True)
         run, card = recipe.online_version(root, prof, ds, steps=n, eval_episodes=episodes, seeds=seed_list,
-                                          register=register, precision=precision)
+                                          register=register, precision=precision, params=params,
+                                          workers=workers)
     else:
         n = steps or prof.train_steps
         bar, update = _progress_bar(f"train {algo}")

@@ -418,58 +418,87 @@ def stage_training(c: Ctx) -> None:
 
 # ----------------------------------------------------------------------------------- 4: TD3
 
-def stage_td3(c: Ctx) -> None:
+def _td3_part(home: str, seeds: tuple[int, ...], n: int, start: int, register: bool) -> dict:
+    """In a worker process of one torch thread, as `recipe.online_version` trains a part: TD3 on
+    `seeds` for `n` env steps, its environment's and updates' calls metered (in this process);
+    registered if `register` (stage 5 times its episodes)."""
+    import torch
+
+    torch.set_num_threads(1)
     from models.algorithm import Algorithm
     from models.td3 import TD3
+    from pipelines.drops.dataset import read_dataset
     from pipelines.learning import recipe
+    from pipelines.paths import DataRoot
+    from pipelines.profiles import get_profile
     from pipelines.simulation.gym_env import SpeedGuidanceEnv
 
-    p, m, b = c.profile, c.meter, {}
-    n, start = c.args.td3_steps, c.args.td3_start
-    m.reset()
+    m = Meter()
     m.wrap(SpeedGuidanceEnv, "reset", "reset")
     m.wrap(SpeedGuidanceEnv, "step", "step")
     m.wrap(TD3, "update", "update")
     m.wrap(Algorithm, "act", "act")
-    try:
-        prof = replace(p, td3_start_steps=start)
-        with c.rec.timing(b, f"td3: online_version {n} env steps x {p.train_seeds} seeds ({start} random first), "
-                             "no evaluation") as t:
-            run, card = recipe.online_version(c.root, prof, c.ds, steps=n, eval_episodes=0)
-        c.versions["td3"] = card["version"]
-        sec, calls = dict(m.seconds), dict(m.calls)
-    finally:
-        m.restore()
-    E = p.train_seeds
-    step_c, reset_c = sec["step"] / calls["step"], sec["reset"] / calls["reset"]
-    mean_len = calls["step"] / calls["reset"]
-    upd_c = sec.get("update", 0.0) / max(1, calls.get("update", 0))
-    act_c = sec.get("act", 0.0) / max(1, calls.get("act", 0))
-    other = t["seconds"] - sum(sec.values())
-    other_c = other / calls["step"]
-    batch = run.model.config.batch_size
+    root = DataRoot(Path(home))
+    prof = replace(get_profile("paper"), td3_start_steps=start)
+    ds = read_dataset(root)  # once, as the parent's asset does: not part of the loop's cost
+    started, t0 = time.time(), time.perf_counter()
+    run, card = recipe.online_version(root, prof, ds, steps=n, eval_episodes=0, seeds=seeds, workers=1,
+                                      register=register)
+    return {"seeds": list(seeds), "wall_s": time.perf_counter() - t0, "started": started, "ended": time.time(),
+            "pid": os.getpid(), "version": card["version"] if card else None,
+            "seconds": dict(m.seconds), "calls": dict(m.calls), "batch": run.model.config.batch_size}
+
+
+def stage_td3(c: Ctx) -> None:
+    from concurrent.futures import ProcessPoolExecutor
+    import multiprocessing as mp
+
+    from pipelines.learning.recipe import seed_parts
+
+    p, b = c.profile, {}
+    n, start = c.args.td3_steps, c.args.td3_start
+    parts = seed_parts(tuple(range(p.train_seeds)), p.train_workers)
+    with c.rec.timing(b, f"td3: {n} env steps of the seed parts {[list(x) for x in parts]} side by side in "
+                         f"{len(parts)} processes ({start} random first), no evaluation") as t:
+        with ProcessPoolExecutor(len(parts), mp_context=mp.get_context("spawn")) as pool:
+            timed = list(pool.map(_td3_part, [str(c.root.home)] * len(parts), parts, [n] * len(parts),
+                                  [start] * len(parts), [k == 0 for k in range(len(parts))]))
+    c.versions["td3"] = timed[0]["version"]  # the first part, for stage 5's episode timing
     N, S = p.td3_env_steps, p.td3_start_steps
-    env_full = E * N
-    resets_full = env_full / mean_len
-    updates_full = N - max(S + 1, batch) + 1
-    acts_full = E * (N - S)
-    eval_s = 0.0
-    if c.curve_member_episode_s is not None:
-        eval_s = c.curve_member_episode_s * E * p.train_eval_episodes + (c.curve_pool_start_s or 0.0)
-    parts = {"env steps": env_full * step_c, "resets": resets_full * reset_c, "updates": updates_full * upd_c,
-             "policy actions": acts_full * act_c, "loop overhead": env_full * other_c, "final evaluation": eval_s}
-    total = sum(parts.values())
-    how = (f"{n} of {N:,} env steps per seed x {E} seeds ({start} random) timed = {s(t['seconds'])}: "
-           f"env.step {step_c * 1e3:.1f} ms x {E} x {N:,} = {h(parts['env steps'])}; env.reset (new SUMO, "
-           f"60 s warm-up, drive to the zone) {reset_c:.2f} s every {mean_len:.0f} steps -> {resets_full:,.0f} resets "
-           f"= {h(parts['resets'])}; {calls.get('update', 0)} batched updates timed, {upd_c * 1e3:.0f} ms x "
-           f"({N:,} - max({S:,} + 1, {batch}) + 1 = {updates_full:,}) = {h(parts['updates'])}; policy actions "
-           f"{act_c * 1e3:.2f} ms x {acts_full:,} = {h(parts['policy actions'])}; loop overhead "
-           f"{other_c * 1e3:.2f} ms/step x {env_full:,} = {h(parts['loop overhead'])}; final evaluation "
-           f"({p.train_eval_episodes} episodes x {E} members, from stage 3's per-episode cost) {s(eval_s)}; "
-           f"total {h(total)}.")
-    c.rec.row("4_td3", "4. TD3 online", f"{n}/{N:,} env steps x {E} seeds", t["seconds"], total, how, b,
-              calls=calls, seconds=sec, mean_episode_steps=mean_len, parts_s=parts)
+    rows, texts = [], []
+    for part in timed:
+        sec, calls, E = part["seconds"], part["calls"], len(part["seeds"])
+        step_c, reset_c = sec["step"] / calls["step"], sec["reset"] / calls["reset"]
+        mean_len = calls["step"] / calls["reset"]
+        upd_c = sec.get("update", 0.0) / max(1, calls.get("update", 0))
+        act_c = sec.get("act", 0.0) / max(1, calls.get("act", 0))
+        other_c = (part["wall_s"] - sum(sec.values())) / calls["step"]
+        env_full, updates_full, acts_full = E * N, N - max(S + 1, part["batch"]) + 1, E * (N - S)
+        resets_full = env_full / mean_len
+        eval_s = 0.0
+        if c.curve_member_episode_s is not None:
+            eval_s = c.curve_member_episode_s * E * p.train_eval_episodes
+        costs = {"env steps": env_full * step_c, "resets": resets_full * reset_c, "updates": updates_full * upd_c,
+                 "policy actions": acts_full * act_c, "loop overhead": env_full * other_c, "final evaluation": eval_s}
+        rows.append({**part, "parts_s": costs, "total_s": sum(costs.values()), "mean_episode_steps": mean_len})
+        texts.append(f"seeds {part['seeds']}: env.step {step_c * 1e3:.1f} ms x {E} x {N:,} = {h(costs['env steps'])}; "
+                     f"env.reset {reset_c:.2f} s every {mean_len:.0f} steps -> {resets_full:,.0f} resets = "
+                     f"{h(costs['resets'])}; {calls.get('update', 0)} batched updates of {E} members timed, "
+                     f"{upd_c * 1e3:.0f} ms x ({N:,} - max({S:,} + 1, {part['batch']}) + 1 = {updates_full:,}) = "
+                     f"{h(costs['updates'])}; policy actions {act_c * 1e3:.2f} ms x {acts_full:,} = "
+                     f"{h(costs['policy actions'])}; loop overhead {other_c * 1e3:.2f} ms/step = "
+                     f"{h(costs['loop overhead'])}; final evaluation {s(eval_s)}; total {h(sum(costs.values()))}")
+    busiest = max(rows, key=lambda r: r["total_s"])
+    share, span = both_busy(rows)
+    pool_start = t["seconds"] - span
+    total = busiest["total_s"] + max(0.0, pool_start) + (c.curve_pool_start_s or 0.0)
+    how = (f"{n} of {N:,} env steps per seed ({start} random) of the {len(parts)} seed parts (`recipe.seed_parts`, "
+           f"train_workers = {p.train_workers}), each timed in its own process of one torch thread, side by side "
+           f"(both busy {share:.0%} of {s(span)}), its calls metered there: " + "; ".join(texts)
+           + f". The busiest part's {h(busiest['total_s'])} + the processes' start {s(max(0.0, pool_start))} "
+           f"= {h(total)}.")
+    c.rec.row("4_td3", "4. TD3 online", f"{n}/{N:,} env steps x {p.train_seeds} seeds in {len(parts)} parts",
+              t["seconds"], total, how, b, parts=rows)
 
 
 # ----------------------------------------------------------------------------------- 5: episodes

@@ -10,7 +10,7 @@ import polars as pl
 
 from pipelines.drops.mdp import VARIANTS
 from pipelines.experiments.common import Experiment, Inputs, Outcome
-from pipelines.experiments.variants import run_variants, variants_info
+from pipelines.experiments.variants import retraining_text, run_variants, variants_info
 from pipelines.reports import parts, plots
 from pipelines.reports.document import Builder, Experiment as Results, Section
 from pipelines.reports.tables import DRIVING_METRICS, fmt, fmt_ci, markdown_table, seed_table
@@ -31,6 +31,7 @@ def report(exp_dir: Path, out_dir: Path, report_dir: Path | None = None) -> Sect
     exp = Results.open(exp_dir)
     b = Builder(exp.name, "E3 — ablations (Fig. 10)", out_dir, report_dir, exp.gaps)
     b.text(parts.run_summary(exp))
+    b.text(retraining_text(exp))
     info = variants_info(exp)
     steps = exp.read("steps", ["method", "variant", *parts.SAFETY], where=pl.col("is_cav"))
     present = steps["variant"].unique().to_list() if steps is not None else []

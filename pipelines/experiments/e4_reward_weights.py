@@ -11,7 +11,7 @@ import polars as pl
 import numpy as np
 
 from pipelines.experiments.common import Experiment, Inputs, Outcome
-from pipelines.experiments.variants import run_variants, variants_info
+from pipelines.experiments.variants import retraining_text, run_variants, variants_info
 from pipelines.profiles import Profile
 from pipelines.reports import parts, plots
 from pipelines.reports.document import Builder, Experiment as Results, Section
@@ -36,6 +36,7 @@ def report(exp_dir: Path, out_dir: Path, report_dir: Path | None = None) -> Sect
     exp = Results.open(exp_dir)
     b = Builder(exp.name, "E4 — reward weights (Fig. 11)", out_dir, report_dir, exp.gaps)
     b.text(parts.run_summary(exp))
+    b.text(retraining_text(exp))
     b.text("weight1 weighs the TTC and jerk terms (RewardConfig w3 and w2), weight2 the distance travelled (w1) "
            "(paper §5.4.1); "
            "each cell is one policy retrained with those weights.")

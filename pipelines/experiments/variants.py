@@ -77,9 +77,24 @@ def run_variants(inputs: Inputs, name: str, variants: dict[str, dict]) -> Outcom
     trained = retrain(inputs, variants)
     result = run_episodes(inputs, specs(inputs, trained), name.split("_")[0].upper())
     return finish(inputs, name, {"variants": trained, "train_steps": inputs.profile.ablation_train_steps,
+                                 "champion_steps": Registry(inputs.root).card(inputs.champion).get("steps"),
                                  "methods": {"crr": {"controller": "policy:<variant>", "model_version": None}}},
                   result)
 
 
 def variants_info(exp: Results) -> dict[str, dict]:
     return exp.run.get("variants") or {}
+
+
+def retraining_text(exp: Results) -> str:
+    """How long the variants trained, beside the champion whose hyperparameters they take: they
+    are compared with each other (the reference variant retrained the same way), not with it."""
+    steps, champion = exp.run.get("train_steps"), exp.run.get("champion_steps")
+    if steps is None:
+        return ""
+    text = (f"Every variant is a CRR retrained for {steps:,} gradient steps (the profile's `ablation_train_steps`) "
+            "with the champion's hyperparameters, its reference variant among them, so the variants are compared "
+            "with each other at the same training length")
+    if champion is not None and champion != steps:
+        text += f"; the champion itself trained {champion:,} steps"
+    return text + "."

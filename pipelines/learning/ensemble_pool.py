@@ -1,5 +1,6 @@
 """Independent ensembles trained side by side in worker processes, one torch thread each: how E3 and
-E4's variant groups, the tuning's and a final training's seeds use every core of the machine.
+E4's variant groups, the tuning's and a final training's seeds (TD3's online ones too, each part
+with its own SUMO environment) use every core of the machine.
 
 Why processes and not threads: a training step is a chain of small matmuls and elementwise passes,
 and torch's intra-op threads share each of them; two processes of one thread each keep their own
@@ -25,7 +26,7 @@ import queue
 import time
 from collections.abc import Callable, Iterator
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import torch
 
@@ -33,7 +34,7 @@ from models import algorithm_class
 from models.algorithm import Algorithm, AlgorithmConfig
 from models.data import TensorData
 from models.inputs import NetworkInput
-from models.training import epoch_sizes, train_offline
+from models.training import TrainingRun, epoch_sizes, train_offline, train_online_run
 
 
 @dataclass(frozen=True)
@@ -52,6 +53,10 @@ class EnsembleJob:
     #: arguments, its episodes run in the worker; None: no curve).
     epochs: int = 1
     curve: dict | None = None
+    #: An online job (TD3): the loop's settings (`models.online.OnlineConfig.as_dict()`), the
+    #: environment's scenario and data root; `steps` are then environment steps per member, the
+    #: job has no data, and its curve is one evaluation after training (`train_online_run`).
+    online: dict | None = None
 
     def build(self) -> Algorithm:
         return algorithm_class(self.algo)(self.config, self.inputs, precision=self.precision,
@@ -74,6 +79,9 @@ class TrainedEnsemble:
     pid: int
     started: float
     ended: float
+    #: An online job's training episodes and loop settings (`TrainingRun`'s).
+    online_episodes: list[dict] = field(default_factory=list)
+    online_config: dict | None = None
 
     def timing(self) -> dict:
         return {"fit_s": round(self.fit_s, 3), "curve_s": [round(x, 3) for x in self.curve_s], "pid": self.pid,
@@ -114,17 +122,31 @@ def _train(index: int, job: EnsembleJob, data: TensorData, epoch_done: EpochDone
             curve_s.append(time.perf_counter() - t)
 
     started, t0 = time.time(), time.perf_counter()
+    progress = (lambda e, n, rows: epoch_done(index, e, n, rows)) if epoch_done else None
     try:
-        run = train_offline(model, data, job.steps, job.epochs, evaluate if evaluator else None,
-                            (lambda e, n, rows: epoch_done(index, e, n, rows)) if epoch_done else None)
+        if job.online:
+            run = _train_online(model, job.online, evaluate if evaluator else None, progress)
+        else:
+            run = train_offline(model, data, job.steps, job.epochs, evaluate if evaluator else None, progress)
     finally:
         if evaluator is not None:
             evaluator.close()
     fit_s = time.perf_counter() - t0 - sum(curve_s)
     return {"state": {name: m.state_dict() for name, m in model.modules().items()}, "steps": model.steps,
             "member_history": model.member_history, "history": run.history,
-            "evaluation_curve": run.evaluation_curve, "fit_s": fit_s, "curve_s": curve_s, "pid": os.getpid(),
+            "evaluation_curve": run.evaluation_curve, "online_episodes": run.online_episodes,
+            "online_config": run.online_config, "fit_s": fit_s, "curve_s": curve_s, "pid": os.getpid(),
             "started": started, "ended": time.time()}
+
+
+def _train_online(model: Algorithm, online: dict, evaluate, progress) -> TrainingRun:
+    from models.online import OnlineConfig
+    from pipelines.simulation.gym_env import SpeedGuidanceEnv
+
+    def env() -> SpeedGuidanceEnv:
+        return SpeedGuidanceEnv(scenario=online["scenario"], home=online["home"])
+
+    return train_online_run(model, env, OnlineConfig(**online["config"]), evaluate, progress)
 
 
 def _finish(job: EnsembleJob, out: dict) -> TrainedEnsemble:
@@ -133,7 +155,12 @@ def _finish(job: EnsembleJob, out: dict) -> TrainedEnsemble:
         m.load_state_dict(out["state"][name])
     model.steps, model.member_history = out["steps"], out["member_history"]
     return TrainedEnsemble(model, out["history"], out["evaluation_curve"], out["fit_s"], out["curve_s"],
-                           out["pid"], out["started"], out["ended"])
+                           out["pid"], out["started"], out["ended"], out["online_episodes"], out["online_config"])
+
+
+def _epochs(job: EnsembleJob) -> int:
+    """The epochs a job reports: an online run reports once, at its end."""
+    return 1 if job.online else len(epoch_sizes(job.steps, job.epochs))
 
 
 #: In a worker: the queue its epochs are reported on (set by `_start_worker`).
@@ -212,7 +239,7 @@ def _run(jobs, workers, epoch_done) -> Iterator[tuple[int, TrainedEnsemble]]:
                                        f"{len(job.config.seeds)} members) failed in its worker: "
                                        f"{type(e).__name__}: {e}") from e
                 # Its epochs were put on the queue before it returned; they may still be on the way.
-                while reported[i] < len(epoch_sizes(jobs[i][0].steps, jobs[i][0].epochs)):
+                while reported[i] < _epochs(jobs[i][0]):
                     take(epochs.get(timeout=EPOCH_WAIT_S))
                 yield i, _finish(jobs[i][0], out)
     except BaseException:

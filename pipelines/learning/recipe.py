@@ -70,8 +70,8 @@ def offline_version(root: DataRoot, profile: Profile, ds: Dataset, algo: str, *,
     parts = seed_parts(seeds, workers or profile.train_workers)
     training = None
     if len(parts) > 1:
-        run, training = _offline_in_parts(root, profile, ds, data, algo, params or {}, parts, precision, steps,
-                                          epochs, episodes, progress)
+        run, training = _in_parts(root, profile, ds, cls, params or {}, parts, precision, steps, epochs, episodes,
+                                  progress, data=data)
     else:
         model = cls(cls.config_class(seeds=seeds, **(params or {})), data.inputs, precision=precision)
         with _evaluator(root, profile, ds, episodes) as evaluate:
@@ -91,24 +91,28 @@ def seed_parts(seeds: tuple[int, ...], workers: int) -> list[tuple[int, ...]]:
     return _runs(tuple(seeds), max(1, min(workers, len(seeds))))
 
 
-def _offline_in_parts(root: DataRoot, profile: Profile, ds: Dataset, data, algo: str, params: dict,
-                      parts: list[tuple[int, ...]], precision: str, steps: int, epochs: int, episodes: int,
-                      progress: Progress | None) -> tuple[TrainingRun, dict]:
+def _in_parts(root: DataRoot, profile: Profile, ds: Dataset, cls, params: dict, parts: list[tuple[int, ...]],
+              precision: str, steps: int, epochs: int, episodes: int, progress: Progress | None, data=None,
+              online: dict | None = None) -> tuple[TrainingRun, dict]:
     """One training's seeds in `parts`, each in a worker process with its curve episodes there (the
-    profile's evaluation workers shared among the parts), joined into one ensemble and one run."""
+    profile's evaluation workers shared among the parts), joined into one ensemble and one run:
+    offline on `data`, or online (`online`: `EnsembleJob.online`)."""
     from pipelines.learning.ensemble_pool import EnsembleJob, train_ensembles
 
-    cls = algorithm_class(algo)
     curve = {"episodes": episodes, "home": str(root.home), "site": ds.manifest.get("site"),
              "workers": max(1, profile.eval_workers // len(parts))} if episodes else None
-    jobs = [(EnsembleJob(algo, cls.config_class(seeds=part, **params), data.inputs, precision, steps, epochs=epochs,
-                         curve=curve), data) for part in parts]
+    inputs = network_input(ds) if data is None else data.inputs
+    jobs = [(EnsembleJob(cls.name, cls.config_class(seeds=part, **params), inputs, precision, steps, epochs=epochs,
+                         curve=curve, online=online), data) for part in parts]
     offsets = [sum(len(p) for p in parts[:k]) for k in range(len(parts))]
     epochs_seen: dict[int, dict[int, list[dict]]] = {}
 
+    def renumbered(i: int, rows: list[dict]) -> list[dict]:
+        return [{**r, "member": r["member"] + offsets[i]} for r in rows]
+
     def epoch_done(i: int, epoch: int, n: int, rows: list[dict]) -> None:
         # The epoch's rows as the one ensemble numbers its members; reported once every part has it.
-        epochs_seen.setdefault(epoch, {})[i] = [{**r, "member": r["member"] + offsets[i]} for r in rows]
+        epochs_seen.setdefault(epoch, {})[i] = renumbered(i, rows)
         if len(epochs_seen[epoch]) == len(parts) and progress:
             progress(epoch, n, [r for k in sorted(epochs_seen[epoch]) for r in epochs_seen[epoch][k]])
 
@@ -117,34 +121,48 @@ def _offline_in_parts(root: DataRoot, profile: Profile, ds: Dataset, data, algo:
     members = [len(p) for p in parts]
     history = [{k: (v if k == "step" else sum(m * h[k] for m, h in zip(members, hs)) / sum(members))
                 for k, v in hs[0].items()} for hs in zip(*(t.history for t in trained))]
-    curve_rows = sorted(({**r, "member": r["member"] + offsets[i]} for i, t in enumerate(trained)
-                         for r in t.evaluation_curve), key=lambda r: (r["epoch"], r["member"]))
-    run = TrainingRun(model, history=history, evaluation_curve=curve_rows)
+    curve_rows = sorted((r for i, t in enumerate(trained) for r in renumbered(i, t.evaluation_curve)),
+                        key=lambda r: (r["epoch"], r["member"]))
+    run = TrainingRun(model, history=history, evaluation_curve=curve_rows,
+                      online_episodes=[r for i, t in enumerate(trained) for r in renumbered(i, t.online_episodes)],
+                      online_config=trained[0].online_config)
     return run, {"parts": [{"seeds": list(p), **t.timing()} for p, t in zip(parts, trained)], "workers": len(parts)}
 
 
 def online_version(root: DataRoot, profile: Profile, ds: Dataset, *, steps: int | None = None,
                    eval_episodes: int | None = None, seeds: tuple[int, ...] | None = None, register: bool = True,
-                   progress: Progress | None = None, precision: str | None = None) -> tuple[TrainingRun, dict | None]:
+                   progress: Progress | None = None, precision: str | None = None, params: dict | None = None,
+                   workers: int | None = None) -> tuple[TrainingRun, dict | None]:
     """TD3 online in the SUMO environment, in `ds`'s control zone and reading states through
-    `ds`'s encoding (as the offline policies do), `steps` environment steps per seed."""
+    `ds`'s encoding (as the offline policies do), `steps` environment steps per seed, with `params`
+    over `TD3Config`'s defaults (Table 3). With
+    `workers` > 1 (default the profile's `train_workers`) the seeds train in that many parts
+    (`seed_parts`), each in its own process with its own environment, joined afterwards. Unlike an
+    offline training, this is not the one-process model: an online ensemble's members wait for its
+    slowest one (`models.online`), so a member's updates fall elsewhere in its episodes. The run is
+    deterministic for its seeds and parts, and the card's `training.parts` says which."""
     from models.online import OnlineConfig
     from models.td3 import TD3, TD3Config
     from pipelines.simulation.gym_env import SpeedGuidanceEnv
 
-    model = TD3(TD3Config(seeds=seeds or tuple(range(profile.train_seeds))), network_input(ds),
-                precision=precision_for(TD3, precision))
+    seeds = seeds or tuple(range(profile.train_seeds))
+    inputs, precision = network_input(ds), precision_for(TD3, precision)
     n = steps or profile.td3_env_steps
     config = OnlineConfig(steps=n, start_steps=min(profile.td3_start_steps, n), log_every=max(1, n // 50))
+    model = TD3(TD3Config(seeds=seeds, **(params or {})), inputs, precision=precision)
     scenario = training_scenario(model, ds.manifest.get("site"))
-
-    def env() -> SpeedGuidanceEnv:
-        return SpeedGuidanceEnv(scenario=scenario, home=str(root.home))
-
     episodes = profile.train_eval_episodes if eval_episodes is None else eval_episodes
-    with _evaluator(root, profile, ds, episodes) as evaluate:
-        run = train_online_run(model, env, config, evaluate, progress)
-    return run, (_register(root, profile, ds, run, None) if register else None)
+    parts, training = seed_parts(seeds, workers or profile.train_workers), None
+    if len(parts) > 1:
+        run, training = _in_parts(root, profile, ds, TD3, params or {}, parts, precision, n, 1, episodes, progress,
+                                  online={"config": config.as_dict(), "scenario": scenario, "home": str(root.home)})
+    else:
+        def env() -> SpeedGuidanceEnv:
+            return SpeedGuidanceEnv(scenario=scenario, home=str(root.home))
+
+        with _evaluator(root, profile, ds, episodes) as evaluate:
+            run = train_online_run(model, env, config, evaluate, progress)
+    return run, (_register(root, profile, ds, run, None, training) if register else None)
 
 
 def study_name(ds: Dataset, profile: Profile) -> str:

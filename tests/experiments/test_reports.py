@@ -77,7 +77,8 @@ def experiments(session_root, tmp_path_factory) -> dict[str, Path]:
                                                                              "idm": "jerk_minus"}, method="crr"),
                                seeds=2, variants={v: {"mdp_variant": v, "w1": 1, "w2": 1, "w3": 1,
                                                       "model_version": f"crr-{v}"}
-                                                  for v in ("full", "spat_minus", "jerk_minus")}),
+                                                  for v in ("full", "spat_minus", "jerk_minus")},
+                               train_steps=20_000, champion_steps=50_000),
         "e4": write_experiment(base, "e4_reward_weights", relabel(e1, "variant", {"crr": "w1_1_w2_1", "bc": "w1_2_w2_1",
                                                                                  "idm": "w1_1_w2_2"}, method="crr"),
                                seeds=2, variants={"w1_1_w2_1": {"weight1": 1, "weight2": 1}, "w1_2_w2_1": {"weight1": 2, "weight2": 1},
@@ -144,6 +145,13 @@ def test_every_report_writes_its_figures_as_valid_pngs_and_its_links_resolve(sec
     # Written into another folder, the links are rewritten to still reach the figures.
     elsewhere = write_report(list(made.values()), out / "copy", {})
     assert_links_resolve(elsewhere.read_text(), out / "copy")
+
+
+def test_variant_reports_say_how_long_the_variants_trained_beside_the_champion(sections):
+    _, made = sections
+    assert "retrained for 20,000 gradient steps" in made["e3"].markdown
+    assert "the champion itself trained 50,000 steps" in made["e3"].markdown
+    assert "retrained for" not in made["e4"].markdown  # a run.json without train_steps says nothing
 
 
 def test_sections_embed_their_figures_for_the_dagster_ui(sections):

@@ -87,3 +87,29 @@ def test_the_pool_benchmark_times_both_sides_in_one_run():
     assert res["one_process"]["processes"] == 1 and res["in_workers"]["processes"] == 2
     assert len(res["in_workers"]["fit_s"]) == 2 and res["ratio"] > 0 and res["fit_ratio"] > 0
     assert res["one_process"]["seed_steps_per_s"] > 0 and res["in_workers"]["seed_steps_per_s"] > 0
+
+
+def test_td3_seeds_trained_online_in_two_worker_processes_are_its_parts_joined(dataset, tmp_path):
+    """Online, a member's updates wait for its ensemble's slowest member, so the split is not the
+    one-process model; it is its parts, each trained as an ensemble of its own, joined."""
+    from models.td3 import TD3
+    from pipelines.learning.recipe import online_version
+
+    profile = get_profile("smoke")  # 30 random steps first
+    kw = dict(steps=70, eval_episodes=1, params={"hidden": (32, 32), "batch_size": 16})
+    _, apart = online_version(DataRoot(tmp_path / "apart"), profile, dataset, seeds=(0, 1, 2), workers=2, **kw)
+    parts = apart["training"]["parts"]
+    assert [p["seeds"] for p in parts] == [[0, 1], [2]] and len({p["pid"] for p in parts}) == 2
+    runs = [online_version(DataRoot(tmp_path / "here"), profile, dataset, seeds=seeds, workers=1, register=False, **kw)[0]
+            for seeds in ((0, 1), (2,))]
+    from models.registry import Registry
+
+    joined, b = TD3.join_members([r.model for r in runs]), Registry(DataRoot(tmp_path / "apart")).load(apart["version"])
+    assert joined.steps == b.steps == 70 - 30  # one gradient step per own step past the random ones
+    states = dataset.transitions.select(b.features).to_numpy()[:300]
+    np.testing.assert_allclose(joined.act(states), b.act(states), atol=1e-5)
+    episodes = [(e["member"] + (2 if k else 0), e["episode"], e["env_steps"]) for k, r in enumerate(runs)
+                for e in r.online_episodes]
+    assert [(e["member"], e["episode"], e["env_steps"]) for e in apart["evaluation"]["online_episodes"]] == episodes
+    assert [r["member"] for r in apart["evaluation_curve"]] == [0, 1, 2]
+    assert apart["evaluation"]["online_config"]["steps"] == 70
