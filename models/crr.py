@@ -20,7 +20,7 @@ from dataclasses import dataclass
 import torch
 
 from models.algorithm import MEMBER_LOSSES, Algorithm, AlgorithmConfig
-from models.ensemble import EnsembleMLP
+from models.ensemble import EnsembleMLP, fuses
 from models.squash import LOG_STD_MAX, LOG_STD_MIN, log_prob, squash
 
 
@@ -121,16 +121,22 @@ class CRR(Algorithm):
         self.critic_opt.zero_grad(set_to_none=True)
         critic_loss.backward()
         self.critic_opt.step()
-        # Actor: advantage-weighted regression onto the dataset's actions. Each a_k gets its own
-        # pass of the critics: one pass over all (1 + m)·B rows was slower here (measured 67 vs 80
-        # steps/s per seed), its (2E, 5B, 256) activations falling out of the cache.
+        # Actor: advantage-weighted regression onto the dataset's actions. The critics' values of
+        # the dataset's action and the m policy actions in one pass over (1 + m)·B rows (row k·B +
+        # b: action k at state b, k = 0 the dataset's), which under bf16 takes the fused no-grad
+        # path from 1,024 rows (`models.ensemble`): the same bits as 1 + m passes of B rows, 1.15x
+        # faster at 5 and 20 seeds. Without it (fp32), 1 + m passes of B rows: one batched pass of
+        # 5B rows is slower there, its activations falling out of the cache (87 vs 108 seed-steps/s).
         with self.autocast():
             mu, log_std = self._dist(s)
         with torch.no_grad(), self.autocast():
-            q_sa = self.twin_q(self.critic, s, a).min(dim=1).values  # (E, B)
-            values = [self.twin_q(self.critic, s, self._sample(mu, log_std, eps[:, (1 + k) * B:(2 + k) * B]))
-                      .min(dim=1).values for k in range(m)]
-            adv = q_sa - torch.stack(values).mean(dim=0)
+            acts = [a, *[self._sample(mu, log_std, eps[:, (1 + k) * B:(2 + k) * B]) for k in range(m)]]
+            if self.precision == "bf16" and fuses((1 + m) * B, self.device):
+                q = self.twin_q(self.critic, s.repeat(1, 1 + m, 1), torch.cat(acts, dim=1)).min(dim=1).values
+                q = q.view(E, 1 + m, B).unbind(1)  # (E, B) each
+            else:
+                q = [self.twin_q(self.critic, s, x).min(dim=1).values for x in acts]
+            adv = q[0] - torch.stack(q[1:]).mean(dim=0)
             if c.advantage_type == "exp":
                 weight = torch.exp(adv / self.beta).clamp(max=c.weight_cap)
             else:

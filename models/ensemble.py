@@ -5,14 +5,59 @@ with one `baddbmm`; members never share parameters or gradients, so training E s
 gives, up to floating-point summation order, what training them one by one gives — but at
 the cost of one small-matrix kernel instead of E (STACK-NOTES: ten 2×256 MLPs batched cost
 about 0.6 ms each per step against 1.3 ms alone).
+
+A pass without gradients under bf16 autocast on many rows per member (BCQ's target: n = 10
+generator actions for each of the batch's states) goes member by member through oneDNN's fused
+linear + ReLU (`torch.ops.mkldnn._linear_pointwise`, what torch.compile's CPU backend emits for that
+pattern): the bias and the ReLU are applied to the matmul's fp32 accumulators instead of in two
+more passes over a bf16 tensor too large for the cache. It gives the same bits as the batched
+pass (the same oneDNN bf16 matmul, and ReLU commutes with rounding; tests/models/
+test_ensemble_fused.py), 2-3x faster from 1,024 rows per member, slower below 512 (measured here,
+one thread: (6, 2,560, ·) 12.3 → 4.1 ms, (10, 1,024) 5.3 → 3.9 ms, (10, 256) 1.6 → 2.4 ms). The op
+is private, so it is probed once and the batched pass is kept where it is missing or fails.
 """
 
 from __future__ import annotations
 
+import functools
 import math
 
 import torch
 from torch import nn
+
+#: Rows per member from which a no-grad bf16 pass takes the fused path (see the module docstring).
+FUSED_MIN_ROWS = 1024
+
+
+@functools.cache
+def _linear_pointwise():
+    """oneDNN's fused linear + activation, if this torch and CPU have it and it gives the batched
+    pass's bits on a probe; else None."""
+    op = getattr(getattr(torch.ops, "mkldnn", None), "_linear_pointwise", None)
+    if op is None or not torch.backends.mkldnn.is_available():
+        return None
+    try:
+        if not torch.ops.mkldnn._is_mkldnn_bf16_supported():
+            return None
+        g = torch.Generator().manual_seed(0)
+        x, w, b = (torch.randn(shape, generator=g).to(torch.bfloat16) for shape in ((64, 32), (32, 16), (1, 16)))
+        ref = torch.baddbmm(b[None], x[None], w[None]).relu_()[0]
+        out = op(x, w.t().contiguous(), b[0], "relu", [], "")
+    except (RuntimeError, AttributeError):
+        return None
+    return op if torch.equal(out, ref) else None
+
+
+def fuses(rows: int, device: torch.device) -> bool:
+    """Whether a no-grad bf16 pass of `rows` rows per member on `device` takes the fused path: what
+    an update may shape its passes by (`models.crr`)."""
+    return device.type == "cpu" and rows >= FUSED_MIN_ROWS and _linear_pointwise() is not None
+
+
+def _fused(x: torch.Tensor) -> bool:
+    """Whether this pass takes the fused path: no gradient, bf16 autocast, `fuses`."""
+    return (x.dim() == 3 and not torch.is_grad_enabled() and torch.is_autocast_enabled("cpu")
+            and torch.get_autocast_dtype("cpu") == torch.bfloat16 and fuses(x.shape[1], x.device))
 
 
 class EnsembleLinear(nn.Module):
@@ -74,8 +119,25 @@ class EnsembleMLP(nn.Module):
         return torch.baddbmm(last.bias[start::step], x, last.weight[start::step])
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
+        if _fused(x):
+            return self._forward_fused(x)
         for layer in self.layers[:-1]:
             # In place: baddbmm's backward needs its inputs, not its output, so autograd allows it,
             # and it saves allocating and writing a second (E, B, hidden) tensor per layer.
             x = layer(x).relu_()
         return self.layers[-1](x)
+
+    def _forward_fused(self, x: torch.Tensor) -> torch.Tensor:
+        """The no-grad bf16 pass member by member through the fused linear + ReLU (module docstring)."""
+        op, last = _linear_pointwise(), len(self.layers) - 1
+        # Weights as the op wants them, (out, in) in bf16: the cast and the transpose in one copy.
+        params = [(layer.weight.transpose(1, 2).to(torch.bfloat16, memory_format=torch.contiguous_format),
+                   layer.bias.to(torch.bfloat16).flatten(1)) for layer in self.layers]
+        x = x.to(torch.bfloat16)
+        outs = []
+        for e in range(x.shape[0]):
+            h = x[e]
+            for i, (w, b) in enumerate(params):
+                h = op(h, w[e], b[e], "relu" if i < last else "none", [], "")
+            outs.append(h)
+        return torch.stack(outs)
