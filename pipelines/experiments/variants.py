@@ -46,9 +46,9 @@ def retrain(inputs: Inputs, variants: dict[str, dict]) -> dict[str, dict]:
         datasets[name] = build_dataset(parts, {d: h for d, (*_, h) in raw.items()}, cfg, prof.name,
                                        inputs.dataset.manifest.get("site"))
         write_dataset(inputs.root, datasets[name], variant_table(name))
-    groups = variant_groups(list(datasets), prof.train_seeds, workers=prof.train_workers)
+    groups = variant_groups(list(datasets), tuple(range(prof.train_seeds)), workers=prof.train_workers)
     inputs.log(f"{len(datasets)} variant datasets built; training their {len(datasets) * prof.train_seeds} "
-               f"members as {len(groups)} ensembles ({', '.join(str(len(g) * prof.train_seeds) for g in groups)} "
+               f"members as {len(groups)} ensembles ({', '.join(str(sum(len(s) for _, s in g)) for g in groups)} "
                f"members) in {prof.train_workers} worker process(es) for {prof.ablation_train_steps} steps")
 
     def progress(k: int, n: int, rows: list[dict]) -> None:

@@ -212,13 +212,18 @@ def study_lineage(study, name: str, storage: str) -> dict:
 VARIANT_ENSEMBLE_MEMBERS = 25
 
 
-def variant_groups(names: list[str], seeds: int, max_members: int = VARIANT_ENSEMBLE_MEMBERS,
-                   workers: int = 1) -> list[list[str]]:
-    """The variants split into ensembles of whole variants: as few as keep each at `max_members`
-    members or fewer, but at least one per worker (while there are variants), of near-equal size,
-    in the variants' order. A member trains the same whatever ensemble it is in."""
-    per = max(1, max_members // seeds)
-    return _runs(list(names), max(-(-len(names) // per), min(workers, len(names))))
+def variant_groups(names: list[str], seeds: tuple[int, ...], max_members: int = VARIANT_ENSEMBLE_MEMBERS,
+                   workers: int = 1) -> list[list[tuple[str, tuple[int, ...]]]]:
+    """The variants' members (each variant's seeds, variant after variant) cut into ensembles: as few
+    as keep each at `max_members` members or fewer, but at least one per worker (while there are
+    members), of near-equal size; each as [(variant, its seeds there)]. E4's 16 cells × 5 seeds are
+    four ensembles of four whole cells; E3's 5 × 5 on two workers are 13 + 12, the third ablation's
+    seeds 3 + 2 in the two (whole variants would be 15 + 10, one worker idle a third of the time).
+    A member trains the same whatever ensemble it is in, so a variant split over two is joined
+    from both (`Algorithm.join_members`)."""
+    members = [(n, s) for n in names for s in seeds]
+    runs = _runs(members, max(1, -(-len(members) // max_members), min(workers, len(members))))
+    return [[(n, tuple(s for m, s in run if m == n)) for n in dict.fromkeys(m for m, _ in run)] for run in runs]
 
 
 def offline_variants(root: DataRoot, profile: Profile, datasets: dict[str, Dataset], *, params: dict | None = None,
@@ -254,15 +259,15 @@ def offline_variants(root: DataRoot, profile: Profile, datasets: dict[str, Datas
         base.inputs.rows_of(enc)  # the variant's own encoding is the widest one's restricted to its features
     seeds = seeds or tuple(range(profile.train_seeds))
     workers = workers or profile.train_workers
-    groups = variant_groups(names, len(seeds), max_members, workers)
+    groups = variant_groups(names, seeds, max_members, workers)
     jobs = []
     for group in groups:
-        members = [(k, s) for k in range(len(group)) for s in seeds]
+        members = [(k, s) for k, (_, own) in enumerate(group) for s in own]
         job = EnsembleJob("crr", CRRConfig(seeds=tuple(s for _, s in members), **(params or {})), base.inputs,
                           precision_for(CRR, precision), steps or profile.train_steps,
-                          member_inputs=tuple(base.inputs.subset(encodings[group[k]].features) for k, _ in members),
+                          member_inputs=tuple(base.inputs.subset(encodings[group[k][0]].features) for k, _ in members),
                           member_rewards=tuple(k for k, _ in members))
-        jobs.append((job, with_rewards(base, [train[n]["r"].to_numpy() for n in group])))
+        jobs.append((job, with_rewards(base, [train[n]["r"].to_numpy() for n, _ in group])))
     finished = []
 
     def done(i: int, trained) -> None:
@@ -271,15 +276,18 @@ def offline_variants(root: DataRoot, profile: Profile, datasets: dict[str, Datas
             progress(len(finished), len(jobs), [])
 
     trained = train_ensembles(jobs, workers, done)
+    pieces: dict[str, list[tuple[int, CRR]]] = {n: [] for n in names}  # variant → (ensemble, its members there)
+    for i, (group, ensemble) in enumerate(zip(groups, trained)):
+        start = 0
+        for n, own in group:
+            pieces[n].append((i, ensemble.model.member_model(list(range(start, start + len(own))))))
+            start += len(own)
     cards = {}
-    for group, ensemble in zip(groups, trained):
-        model = ensemble.model
-        for k, n in enumerate(group):
-            own = model.member_model(list(range(k * len(seeds), (k + 1) * len(seeds))))
-            run = TrainingRun(own, history=own.history_of_members())
-            cards[n] = _register(root, profile, datasets[n], run, optuna,
-                                 training={"ensemble": {"variants": group, "members": model.members,
-                                                        "seeds": list(seeds), "member": k,
-                                                        "ensembles": len(groups), "workers": workers,
-                                                        **ensemble.timing()}})
+    for n in names:
+        own = CRR.join_members([m for _, m in pieces[n]]) if len(pieces[n]) > 1 else pieces[n][0][1]
+        run = TrainingRun(own, history=own.history_of_members())
+        where = [{"variants": [v for v, _ in groups[i]], "members": trained[i].model.members,
+                  "seeds": list(dict(groups[i])[n]), **trained[i].timing()} for i, _ in pieces[n]]
+        cards[n] = _register(root, profile, datasets[n], run, optuna,
+                             training={"ensembles": where, "groups": len(groups), "workers": workers})
     return cards

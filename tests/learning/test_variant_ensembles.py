@@ -39,8 +39,9 @@ def test_each_variant_of_the_ensemble_is_its_lone_run_and_its_own_version(varian
     for name, ds in variant_datasets.items():
         card = cards[name]
         assert card["dataset_id"] == ds.dataset_id and card["state_features"] == ds.manifest["state_features"]
-        assert card["training"]["ensemble"]["variants"] == list(variant_datasets)
-        assert card["training"]["ensemble"]["members"] == 2 * len(variant_datasets)
+        [where] = card["training"]["ensembles"]  # ten members: one ensemble
+        assert where["variants"] == list(variant_datasets) and where["seeds"] == [0, 1]
+        assert where["members"] == 2 * len(variant_datasets)
         assert card["training_curve"] and card["training_curve"][-1]["step"] == 30
         together = registry.load(card["version"])
         alone, _ = offline_version(root, profile, ds, "crr", params=PARAMS, steps=30, epochs=1, eval_episodes=0,
@@ -65,16 +66,20 @@ def test_variants_whose_transitions_differ_are_refused(variant_datasets, tmp_pat
 
 
 def test_many_variants_train_as_several_ensembles_of_at_most_max_members(variant_datasets, tmp_path):
-    """Past `max_members` the variants are split into ensembles of whole variants (the CPU's caches):
-    each variant's version is the same as when all train as one ensemble."""
+    """Past `max_members` the members are split into ensembles (the CPU's caches), a variant's seeds
+    over two where the cut falls inside it: each variant's version is the same as when all train as
+    one ensemble, the split one joined from its two."""
     profile = get_profile("smoke")
     one = offline_variants(DataRoot(tmp_path / "one"), profile, variant_datasets, params=PARAMS, steps=20, seeds=(0, 1))
     split = offline_variants(DataRoot(tmp_path / "split"), profile, variant_datasets, params=PARAMS, steps=20,
                              seeds=(0, 1), max_members=4)
     names = list(variant_datasets)
-    assert [split[n]["training"]["ensemble"]["variants"] for n in names] == \
-        [names[0:2], names[0:2], names[2:4], names[2:4], names[4:5]]
-    assert [split[n]["training"]["ensemble"]["members"] for n in names] == [4, 4, 4, 4, 2]
+    # Ten members cut as 4 + 3 + 3: the fourth variant's seeds 0 and 1 in the second and third.
+    assert [[w["variants"] for w in split[n]["training"]["ensembles"]] for n in names] == \
+        [[names[0:2]], [names[0:2]], [names[2:4]], [names[2:4], names[3:5]], [names[3:5]]]
+    assert [[w["members"] for w in split[n]["training"]["ensembles"]] for n in names] == [[4], [4], [3], [3, 3], [3]]
+    assert [w["seeds"] for w in split[names[3]]["training"]["ensembles"]] == [[0], [1]]
+    assert split[names[3]]["seeds"] == [0, 1] and split[names[3]]["training_curve"][-1]["step"] == 20
     _assert_same_versions(variant_datasets, (tmp_path / "one", one), (tmp_path / "split", split), atol=1e-4)
 
 
@@ -88,14 +93,17 @@ def _assert_same_versions(variant_datasets, first, second, atol: float) -> None:
         np.testing.assert_allclose(a.act(x), b.act(x), atol=atol)
 
 
-def test_variant_groups_are_whole_variants_of_near_equal_size_at_least_one_per_worker():
-    names = [f"v{i}" for i in range(16)]
-    sizes = [len(g) for g in variant_groups(names, 5)]  # E4: 16 cells x 5 seeds, at most 25 members
-    assert sizes == [4, 4, 4, 4]
-    assert [len(g) for g in variant_groups(names[:5], 5, workers=2)] == [3, 2]  # E3: one per core
-    assert [len(g) for g in variant_groups(names[:5], 5, workers=1)] == [5]
-    assert variant_groups(names[:1], 5, workers=2) == [["v0"]]
-    assert [v for g in variant_groups(names, 3, 10, 2) for v in g] == names
+def test_variant_groups_are_near_equal_runs_of_members_at_least_one_per_worker():
+    names, seeds = [f"v{i}" for i in range(16)], (0, 1, 2, 3, 4)
+    e4 = variant_groups(names, seeds)  # E4: 16 cells x 5 seeds, at most 25 members: whole cells
+    assert [[n for n, _ in g] for g in e4] == [names[0:4], names[4:8], names[8:12], names[12:16]]
+    assert all(own == seeds for g in e4 for _, own in g)
+    e3 = variant_groups(names[:5], seeds, workers=2)  # E3: one per core, 13 + 12
+    assert e3 == [[("v0", seeds), ("v1", seeds), ("v2", (0, 1, 2))], [("v2", (3, 4)), ("v3", seeds), ("v4", seeds)]]
+    assert variant_groups(names[:5], seeds, workers=1) == [[(n, seeds) for n in names[:5]]]
+    assert variant_groups(names[:1], seeds, workers=2) == [[("v0", (0, 1, 2))], [("v0", (3, 4))]]
+    members = [(n, s) for g in variant_groups(names, (0, 1, 2), 10, 2) for n, own in g for s in own]
+    assert members == [(n, s) for n in names for s in (0, 1, 2)]  # every member once, in order
 
 
 def test_ensembles_trained_in_worker_processes_are_the_ones_trained_here(variant_datasets, tmp_path):
@@ -108,11 +116,12 @@ def test_ensembles_trained_in_worker_processes_are_the_ones_trained_here(variant
                              seeds=(0, 1), workers=2, max_members=6, progress=lambda k, n, rows: ends.append((k, n)))
     assert ends == [(1, 2), (2, 2)]
     names = list(variant_datasets)
-    for cards in (here, apart):
-        assert [cards[n]["training"]["ensemble"]["variants"] for n in names] == \
-            [names[0:3]] * 3 + [names[3:5]] * 2
-    assert len({apart[n]["training"]["ensemble"]["pid"] for n in names}) == 2  # two processes trained them
-    assert {here[n]["training"]["ensemble"]["pid"] for n in names} == {os.getpid()}
+    for cards in (here, apart):  # ten members as 5 + 5: the third variant's seeds 0 and 1 in the two
+        assert [[w["variants"] for w in cards[n]["training"]["ensembles"]] for n in names] == \
+            [[names[0:3]]] * 2 + [[names[0:3], names[2:5]]] + [[names[2:5]]] * 2
+    pids = {n: {w["pid"] for w in apart[n]["training"]["ensembles"]} for n in names}
+    assert len(set().union(*pids.values())) == 2 and len(pids[names[2]]) == 2  # two processes trained them
+    assert {w["pid"] for n in names for w in here[n]["training"]["ensembles"]} == {os.getpid()}
     _assert_same_versions(variant_datasets, (tmp_path / "here", here), (tmp_path / "apart", apart), atol=1e-5)
     assert all(here[n]["training_curve"] == apart[n]["training_curve"] for n in names)
 
