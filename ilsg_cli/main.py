@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import signal
 import sys
 from pathlib import Path
 
@@ -353,6 +354,8 @@ def dashboard(study_name: str | None, port: int, host: str) -> None:
         sys.exit(1)
     target = store.dashboard_target(study_name or "")
     click.echo(f"optuna-dashboard on {store.location(study_name or '')}: http://{host}:{port}/", err=True)
+    # An ignored SIGTERM would outlive the exec (pipelines/worker_process.py says how it comes to be).
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
     os.execv(str(exe), [str(exe), target, "--host", host, "--port", str(port)])
 
 

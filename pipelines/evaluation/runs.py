@@ -26,6 +26,7 @@ from pipelines.profiles import Profile
 from pipelines.simulation.scenario import ScenarioConfig
 from pipelines.simulation.harness import VEHICLE_COLUMNS, run_episode
 from pipelines.sites import DEFAULT_SITE, get_site
+from pipelines.worker_process import start_worker
 
 #: The episode keys' types in every table (`schemas._EpisodeKeys`): the same in each, whatever the literal.
 KEY_DTYPES = {"eval_id": pl.String, "method": pl.String, "mpr": pl.Float64, "volume": pl.String, "seed": pl.Int64,
@@ -104,7 +105,8 @@ def evaluate(specs: list[EpisodeSpec], root: DataRoot, workers: int = 1,
             if progress:
                 progress(i, len(specs))
     else:
-        with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn")) as pool:
+        with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn"),
+                                 initializer=start_worker) as pool:
             futures = [pool.submit(_run, spec, str(root.home)) for spec in specs]
             for i, fut in enumerate(futures, 1):
                 parts.append(fut.result())

@@ -21,6 +21,7 @@ from pipelines.metrics import TTC_CAP_S
 from pipelines.simulation.scenario import ScenarioConfig
 from pipelines.sites import get_site
 from pipelines.support import zone_start_m
+from pipelines.worker_process import start_worker
 
 
 def training_scenario(model, site: str | None = None) -> ScenarioConfig:
@@ -49,7 +50,8 @@ class CurveEvaluator:
         if self.workers <= 1 or model.members * self.episodes <= 1:
             return policy_returns(model, self.episodes, self.seed, home=self.home, scenario=scenario)
         if self._pool is None:
-            self._pool = ProcessPoolExecutor(max_workers=self.workers, mp_context=mp.get_context("spawn"))
+            self._pool = ProcessPoolExecutor(max_workers=self.workers, mp_context=mp.get_context("spawn"),
+                                             initializer=start_worker)
             atexit.register(self.close)
         payloads = [_payload(model.member_model([m])) for m in range(model.members)]
         futures = [[self._pool.submit(_member_episodes, payloads[m], [self.seed + ep], self.home, scenario)

@@ -177,11 +177,11 @@ def _work(index: int, blob: bytes) -> bytes:
 
 
 def _start_worker(epochs_queue) -> None:
-    from pipelines.learning.workers import die_with_parent
+    from pipelines.worker_process import start_worker
 
     global _EPOCHS
     _EPOCHS = epochs_queue
-    die_with_parent()
+    start_worker()
     torch.set_num_threads(1)
 
 
@@ -245,8 +245,9 @@ def _run(jobs, workers, epoch_done) -> Iterator[tuple[int, TrainedEnsemble]]:
     except BaseException:
         # A failed job (or a caller that stops): the other workers' jobs are not waited for, they
         # may run for hours. The executor has no public way to stop a running task.
+        # SIGKILL, not SIGTERM: a worker still starting may ignore SIGTERM (`pipelines.worker_process`).
         for process in list(getattr(pool, "_processes", {}).values()):
-            process.terminate()
+            process.kill()
         pool.shutdown(wait=False, cancel_futures=True)
         raise
     pool.shutdown()

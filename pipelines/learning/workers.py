@@ -14,11 +14,9 @@ takes its workers along). Callbacks run in the parent, once per finished trial o
 
 from __future__ import annotations
 
-import ctypes
 import multiprocessing as mp
 import os
 import queue
-import signal
 import traceback
 from collections.abc import Callable
 
@@ -26,6 +24,7 @@ import optuna
 
 from pipelines.learning.studies import WORKER_ATTR, StudyStore
 from pipelines.paths import DataRoot
+from pipelines.worker_process import start_worker
 from pipelines.writer_lock import one_writer
 
 #: Seconds between two looks at the workers while none reports; the longest a worker waits for the others to start.
@@ -36,19 +35,13 @@ class WorkerFailed(RuntimeError):
     """A tuning worker raised or died; the message names it and why."""
 
 
-def die_with_parent() -> None:
-    """Ask the kernel to end this process when its parent ends (Linux), so no worker outlives the lock."""
-    try:
-        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
-    except (OSError, AttributeError):
-        pass
 
 
 def _work(index: int, tune: Callable, args: tuple, kwargs: dict, threads: int, start, events) -> None:
     """One worker: the tuner, with a callback that reports each trial it finishes to the parent."""
     import torch
 
-    die_with_parent()
+    start_worker()  # stoppable, and ends with its parent: no worker outlives the lock
     torch.set_num_threads(threads)  # the machine's cores shared among the workers
 
     def report(study: optuna.Study, trial: optuna.trial.FrozenTrial) -> None:

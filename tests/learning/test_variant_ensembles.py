@@ -139,10 +139,12 @@ def test_a_failing_worker_names_its_ensemble_and_stops_the_others(variant_datase
     long = EnsembleJob("crr", CRRConfig(seeds=(0,), hidden=(8,), batch_size=16), data.inputs, "fp32", 10 ** 6)
     bad = EnsembleJob("crr", CRRConfig(seeds=(0, 1), hidden=(8,), batch_size=16), data.inputs, "fp32", 2,
                       member_rewards=(0, 5))  # reward rows the data does not have
+    before = set(mp.active_children())
     t0 = time.monotonic()
     with pytest.raises(RuntimeError, match=r"ensemble 2 of 2 \(crr, 2 members\) failed in its worker"):
         train_ensembles([(long, data), (bad, data)], workers=2)
     assert time.monotonic() - t0 < 120  # a million steps take far longer than this
-    for child in mp.active_children():
+    left = [c for c in mp.active_children() if c not in before]  # this pool's workers
+    for child in left:
         child.join(timeout=10)
-    assert not [c for c in mp.active_children() if c.is_alive()]
+    assert not [c.pid for c in left if c.is_alive()]
