@@ -40,8 +40,13 @@ def window_table(curve: list[dict], window: int) -> pl.DataFrame:
             .sort("window", "seed"))
 
 
-def compare(windows: pl.DataFrame, tolerance: float) -> tuple[list[dict], int | None]:
-    """Each window against the last, paired by seed; and the step from which the curve has settled."""
+def settled_from(rows: list[dict], key: str = "same") -> int | None:
+    """The step of the first window from which every later window has `key` true."""
+    return next((r["step"] for k, r in enumerate(rows) if all(x[key] for x in rows[k:])), None)
+
+
+def compare(windows: pl.DataFrame, tolerance: float) -> list[dict]:
+    """Each window against the last, paired by seed."""
     from pipelines.stats import t_quantile_975
 
     last = windows["window"].max()
@@ -61,12 +66,7 @@ def compare(windows: pl.DataFrame, tolerance: float) -> tuple[list[dict], int | 
             same &= within
         row["same"] = same
         rows.append(row)
-    settled = None
-    for k in range(len(rows)):
-        if all(r["same"] for r in rows[k:]):
-            settled = rows[k]["step"]
-            break
-    return rows, settled
+    return rows
 
 
 def main() -> int:
@@ -89,9 +89,8 @@ def main() -> int:
     if not curve:
         raise SystemExit(f"{args.version}: its card has no evaluation curve (trained with --no-eval?)")
     windows = window_table(curve, args.window)
-    rows, settled = compare(windows, args.tolerance)
-    settled_by = {m: next((r["step"] for k, r in enumerate(rows) if all(x[f"{m}_same"] for x in rows[k:])), None)
-                  for m in METRICS}
+    rows = compare(windows, args.tolerance)
+    settled, settled_by = settled_from(rows), {m: settled_from(rows, f"{m}_same") for m in METRICS}
     fig_dir = args.out.with_suffix("")
     report_training([card], fig_dir, args.out.parent)
     data = {"version": args.version, "profile": card["profile"], "seeds": card["seeds"], "steps": card["steps"],

@@ -385,10 +385,10 @@ def stage_training(c: Ctx) -> None:
                 cold, warm = ev[0], ev[-1]
                 wall = max(q["ended"] for q in parts) - min(q["started"] for q in parts)
                 other = t["seconds"] - wall
+                eval_workers = max(1, p.eval_workers // len(parts))
                 layout = (f"{len(parts)} parts of " + " + ".join(str(len(q['seeds'])) for q in parts) + " seeds in "
                           f"{len(parts)} worker processes side by side, each with its own curve episodes "
-                          f"({max(1, p.eval_workers // len(parts))} worker(s)); the slowest part's")
-                eval_workers = max(1, p.eval_workers // len(parts))
+                          f"({eval_workers} worker(s)); the slowest part's")
                 eval_members = len(slowest["seeds"])
             else:
                 fit_s, ev = m.seconds["fit"], m.each["curve"]

@@ -24,9 +24,10 @@ from pipelines.support import zone_start_m
 from pipelines.worker_process import start_worker
 
 
-def training_scenario(model, site: str | None = None) -> ScenarioConfig:
-    """The environment's scenario for a model: HDV traffic, the control zone of its support."""
-    return ScenarioConfig(mpr=0.0, duration_s=3600.0, zone_start_m=zone_start_m(get_site(site), model.inputs.support))
+def training_scenario(inputs, site: str | None = None) -> ScenarioConfig:
+    """The environment's scenario for a model's encoding (`model.inputs`): HDV traffic, the control
+    zone of its support."""
+    return ScenarioConfig(mpr=0.0, duration_s=3600.0, zone_start_m=zone_start_m(get_site(site), inputs.support))
 
 
 #: The seed of the first evaluation episode: the same traffic for every member, epoch and trial.
@@ -46,7 +47,7 @@ class CurveEvaluator:
         self._pool: ProcessPoolExecutor | None = None
 
     def __call__(self, model) -> list[dict]:
-        scenario = training_scenario(model, self.site)
+        scenario = training_scenario(model.inputs, self.site)
         if self.workers <= 1 or model.members * self.episodes <= 1:
             return policy_returns(model, self.episodes, self.seed, home=self.home, scenario=scenario)
         if self._pool is None:
@@ -125,7 +126,7 @@ def policy_returns(model, episodes: int, seed: int, home: str | None = None,
     """For each member: mean return, mean TTC (where defined), mean |jerk|, the share of episodes
     that reach the stop line and the mean zone travel time (an episode cut at `max_steps` counts
     with its length, a lower bound) over `episodes` episodes, in this process."""
-    scenario = scenario or training_scenario(model)
+    scenario = scenario or training_scenario(model.inputs)
     env = SpeedGuidanceEnv(scenario=scenario, home=home, max_steps=max_steps)
     try:
         return [_summary(m, [_episode(env, model, m, seed + ep, scenario) for ep in range(episodes)])

@@ -149,14 +149,15 @@ def online_version(root: DataRoot, profile: Profile, ds: Dataset, *, steps: int 
     inputs, precision = network_input(ds), precision_for(TD3, precision)
     n = steps or profile.td3_env_steps
     config = OnlineConfig(steps=n, start_steps=min(profile.td3_start_steps, n), log_every=max(1, n // 50))
-    model = TD3(TD3Config(seeds=seeds, **(params or {})), inputs, precision=precision)
-    scenario = training_scenario(model, ds.manifest.get("site"))
+    scenario = training_scenario(inputs, ds.manifest.get("site"))
     episodes = profile.train_eval_episodes if eval_episodes is None else eval_episodes
     parts, training = seed_parts(seeds, workers or profile.train_workers), None
     if len(parts) > 1:
         run, training = _in_parts(root, profile, ds, TD3, params or {}, parts, precision, n, 1, episodes, progress,
                                   online={"config": config.as_dict(), "scenario": scenario, "home": str(root.home)})
     else:
+        model = TD3(TD3Config(seeds=seeds, **(params or {})), inputs, precision=precision)
+
         def env() -> SpeedGuidanceEnv:
             return SpeedGuidanceEnv(scenario=scenario, home=str(root.home))
 

@@ -35,8 +35,6 @@ class WorkerFailed(RuntimeError):
     """A tuning worker raised or died; the message names it and why."""
 
 
-
-
 def _work(index: int, tune: Callable, args: tuple, kwargs: dict, threads: int, start, events) -> None:
     """One worker: the tuner, with a callback that reports each trial it finishes to the parent."""
     import torch

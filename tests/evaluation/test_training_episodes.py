@@ -12,7 +12,7 @@ def test_policy_returns_per_member_from_sumo(session_root):
     assert all(isinstance(e["return"], float) and e["jerk_mean"] >= 0 for e in evals)
     assert all(0.0 <= e["reached_share"] <= 1.0 and e["travel_time_mean"] > 0 for e in evals)
     # The evaluator training and tuning are given runs the same episodes.
-    assert training_scenario(model).zone_start_m == 210.0  # unguarded: the site's field of view
+    assert training_scenario(model.inputs).zone_start_m == 210.0  # unguarded: the site's field of view
     rows = curve_evaluator(1, home=str(session_root.home))(model)
     assert [r["member"] for r in rows] == [0, 1]
 
