@@ -24,6 +24,7 @@ from ilsg_assets.instance import fail_orphaned_runs, instance_for, process_tags
 from pipelines.drops.ingest import DropChangedError, HashCache, check_unchanged, lake_hashes, scan_landing
 from pipelines.paths import DataRoot
 from pipelines.profiles import Profile
+from pipelines.worker_process import keep_sigterm
 from pipelines.writer_lock import one_writer
 
 #: The console shows the assets' own INFO logs (counts, progress), not every engine event.
@@ -54,9 +55,10 @@ def complete_drops(root: DataRoot) -> list[str]:
 def _execute(job, instance, result: MainJobResult, key: str, profile: Profile, say, *, run_config=None,
              tags=None, **kwargs) -> bool:
     config = {**QUIET_CONSOLE, **(run_config or {})}
-    run = job.execute_in_process(instance=instance, raise_on_error=False, run_config=config,
-                                 tags={"ilsg/profile": profile.name, "ilsg/trigger": "main_job", **process_tags(),
-                                       **(tags or {})}, **kwargs)
+    with keep_sigterm():  # Dagster may leave SIGTERM ignored (pipelines/worker_process.py)
+        run = job.execute_in_process(instance=instance, raise_on_error=False, run_config=config,
+                                     tags={"ilsg/profile": profile.name, "ilsg/trigger": "main_job",
+                                           **process_tags(), **(tags or {})}, **kwargs)
     result.run_ids[key] = run.run_id
     if not run.success:
         errors = [e.step_failure_data.error for e in run.get_step_failure_events()]

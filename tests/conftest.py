@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import os
 import shutil
+import signal
 from pathlib import Path
 
 import pytest
@@ -78,3 +79,21 @@ def copy_drop(src: Path, dst_parent: Path, name: str, max_rows: int | None = Non
 def tiny_drop(small_drop, tmp_path) -> Path:
     """The first 300 rows of the small drop, in a folder of its own that a test may change."""
     return copy_drop(small_drop, tmp_path / "landing", "tiny", max_rows=300)
+
+
+@pytest.fixture
+def sigterm_ignored():
+    """This process as Dagster leaves it after a run when SIGINT was ignored at its start (`nohup …`,
+    `make test &`): SIGTERM ignored too, and inherited by every child (pipelines/worker_process.py)."""
+    from dagster._utils.interrupts import capture_interrupts
+
+    saved = signal.getsignal(signal.SIGINT), signal.getsignal(signal.SIGTERM)
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        with capture_interrupts():
+            pass
+        assert signal.getsignal(signal.SIGTERM) == signal.SIG_IGN  # what Dagster leaves behind
+        yield
+    finally:
+        signal.signal(signal.SIGINT, saved[0])
+        signal.signal(signal.SIGTERM, saved[1])

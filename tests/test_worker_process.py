@@ -1,5 +1,7 @@
 """Every worker we spawn can be stopped, even when its parent ignores SIGTERM — as it does after a
-Dagster run in a process started in the background (`pipelines/worker_process.py`)."""
+Dagster run in a process started in the background (`pipelines/worker_process.py`; the fixture
+`sigterm_ignored` in conftest). The ensemble pool's failure path in that state:
+tests/learning/test_variant_ensembles.py."""
 
 from __future__ import annotations
 
@@ -7,26 +9,9 @@ import multiprocessing as mp
 import signal
 from concurrent.futures import ProcessPoolExecutor
 
-import pytest
+import dagster as dg
 
-from pipelines.worker_process import start_worker
-
-
-@pytest.fixture
-def sigterm_ignored():
-    """The parent as Dagster leaves it after `execute_in_process` when SIGINT was ignored at start."""
-    from dagster._utils.interrupts import capture_interrupts
-
-    saved = signal.getsignal(signal.SIGINT), signal.getsignal(signal.SIGTERM)
-    signal.signal(signal.SIGINT, signal.SIG_IGN)  # `nohup … &`, `make test &`
-    try:
-        with capture_interrupts():
-            pass
-        assert signal.getsignal(signal.SIGTERM) == signal.SIG_IGN  # what Dagster leaves behind
-        yield
-    finally:
-        signal.signal(signal.SIGINT, saved[0])
-        signal.signal(signal.SIGTERM, saved[1])
+from pipelines.worker_process import keep_sigterm, start_worker
 
 
 def _sigterm() -> int:
@@ -41,32 +26,29 @@ def test_a_started_worker_ends_on_sigterm_though_its_parent_ignores_it(sigterm_i
         assert started.submit(_sigterm).result() == signal.SIG_DFL
 
 
-def test_a_failed_pool_stops_its_other_worker_though_the_parent_ignores_sigterm(sigterm_ignored):
-    """The ensemble pool's failure path (`ensemble_pool.train_ensembles`) in that parent."""
-    import time
+@dg.op
+def _noop() -> None:
+    pass
 
-    import torch
 
-    from models.crr import CRRConfig
-    from models.data import TensorData
-    from models.inputs import NetworkInput
-    from pipelines import features as F
-    from pipelines.learning.ensemble_pool import EnsembleJob, train_ensembles
+@dg.job
+def _tiny_job() -> None:
+    _noop()
 
-    d, n = 3, 64
-    inputs = NetworkInput(tuple(F.STATE_NAMES[:d]), (0.0,) * d, (1.0,) * d, None, (0.0,) * d, (1.0,) * d)
-    g = torch.Generator().manual_seed(0)
-    data = TensorData(s=torch.randn(n, d, generator=g), a=torch.rand(n, 1, generator=g), r=torch.randn(n, generator=g),
-                      s2=torch.randn(n, d, generator=g), terminal=torch.zeros(n), inputs=inputs)
-    long = EnsembleJob("crr", CRRConfig(seeds=(0,), hidden=(8,), batch_size=16), inputs, "fp32", 10 ** 7)
-    bad = EnsembleJob("crr", CRRConfig(seeds=(0, 1), hidden=(8,), batch_size=16), inputs, "fp32", 2,
-                      member_rewards=(0, 5))  # reward rows the data does not have
-    before = set(mp.active_children())
-    t0 = time.monotonic()
-    with pytest.raises(RuntimeError, match="failed in its worker"):
-        train_ensembles([(long, data), (bad, data)], workers=2)
-    assert time.monotonic() - t0 < 120
-    left = [c for c in mp.active_children() if c not in before]
-    for child in left:
-        child.join(timeout=10)
-    assert not [c.pid for c in left if c.is_alive()]
+
+def test_the_main_job_keeps_its_sigterm_across_a_dagster_run():
+    """A real in-process run with SIGINT ignored: Dagster leaves SIGTERM ignored, `keep_sigterm` (what
+    `main_job._execute` runs in) puts it back."""
+    saved = signal.getsignal(signal.SIGINT), signal.getsignal(signal.SIGTERM)
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    try:
+        assert _tiny_job.execute_in_process().success
+        assert signal.getsignal(signal.SIGTERM) == signal.SIG_IGN  # what the run leaves behind
+        signal.signal(signal.SIGTERM, signal.SIG_DFL)
+        with keep_sigterm():
+            assert _tiny_job.execute_in_process().success
+        assert signal.getsignal(signal.SIGTERM) == signal.SIG_DFL
+    finally:
+        signal.signal(signal.SIGINT, saved[0])
+        signal.signal(signal.SIGTERM, saved[1])

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import dataclasses
 import os
+from pathlib import Path
 
 import numpy as np
 import polars as pl
@@ -126,8 +127,12 @@ def test_ensembles_trained_in_worker_processes_are_the_ones_trained_here(variant
     assert all(here[n]["training_curve"] == apart[n]["training_curve"] for n in names)
 
 
-def test_a_failing_worker_names_its_ensemble_and_stops_the_others(variant_datasets):
-    """The error comes at once: the other worker's long job is stopped, not waited for."""
+@pytest.mark.parametrize("parent", ["default", "sigterm_ignored"])
+def test_a_failing_worker_names_its_ensemble_and_stops_the_others(variant_datasets, parent, request):
+    """The error comes at once: the other worker's long job is stopped, not waited for — also in a
+    parent that ignores SIGTERM, as Dagster leaves one (conftest `sigterm_ignored`)."""
+    if parent != "default":
+        request.getfixturevalue(parent)
     import multiprocessing as mp
     import time
 
@@ -147,4 +152,15 @@ def test_a_failing_worker_names_its_ensemble_and_stops_the_others(variant_datase
     left = [c for c in mp.active_children() if c not in before]  # this pool's workers
     for child in left:
         child.join(timeout=10)
-    assert not [c.pid for c in left if c.is_alive()]
+    # Asked of the kernel: the executor's own thread may reap a worker first, and `is_alive()` then
+    # wrongly says yes (its waitpid finds no child).
+    assert not [c.pid for c in left if _running(c.pid)]
+
+
+def _running(pid: int) -> bool:
+    """Whether process `pid` exists and is not a zombie (Linux /proc)."""
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except (FileNotFoundError, ProcessLookupError):
+        return False
+    return state != "Z"
