@@ -26,18 +26,24 @@ def bench_pool(ensembles: int = 4, members: int = 20, steps: int = 100, workers:
                                           hidden=tuple(hidden)), data.inputs, DEFAULT_PRECISION, steps), data)
             for k in range(ensembles)]
     train_ensembles([(dataclasses.replace(jobs[0][0], steps=3), data)], 1)  # warm this process's kernels
-    out = {}
+    out, raw = {}, {}
     for name, n in (("one_process", 1), ("in_workers", workers)):
         t0 = time.perf_counter()
         trained = train_ensembles(jobs, n)
         wall = time.perf_counter() - t0
         fits = [t.fit_s for t in trained]
         busiest = max(sum(t.fit_s for t in trained if t.pid == pid) for pid in {t.pid for t in trained})
+        raw[name] = wall, busiest
         out[name] = {"wall_s": round(wall, 2), "fit_s": [round(f, 2) for f in fits], "busiest_fit_s": round(busiest, 2),
                      "processes": len({t.pid for t in trained}),
                      "seed_steps_per_s": round(ensembles * members * steps / wall, 1)}
+    (wall_1, fit_1), (wall_w, fit_w) = raw["one_process"], raw["in_workers"]
     return {"ensembles": ensembles, "members": members, "steps": steps, "workers": workers,
             "precision": DEFAULT_PRECISION, "batch_size": batch_size, "hidden": list(hidden),
-            "ratio": round(out["one_process"]["wall_s"] / out["in_workers"]["wall_s"], 2),
-            "fit_ratio": round(out["one_process"]["busiest_fit_s"] / out["in_workers"]["busiest_fit_s"], 2),
+            "ratio": _ratio(wall_1, wall_w), "fit_ratio": _ratio(fit_1, fit_w),
             **out, "threads": torch.get_num_threads(), "torch": torch.__version__}
+
+def _ratio(a: float, b: float) -> float:
+    """a / b of the unrounded seconds, to three significant digits: a tiny call (the workers' start
+    dwarfing its steps) gives a small ratio, not a rounded 0 or a division by a rounded 0."""
+    return float(f"{a / b:.3g}")
