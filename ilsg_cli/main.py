@@ -228,7 +228,8 @@ def _dataset_or_exit(root: DataRoot):
 @click.option("--from-study", "study_name", default=None,
               help="Take the hyperparameters of this Optuna study's best trial (crr only); recorded in the card.")
 @click.option("--precision", type=click.Choice(["bf16", "fp32"]), default=None,
-              help="Network passes in bfloat16 autocast or float32 (default: bf16 where the algorithm has it).")
+              help="Network passes in bfloat16 autocast or float32 (default: bf16 where the algorithm has it "
+                   "and this machine has bf16 in hardware, else fp32; ILSG_PRECISION overrides).")
 @click.option("--workers", type=click.IntRange(min=1), default=None,
               help="Processes the seeds train in, side by side (default: the profile's train_workers); "
                    "the same model either way offline, deterministic per seeds and parts for td3.")
@@ -478,8 +479,11 @@ def run(force: bool) -> None:
     from pipelines.drops.synth import SynthConfig, synthesize_drop
     from pipelines.writer_lock import DataRootBusy
 
+    from models.algorithm import default_precision, native_bf16
+
     root, prof = DataRoot.resolve(), get_profile()
-    click.echo(f"ilsg main job: profile {prof.name}, data root {root.home}")
+    click.echo(f"ilsg main job: profile {prof.name}, data root {root.home}, training in {default_precision()} "
+               f"(bf16 in this CPU's hardware: {'yes' if native_bf16('cpu') else 'no'}; ILSG_PRECISION overrides)")
 
     def synthesize(drop_id: str) -> None:
         bar, update = _progress_bar(f"synth {drop_id}")

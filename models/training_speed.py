@@ -16,13 +16,15 @@ from __future__ import annotations
 import dataclasses
 import importlib.util
 import logging
+import os
+import platform
 import sys
 import time
 
 import numpy as np
 import torch
 
-from models.algorithm import DEFAULT_PRECISION
+from models.algorithm import default_precision, native_bf16
 from models.bcq import BCQ, BCQConfig
 from models.crr import CRR, CRRConfig
 from models.data import TensorData
@@ -34,6 +36,19 @@ D3RLPY_VERSION = "2.8.1"
 GOAL_RATIO = 10.0
 #: Steps in a synthetic episode; its last transition is terminal one time in four, else a timeout.
 EPISODE_STEPS = 200
+
+
+def machine() -> dict:
+    """What a speed figure was measured on: the CPU's model, its cores, whether it has bf16 in
+    hardware (which decides the default precision and most of the figures), torch's threads."""
+    model = platform.processor() or platform.machine()
+    try:
+        with open("/proc/cpuinfo") as f:
+            model = next((line.split(":", 1)[1].strip() for line in f if line.startswith("model name")), model)
+    except OSError:
+        pass
+    return {"cpu": model, "cpus": os.cpu_count(), "native_bf16": native_bf16("cpu"),
+            "threads": torch.get_num_threads(), "torch": torch.__version__}
 
 
 def bench_data(transitions: int = 30_000, seed: int = 0) -> dict[str, np.ndarray]:
@@ -188,15 +203,14 @@ def bench_train(algo: str = "crr", seeds: int = 5, steps: int = 20, repeats: int
             _best_rate(best, name, steps, lambda: model.fit(data, steps, log_every=10 ** 9))
         if run_d3:
             _best_rate(best, "d3rlpy", steps, d3_loop)
-    default = DEFAULT_PRECISION if DEFAULT_PRECISION in ours else "fp32"
+    default = default_precision() if default_precision() in ours else "fp32"
     by_precision = {p: {"ensemble_steps_per_s": round(best[p], 1), "seed_steps_per_s": round(best[p] * seeds, 1),
                         "ratio": round(best[p] * seeds / best["d3rlpy"], 2) if run_d3 else None} for p in ours}
     out = {"algo": algo, "precision": default, **{k: by_precision[default][k] for k in
                                                   ("seed_steps_per_s", "ensemble_steps_per_s", "ratio")},
            "d3rlpy_steps_per_s": round(best["d3rlpy"], 1) if run_d3 else None, "goal_ratio": GOAL_RATIO,
            "by_precision": by_precision, "seeds": seeds, "batch_size": batch_size, "hidden": list(hidden),
-           "steps": steps, "repeats": repeats, "transitions": transitions, "threads": torch.get_num_threads(),
-           "torch": torch.__version__, "d3rlpy": None,
+           "steps": steps, "repeats": repeats, "transitions": transitions, **machine(), "d3rlpy": None,
            "d3rlpy_skipped": None if run_d3 else (missing or "left out (d3rlpy=False)")}
     if run_d3:
         from importlib.metadata import version
@@ -216,7 +230,7 @@ def bench_tune(trials: int = 16, seeds: int = 2, steps: int = 50, transitions: i
 
     from models.tuning import _by_batch_size, group_ensemble
 
-    precision = precision or DEFAULT_PRECISION
+    precision = precision or default_precision()
     data = tensor_data(standardise(bench_data(transitions)))
     optuna.logging.set_verbosity(optuna.logging.WARNING)
     study = optuna.create_study(direction="maximize", sampler=optuna.samplers.TPESampler(seed=seed))
@@ -245,7 +259,7 @@ def bench_tune(trials: int = 16, seeds: int = 2, steps: int = 50, transitions: i
             "ensemble_trials_per_hour": per_hour["ensemble"], "sequential_trials_per_hour": per_hour["sequential"],
             "ratio": round(per_hour["ensemble"] / per_hour["sequential"], 2),
             "ensemble_s": round(times["ensemble"], 2), "sequential_s": round(times["sequential"], 2),
-            "hidden": list(hidden), "threads": torch.get_num_threads(), "torch": torch.__version__}
+            "hidden": list(hidden), **machine()}
 
 
 if __name__ == "__main__":  # python -m models.training_speed: the `make bench` figures without the CLI

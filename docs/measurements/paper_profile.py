@@ -225,7 +225,7 @@ def stage_tuning(c: Ctx) -> None:
     import numpy as np
     import optuna
 
-    from models.algorithm import DEFAULT_PRECISION, precision_for
+    from models.algorithm import default_precision, precision_for
     from models.crr import CRR, CRRConfig
     from models.data import training_split
     from models.tuning import TuningConfig, _by_batch_size, _run_group, group_ensemble
@@ -335,15 +335,15 @@ def stage_tuning(c: Ctx) -> None:
               f"{cfg.trials} trials (generations of {cfg.generation} taken in turn), so training = "
               f"{s(train_serial)} x {slow:.2f} x {max(loads)}/{cfg.trials} = {s(train_total)}; evaluation counted as in one process (each worker's 2 SUMO workers share the "
               f"same 2 cores). " if pool else "")
-           + f"Total {h(train_total + eval_total)}. Precision {precision} (models.algorithm.DEFAULT_PRECISION = "
-           f"{DEFAULT_PRECISION}). Lower bound for training: later rungs hold ~1/{eta} of the members, so each "
+           + f"Total {h(train_total + eval_total)}. Precision {precision} (models.algorithm.default_precision() = "
+           f"{default_precision()}). Lower bound for training: later rungs hold ~1/{eta} of the members, so each "
            "step batches fewer of them (the per-member cost of a step rises).")
     c.rec.row("2_tuning", "2. tuning (Optuna, 100 trials)",
               f"1 generation, first rung: {F}/{first_rung_steps:,} steps per ensemble + full evaluation", timed,
               train_total + eval_total, how, b, groups=per_group, rungs=rungs, expected_epochs_per_trial=exp_epochs,
               expected_rung_evals_per_trial=exp_evals, generation_first_rung_s=gen_first_rung,
               train_s=train_total, train_serial_s=train_serial, tune_workers=W, workers_pool=pool,
-              eval_s=eval_total, precision=precision, default_precision=DEFAULT_PRECISION,
+              eval_s=eval_total, precision=precision, default_precision=default_precision(),
               generations=int(np.ceil(cfg.trials / cfg.generation)))
 
 
@@ -808,7 +808,8 @@ def write_markdown(data: dict, path: Path) -> None:
         "",
         f"Measured {data.get('started_utc')} – {data.get('finished_utc')} by `docs/measurements/paper_profile.py` "
         f"({data.get('measurement_wall_s', 0) / 60:.0f} min of wall time), code version `{data.get('code_version')}`, "
-        f"on {data['machine']['cpus']} CPUs, no GPU, torch {data['machine']['torch']} with "
+        f"on {data['machine']['cpus']} CPUs ({data['machine'].get('cpu', 'CPU model not recorded')}, bf16 in "
+        f"hardware: {data['machine'].get('native_bf16', 'not recorded')}), no GPU, torch {data['machine']['torch']} with "
         f"{data['machine']['torch_threads']} thread(s). The full arithmetic of each row is in `paper_profile.json` "
         "(`rows.<key>.how`), with every timing's load average at its start and end.",
         "",
@@ -880,6 +881,7 @@ def main() -> int:
 
     import torch
 
+    from models import training_speed
     from models.algorithm import TORCH_THREADS
     from pipelines.paths import DataRoot, code_version
     from pipelines.profiles import get_profile
@@ -895,7 +897,7 @@ def main() -> int:
     rec.data.update({"started_utc": datetime.now(timezone.utc).isoformat(timespec="seconds"),
                      "command": " ".join([Path(sys.executable).name, *sys.argv]), "args": {k: str(v) for k, v in vars(args).items()},
                      "code_version": code_version(), "profile": profile.as_dict(), "home": str(args.home),
-                     "machine": {"cpus": os.cpu_count(), "platform": platform.platform(), "torch": torch.__version__,
+                     "machine": {**training_speed.machine(), "platform": platform.platform(),
                                  "torch_threads": TORCH_THREADS, "cuda": torch.cuda.is_available(),
                                  "load_at_start": machine_load()}})
     rec.save()

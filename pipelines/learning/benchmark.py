@@ -9,11 +9,9 @@ from __future__ import annotations
 import dataclasses
 import time
 
-import torch
-
-from models.algorithm import DEFAULT_PRECISION
+from models.algorithm import default_precision
 from models.crr import CRRConfig
-from models.training_speed import bench_data, standardise, tensor_data
+from models.training_speed import bench_data, machine, standardise, tensor_data
 from pipelines.learning.ensemble_pool import EnsembleJob, train_ensembles
 
 
@@ -21,9 +19,9 @@ def bench_pool(ensembles: int = 4, members: int = 20, steps: int = 100, workers:
                transitions: int = 30_000, batch_size: int = 256, hidden: tuple[int, ...] = (256, 256)) -> dict:
     """`ensembles` CRR ensembles of `members` seeds, `steps` steps each: one after another here, then in
     `workers` processes; seed-steps/s of both, the fit time per ensemble, and their ratio."""
-    data = tensor_data(standardise(bench_data(transitions)))
+    data, precision = tensor_data(standardise(bench_data(transitions))), default_precision()
     jobs = [(EnsembleJob("crr", CRRConfig(seeds=tuple(range(k * members, (k + 1) * members)), batch_size=batch_size,
-                                          hidden=tuple(hidden)), data.inputs, DEFAULT_PRECISION, steps), data)
+                                          hidden=tuple(hidden)), data.inputs, precision, steps), data)
             for k in range(ensembles)]
     train_ensembles([(dataclasses.replace(jobs[0][0], steps=3), data)], 1)  # warm this process's kernels
     out, raw = {}, {}
@@ -39,9 +37,9 @@ def bench_pool(ensembles: int = 4, members: int = 20, steps: int = 100, workers:
                      "seed_steps_per_s": round(ensembles * members * steps / wall, 1)}
     (wall_1, fit_1), (wall_w, fit_w) = raw["one_process"], raw["in_workers"]
     return {"ensembles": ensembles, "members": members, "steps": steps, "workers": workers,
-            "precision": DEFAULT_PRECISION, "batch_size": batch_size, "hidden": list(hidden),
+            "precision": precision, "batch_size": batch_size, "hidden": list(hidden),
             "ratio": _ratio(wall_1, wall_w), "fit_ratio": _ratio(fit_1, fit_w),
-            **out, "threads": torch.get_num_threads(), "torch": torch.__version__}
+            **out, **machine()}
 
 def _ratio(a: float, b: float) -> float:
     """a / b of the unrounded seconds, to three significant digits: a tiny call (the workers' start

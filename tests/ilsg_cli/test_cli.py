@@ -8,6 +8,7 @@ import polars as pl
 from click.testing import CliRunner
 
 from ilsg_cli.main import cli
+from models.algorithm import default_precision
 from pipelines import citysim
 from pipelines.paths import DataRoot
 
@@ -147,3 +148,4 @@ def test_tune_runs_and_resumes_the_study_on_the_lake_dataset(small_drop, tmp_pat
     assert card["optuna"]["trial"] == best["best_trial"] and card["optuna"]["study"] == "crr"
     assert card["hyperparameters"]["actor_lr"] == best["best_params"]["actor_lr"]
     assert card["dataset_id"] and card["drops"]["small"]["trajectories.csv"]
+    assert card["precision"] == default_precision()  # bf16 only where this machine has it in hardware

@@ -89,7 +89,10 @@ def test_crr_finds_the_best_action_and_bc_the_average():
 DEAD_FIELD_CASES = [
     (CRR, CRRConfig(**SMALL, target_update_interval=3),
      {"actor_lr": 3e-3, "critic_lr": 3e-3, "gamma": 0.5, "beta": 2.0, "weight_cap": 1.01,
-      "advantage_type": "binary", "n_action_samples": 1, "target_update_type": "soft",
+      "advantage_type": "binary", "n_action_samples": 1,
+      # Soft with a τ that moves the targets within the 8 steps (with the default 0.001 the
+      # difference from hard copies every 3 steps stays below fp32's resolution on AVX2 CPUs).
+      "target_update_type": ({"tau": 0.5}, "soft"),
       "target_update_interval": 1, "tau": ({"target_update_type": "soft"}, 0.5), "seeds": (1,), "batch_size": 32,
       "hidden": (16, 16)}),
     (BCQ, BCQConfig(**SMALL),

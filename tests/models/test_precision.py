@@ -1,0 +1,38 @@
+"""The precision a run trains in: bf16 only where the hardware has it, fp32 elsewhere, the
+environment's override, and the card saying which."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+from models import algorithm_class
+from models.algorithm import PRECISION_ENV, default_precision, native_bf16, precision_for
+
+
+def test_the_default_follows_the_hardware(monkeypatch):
+    monkeypatch.delenv(PRECISION_ENV, raising=False)
+    assert default_precision() == ("bf16" if native_bf16("cpu") else "fp32")
+    for flag, expected in ((True, "bf16"), (False, "fp32")):  # what a machine with (without) AMX would get
+        monkeypatch.setattr(torch.cpu, "_is_amx_tile_supported", lambda flag=flag: flag)
+        monkeypatch.setattr(torch.cpu, "_is_avx512_bf16_supported", lambda: False)
+        assert native_bf16("cpu") is flag and default_precision("cpu") == expected
+
+
+def test_the_environment_overrides_the_hardware_and_a_wrong_value_is_named(monkeypatch):
+    for value in ("bf16", "fp32"):
+        monkeypatch.setenv(PRECISION_ENV, value)
+        assert default_precision() == value
+    monkeypatch.setenv(PRECISION_ENV, "fp16")
+    with pytest.raises(ValueError, match=r"ILSG_PRECISION='fp16'.*fp32, bf16"):
+        default_precision()
+
+
+def test_an_algorithm_without_bf16_trains_in_fp32_whatever_the_default(monkeypatch):
+    class Fp32Only:
+        precisions = ("fp32",)
+
+    monkeypatch.setenv(PRECISION_ENV, "bf16")
+    assert precision_for(Fp32Only) == "fp32"
+    assert precision_for(algorithm_class("crr")) == "bf16"
+    assert precision_for(algorithm_class("crr"), "fp32") == "fp32"  # asked for, it wins
