@@ -9,8 +9,9 @@ Losses, per seed (E seeds trained as one ensemble; shapes (E, B, ·)):
 The actor is a Gaussian squashed into the action bounds (`models.squash`); acting deterministically
 uses the squashed mean. Terminal transitions do not bootstrap; truncated ones do (d3rlpy keeps
 terminals and timeouts apart for the same reason).
-With precision "bf16" (`Algorithm.autocast`) the network passes run in bfloat16 (about 1.6× the
-steps/s on this CPU, `ilsg bench train`); the default fp32 is the maths above exactly.
+With precision "bf16" (`Algorithm.autocast`) the network passes run in bfloat16 (2.5x the fp32
+seed-steps/s on a CPU with AMX, many times slower on one without bf16 in hardware: the pipeline picks,
+`models.algorithm.default_precision`); fp32 is the maths above exactly.
 """
 
 from __future__ import annotations
@@ -123,15 +124,16 @@ class CRR(Algorithm):
         self.critic_opt.step()
         # Actor: advantage-weighted regression onto the dataset's actions. The critics' values of
         # the dataset's action and the m policy actions in one pass over (1 + m)·B rows (row k·B +
-        # b: action k at state b, k = 0 the dataset's), which under bf16 takes the fused no-grad
-        # path from 1,024 rows (`models.ensemble`): the same bits as 1 + m passes of B rows, 1.15x
-        # faster at 5 and 20 seeds. Without it (fp32), 1 + m passes of B rows: one batched pass of
-        # 5B rows is slower there, its activations falling out of the cache (87 vs 108 seed-steps/s).
+        # b: action k at state b, k = 0 the dataset's), which from 1,024 rows goes member by member
+        # (`models.ensemble`): under bf16 the fused op, the same bits as 1 + m passes of B rows, 1.15x
+        # faster at 5 and 20 seeds; in fp32 `addmm`, 1.1x at 5 seeds on an AVX2 CPU. Below that (or
+        # on a GPU), 1 + m batched passes of B rows: one batched pass of 5B rows is slower, its
+        # activations falling out of the cache (87 vs 108 seed-steps/s in fp32 on a Xeon).
         with self.autocast():
             mu, log_std = self._dist(s)
         with torch.no_grad(), self.autocast():
             acts = [a, *[self._sample(mu, log_std, eps[:, (1 + k) * B:(2 + k) * B]) for k in range(m)]]
-            if self.precision == "bf16" and fuses((1 + m) * B, self.device):
+            if fuses((1 + m) * B, self.device, self.precision):
                 q = self.twin_q(self.critic, s.repeat(1, 1 + m, 1), torch.cat(acts, dim=1)).min(dim=1).values
                 q = q.view(E, 1 + m, B).unbind(1)  # (E, B) each
             else:

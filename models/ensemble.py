@@ -15,6 +15,14 @@ pass (the same oneDNN bf16 matmul, and ReLU commutes with rounding; tests/models
 test_ensemble_fused.py), 2-3x faster from 1,024 rows per member, slower below 512 (measured here,
 one thread: (6, 2,560, ·) 12.3 → 4.1 ms, (10, 1,024) 5.3 → 3.9 ms, (10, 256) 1.6 → 2.4 ms). The op
 is private, so it is probed once and the batched pass is kept where it is missing or fails.
+
+In fp32 the same passes go member by member through `addmm` (torch's 2-D matmul with the bias),
+the ReLU in place: on an AVX2-only CPU (AMD EPYC, no bf16 in hardware, where fp32 is the default
+precision, `models.algorithm.default_precision`) a batched `baddbmm` over (E, 2,560, ·) runs at
+half the 2-D kernel's speed (measured, one thread: (5, 2,560) rows 47.8 → 23.8 ms, (10, 1,280)
+31.6 → 22.5 ms; no gain at 256 rows with gradients): BCQ 1.25-1.4x, CRR 1.1x seed-steps/s. Its
+summation order is not the batched kernel's (differences of about 3e-6), but a member's pass is the
+same computation alone as in any ensemble, so the ensemble stays its lone members.
 """
 
 from __future__ import annotations
@@ -25,7 +33,7 @@ import math
 import torch
 from torch import nn
 
-#: Rows per member from which a no-grad bf16 pass takes the fused path (see the module docstring).
+#: Rows per member from which a no-grad pass goes member by member (see the module docstring).
 FUSED_MIN_ROWS = 1024
 
 
@@ -48,16 +56,25 @@ def _linear_pointwise():
     return op if torch.equal(out, ref) else None
 
 
-def fuses(rows: int, device: torch.device) -> bool:
-    """Whether a no-grad bf16 pass of `rows` rows per member on `device` takes the fused path: what
-    an update may shape its passes by (`models.crr`)."""
-    return device.type == "cpu" and rows >= FUSED_MIN_ROWS and _linear_pointwise() is not None
+def _bf16_autocast() -> bool:
+    return torch.is_autocast_enabled("cpu") and torch.get_autocast_dtype("cpu") == torch.bfloat16
+
+
+def fuses(rows: int, device: torch.device, precision: str) -> bool:
+    """Whether a no-grad pass of `rows` rows per member on `device` in `precision` goes member by
+    member (the module docstring): what an update may shape its passes by (`models.crr`)."""
+    if device.type != "cpu" or rows < FUSED_MIN_ROWS:
+        return False
+    return precision == "fp32" or _linear_pointwise() is not None
 
 
 def _fused(x: torch.Tensor) -> bool:
-    """Whether this pass takes the fused path: no gradient, bf16 autocast, `fuses`."""
-    return (x.dim() == 3 and not torch.is_grad_enabled() and torch.is_autocast_enabled("cpu")
-            and torch.get_autocast_dtype("cpu") == torch.bfloat16 and fuses(x.shape[1], x.device))
+    """Whether this pass goes member by member: no gradient, and `fuses` in this pass's precision."""
+    if x.dim() != 3 or torch.is_grad_enabled():
+        return False
+    if _bf16_autocast():
+        return fuses(x.shape[1], x.device, "bf16")
+    return x.dtype == torch.float32 and not torch.is_autocast_enabled("cpu") and fuses(x.shape[1], x.device, "fp32")
 
 
 class EnsembleLinear(nn.Module):
@@ -128,8 +145,20 @@ class EnsembleMLP(nn.Module):
         return self.layers[-1](x)
 
     def _forward_fused(self, x: torch.Tensor) -> torch.Tensor:
-        """The no-grad bf16 pass member by member through the fused linear + ReLU (module docstring)."""
-        op, last = _linear_pointwise(), len(self.layers) - 1
+        """The no-grad pass member by member: through the fused linear + ReLU in bf16, through
+        `addmm` in fp32 (module docstring)."""
+        last = len(self.layers) - 1
+        if not _bf16_autocast():
+            outs = []
+            for e in range(x.shape[0]):
+                h = x[e]
+                for i, layer in enumerate(self.layers):
+                    h = torch.addmm(layer.bias[e], h, layer.weight[e])
+                    if i < last:
+                        h.relu_()
+                outs.append(h)
+            return torch.stack(outs)
+        op = _linear_pointwise()
         # Weights as the op wants them, (out, in) in bf16: the cast and the transpose in one copy.
         params = [(layer.weight.transpose(1, 2).to(torch.bfloat16, memory_format=torch.contiguous_format),
                    layer.bias.to(torch.bfloat16).flatten(1)) for layer in self.layers]

@@ -1,5 +1,6 @@
-"""The fused no-grad bf16 pass (`models.ensemble`): taken where it should be, and the same bits as
-the batched pass, so that CRR and BCQ train to the same weights with it as without it."""
+"""The member-by-member no-grad pass (`models.ensemble`): taken where it should be; in bf16 (the
+fused op) the same bits as the batched pass, so that CRR and BCQ train to the same weights with it as
+without it; in fp32 (`addmm`) the batched pass to fp32 rounding, each member still its lone run."""
 
 from __future__ import annotations
 
@@ -49,15 +50,43 @@ def test_fused_pass_gives_the_batched_pass_bits(members, hidden, d_out, rows):
     assert torch.equal(fused, batched)
 
 
-def test_fused_pass_only_without_gradients_under_bf16_on_many_rows():
+def test_fused_pass_only_without_gradients_on_many_rows():
     x = torch.randn(2, ensemble.FUSED_MIN_ROWS, 9)
     with torch.no_grad():
-        assert not ensemble._fused(x)  # fp32
+        assert ensemble._fused(x) and not ensemble._fused(x[:, :-1])  # fp32: always there (addmm)
+        assert not ensemble._fused(x.double())
         with torch.autocast(**BF16):
             assert not ensemble._fused(x[:, :-1])  # too few rows
             assert ensemble._fused(x) == (ensemble._linear_pointwise() is not None)
     with torch.autocast(**BF16):
         assert not ensemble._fused(x)  # gradients wanted
+    assert not ensemble._fused(x)
+
+
+@pytest.mark.parametrize("members,hidden,d_out,rows", [(6, (256, 256), 1, 2560), (3, (32, 32), 2, 1500)])
+def test_fp32_member_pass_is_the_batched_pass_to_rounding(members, hidden, d_out, rows):
+    net = _net(members, 9, d_out, hidden)
+    x = torch.randn(members, rows, 9, generator=torch.Generator().manual_seed(1))
+    with torch.no_grad():
+        by_member, batched = net(x), _batched(net, x)
+    assert by_member.dtype == batched.dtype == torch.float32 and by_member.shape == batched.shape
+    torch.testing.assert_close(by_member, batched, rtol=1e-5, atol=1e-5)
+
+
+@pytest.mark.parametrize("cls,config", [(CRR, CRRConfig), (BCQ, BCQConfig)])
+def test_fp32_ensembles_on_the_member_pass_are_their_lone_members(cls, config):
+    """Batch 256: CRR's advantage pass (5 × 256 rows) and BCQ's target (10 × 256) take the member
+    pass; member 1 of the pair trains as seed 9 alone."""
+    from tests.models.test_algorithms import INPUTS, bandit
+
+    data, states = bandit(seed=3, terminal_share=0.5), torch.randn(40, len(F.STATE_NAMES)).numpy()
+    assert ensemble.fuses(5 * 256, torch.device("cpu"), "fp32")
+    both = cls(config(seeds=(4, 9), hidden=(32, 32), batch_size=256), INPUTS)
+    both.fit(data, 6)
+    alone = cls(config(seeds=(9,), hidden=(32, 32), batch_size=256), INPUTS)
+    alone.fit(data, 6)
+    torch.testing.assert_close(torch.from_numpy(alone.act(states, member=0)), torch.from_numpy(both.act(states)[1]),
+                               rtol=1e-5, atol=1e-5)
 
 
 @pytest.mark.parametrize("cls,config", [(CRR, CRRConfig), (BCQ, BCQConfig)])
