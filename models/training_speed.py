@@ -24,7 +24,7 @@ import time
 import numpy as np
 import torch
 
-from models.algorithm import default_precision, native_bf16
+from models.algorithm import PRECISION_ENV, default_precision, native_bf16, precision_for
 from models.bcq import BCQ, BCQConfig
 from models.crr import CRR, CRRConfig
 from models.data import TensorData
@@ -169,11 +169,13 @@ def _best_rate(best: dict[str, float], name: str, steps: int, run) -> None:
 
 def bench_train(algo: str = "crr", seeds: int = 5, steps: int = 20, repeats: int = 5, batch_size: int = 256,
                 hidden: tuple[int, ...] = (256, 256), transitions: int = 30_000, d3rlpy: bool | None = None) -> dict:
-    """Our `algo` (`seeds` members as one ensemble, in each precision it has) and d3rlpy's, `steps`
+    """Our `algo` (`seeds` members as one ensemble, in fp32 and in the default precision) and d3rlpy's, `steps`
     gradient steps per turn, best of `repeats` interleaved turns each. Counted honestly: an
     ensemble step is `seeds` seed-steps (one gradient step of each member), d3rlpy trains one
     model, so its steps are seed-steps; `ratio` compares seed-steps/s at our default precision.
-    `d3rlpy`: None runs it when installed, True requires it, False leaves it out."""
+    `d3rlpy`: None runs it when installed, True requires it, False leaves it out. bf16 is timed
+    where it is the default (bf16 in hardware, or ILSG_PRECISION); elsewhere it is emulated, many
+    times slower than fp32, and its entry says why it was left out."""
     if algo not in ALGOS:
         raise ValueError(f"no training benchmark for {algo!r}; known: {', '.join(ALGOS)}")
     cls, config_class, d3_builder = ALGOS[algo]
@@ -184,7 +186,8 @@ def bench_train(algo: str = "crr", seeds: int = 5, steps: int = 20, repeats: int
     arrays = standardise(bench_data(transitions))
     data = tensor_data(arrays)
     cfg = config_class(seeds=tuple(range(seeds)), batch_size=batch_size, hidden=tuple(hidden))
-    ours = {p: cls(cfg, data.inputs, precision=p) for p in cls.precisions}
+    default = precision_for(cls)
+    ours = {p: cls(cfg, data.inputs, precision=p) for p in cls.precisions if p in ("fp32", default)}
     warmup = max(3, steps // 4)
     for model in ours.values():
         model.fit(data, warmup, log_every=10 ** 9)
@@ -203,9 +206,13 @@ def bench_train(algo: str = "crr", seeds: int = 5, steps: int = 20, repeats: int
             _best_rate(best, name, steps, lambda: model.fit(data, steps, log_every=10 ** 9))
         if run_d3:
             _best_rate(best, "d3rlpy", steps, d3_loop)
-    default = default_precision() if default_precision() in ours else "fp32"
     by_precision = {p: {"ensemble_steps_per_s": round(best[p], 1), "seed_steps_per_s": round(best[p] * seeds, 1),
                         "ratio": round(best[p] * seeds / best["d3rlpy"], 2) if run_d3 else None} for p in ours}
+    for p in cls.precisions:
+        if p not in ours:
+            by_precision[p] = {"ensemble_steps_per_s": None, "seed_steps_per_s": None, "ratio": None,
+                               "skipped": f"not timed: this CPU has no {p} in hardware (emulated, many times slower "
+                                          f"than fp32; {PRECISION_ENV}={p} times it)"}
     out = {"algo": algo, "precision": default, **{k: by_precision[default][k] for k in
                                                   ("seed_steps_per_s", "ensemble_steps_per_s", "ratio")},
            "d3rlpy_steps_per_s": round(best["d3rlpy"], 1) if run_d3 else None, "goal_ratio": GOAL_RATIO,

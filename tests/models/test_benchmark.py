@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 from click.testing import CliRunner
 
+from models.algorithm import PRECISION_ENV, default_precision
 from models.training_speed import bench_data, bench_train, bench_tune, d3rlpy_missing, standardise, tensor_data
 from models.inputs import NetworkInput
 from pipelines import features as F
@@ -36,12 +37,23 @@ def test_ours_alone_reports_the_keys_and_says_why_d3rlpy_is_missing(algo):
     assert KEYS <= set(res) and res["algo"] == algo
     assert res["seeds"] == 2 and res["batch_size"] == 32 and res["hidden"] == [16, 16]
     assert set(res["by_precision"]) == {"fp32", "bf16"}
-    for p in res["by_precision"].values():  # seed-steps: one gradient step of each of the seeds
+    assert res["precision"] == default_precision() and res["by_precision"]["fp32"]["seed_steps_per_s"] > 0
+    for name, p in res["by_precision"].items():  # seed-steps: one gradient step of each of the seeds
+        if name != res["precision"] and name != "fp32":  # bf16 on a CPU without it: left out, saying why
+            assert p["seed_steps_per_s"] is None and "no bf16 in hardware" in p["skipped"]
+            continue
         assert p["seed_steps_per_s"] == pytest.approx(p["ensemble_steps_per_s"] * 2, rel=0.01)
     assert res["seed_steps_per_s"] == res["by_precision"][res["precision"]]["seed_steps_per_s"]
     assert res["d3rlpy_steps_per_s"] is None and res["ratio"] is None
     assert res["d3rlpy_skipped"]
     json.dumps(res)  # one JSON object
+
+
+def test_bf16_is_timed_where_it_is_the_default(monkeypatch):
+    monkeypatch.setenv(PRECISION_ENV, "bf16")  # as on a CPU with bf16 in hardware
+    res = bench_train("crr", **TINY, d3rlpy=False)
+    assert res["precision"] == "bf16" and res["cpu"] and isinstance(res["native_bf16"], bool)
+    assert all(p["seed_steps_per_s"] > 0 for p in res["by_precision"].values())
 
 
 @pytest.mark.parametrize("algo", ["crr", "bcq"])
