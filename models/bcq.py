@@ -176,8 +176,10 @@ class BCQ(Algorithm):
         with torch.no_grad(), self.autocast():
             sampled = self._decode(s, self._prior((E, B, L)))
         with self.autocast():
-            # Q_1 alone: the first twin of each seed (members 0, 2, …), half the passes of both.
-            q1 = self.critic.forward_every(torch.cat([s, self._perturb(self.actor, s, sampled)], dim=-1), 0, 2)
+            # Q_1 alone: the first twin of each seed (members 0, 2, …), half the passes of both; its
+            # weights frozen, as only ξ learns from this loss.
+            q1 = self.critic.forward_every(torch.cat([s, self._perturb(self.actor, s, sampled)], dim=-1), 0, 2,
+                                           frozen=True)
             actor_loss = -q1.float().squeeze(-1).mean(dim=1).sum()
         self.actor_opt.zero_grad(set_to_none=True)
         actor_loss.backward()

@@ -127,13 +127,20 @@ class EnsembleMLP(nn.Module):
             layer.select_members(rows)
         self.members = len(rows)
 
-    def forward_every(self, x: torch.Tensor, start: int, step: int) -> torch.Tensor:
+    def forward_every(self, x: torch.Tensor, start: int, step: int, frozen: bool = False) -> torch.Tensor:
         """The pass of members start, start + step, … only (x: (E/step, B, in)): e.g. the first twin
-        of each seed's critics, where a loss needs only that one (half the work of both)."""
+        of each seed's critics, where a loss needs only that one (half the work of both). `frozen`:
+        the gradient flows to x only, none into these weights — an actor's loss through its critic,
+        whose weight gradients would be thrown away (a third less backward work)."""
+        def params(layer):
+            w, b = layer.weight[start::step], layer.bias[start::step]
+            return (w.detach(), b.detach()) if frozen else (w, b)
+
         for layer in self.layers[:-1]:
-            x = torch.baddbmm(layer.bias[start::step], x, layer.weight[start::step]).relu_()
-        last = self.layers[-1]
-        return torch.baddbmm(last.bias[start::step], x, last.weight[start::step])
+            w, b = params(layer)
+            x = torch.baddbmm(b, x, w).relu_()
+        w, b = params(self.layers[-1])
+        return torch.baddbmm(b, x, w)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         if _fused(x):

@@ -105,8 +105,12 @@ class TD3(Algorithm):
         # Delayed actor and targets (`self.steps` counts this step already, as `fit` does).
         if self.steps % c.policy_delay == 0:
             with self.autocast():
-                q_pi = self.twin_q(self.critic, s, squash(self.actor(s).float()))
-            actor_loss = -q_pi[:, 0].mean(dim=1).sum()
+                # Q_1 alone (members 0, 2, …: the first twin of each seed), its weights frozen: only
+                # the actor learns from this loss, so neither the second twin nor the critic's weight
+                # gradients are computed.
+                q1 = self.critic.forward_every(torch.cat([s, squash(self.actor(s).float())], dim=-1), 0, 2,
+                                               frozen=True)
+            actor_loss = -q1.float().squeeze(-1).mean(dim=1).sum()
             self.actor_opt.zero_grad(set_to_none=True)
             actor_loss.backward()
             self.actor_opt.step()

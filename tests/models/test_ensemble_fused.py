@@ -111,3 +111,21 @@ def test_updates_train_the_same_weights_with_and_without_the_fused_pass(cls, con
     assert with_fused.keys() == without.keys()
     for k in with_fused:
         assert torch.equal(with_fused[k], without[k]), k
+
+
+def test_a_frozen_pass_sends_the_gradient_to_its_input_only():
+    """`forward_every(frozen=True)`, an actor's loss through its critic: the same values and input
+    gradient as the pass through the weights, and no gradient into the weights."""
+    net = EnsembleMLP(4, 9, 1, (16, 16))
+    for e in range(4):
+        net.reset_member(e, torch.Generator().manual_seed(e))
+    x = torch.randn(2, 30, 9, generator=torch.Generator().manual_seed(2))
+    grads = []
+    for frozen in (False, True):
+        xi = x.clone().requires_grad_()
+        out = net.forward_every(xi, 0, 2, frozen=frozen)
+        out.square().sum().backward()
+        grads.append((out.detach(), xi.grad))
+        assert all((p.grad is None) == frozen for p in net.parameters())
+        net.zero_grad(set_to_none=True)
+    assert torch.equal(grads[0][0], grads[1][0]) and torch.equal(grads[0][1], grads[1][1])
