@@ -479,7 +479,7 @@ def run(force: bool) -> None:
     from pipelines.drops.synth import SynthConfig, synthesize_drop
     from pipelines.writer_lock import DataRootBusy
 
-    from models.algorithm import default_precision, native_bf16
+    from models.hardware import default_precision, native_bf16
 
     root, prof = DataRoot.resolve(), get_profile()
     click.echo(f"ilsg main job: profile {prof.name}, data root {root.home}, training in {default_precision()} "

@@ -15,6 +15,7 @@ import numpy as np
 import torch
 
 from models.data import Sampler, TensorData
+from models.hardware import resolve_device
 from models.inputs import NetworkInput
 from models.optim import MemberAdam
 
@@ -28,10 +29,6 @@ TORCH_THREADS = int(os.environ.get("ILSG_TORCH_THREADS", "1"))
 #: 2: the network input (`models.inputs.NetworkInput`: support, gap encoding, normalisation);
 #: 1: features, mean and std only (loads unguarded, reading dd raw, as it was trained).
 FORMAT_VERSION = 2
-#: Overrides `default_precision` for every run in this environment ("bf16" or "fp32"): to train
-#: as another machine did (at this machine's cost), or to pin fp32 for comparisons.
-PRECISION_ENV = "ILSG_PRECISION"
-PRECISIONS = ("fp32", "bf16")
 #: The key under which an update may return its losses per member ((E,) tensors), kept in
 #: `Algorithm.member_history` at the logged steps: what each variant of an ensemble records.
 MEMBER_LOSSES = "_member_losses"
@@ -386,46 +383,6 @@ class Algorithm:
             m.load_state_dict(payload["state"][name])
         algo.steps = int(payload["steps"])
         return algo
-
-
-def resolve_device(device: str | torch.device) -> torch.device:
-    """A config's device: "auto" is CUDA when present, else the CPU."""
-    if str(device) == "auto":
-        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
-    return torch.device(device)
-
-
-def native_bf16(device: str | torch.device = "cpu") -> bool:
-    """Whether `device` multiplies bfloat16 in hardware: AMX or AVX512-BF16 on a CPU, a CUDA GPU
-    that has bf16. Elsewhere oneDNN emulates bf16 and a step is many times slower than in fp32
-    (measured: 5-seed CRR 2,105 vs 70 ms per step on an AVX2-only AMD EPYC; README "Learning")."""
-    dev = resolve_device(device)
-    if dev.type == "cuda":
-        return torch.cuda.is_available() and torch.cuda.is_bf16_supported()
-    if dev.type != "cpu":
-        return False
-    probes = (getattr(torch.cpu, name, None) for name in ("_is_amx_tile_supported", "_is_avx512_bf16_supported"))
-    return any(probe is not None and probe() for probe in probes)
-
-
-def default_precision(device: str | torch.device = "cpu") -> str:
-    """The precision the pipeline trains in where an algorithm has it: bf16 autocast where the
-    device has it in hardware (`native_bf16`), checked against fp32 on the quick profile (README
-    "Learning": the same gate metrics within their seed intervals, the same champion decision);
-    fp32 elsewhere; `ILSG_PRECISION` overrides both. Every card records the precision it trained
-    in. Library code constructing a model directly gets fp32 unless it asks."""
-    forced = os.environ.get(PRECISION_ENV, "").strip()
-    if forced:
-        if forced not in PRECISIONS:
-            raise ValueError(f"{PRECISION_ENV}={forced!r}: it must be one of {', '.join(PRECISIONS)}")
-        return forced
-    return "bf16" if native_bf16(resolve_device(device)) else "fp32"
-
-
-def precision_for(cls, precision: str | None = None, device: str | torch.device = "cpu") -> str:
-    """`precision` (default `default_precision(device)`) where `cls` trains in it, else fp32."""
-    wanted = precision or default_precision(device)
-    return wanted if wanted in cls.precisions else "fp32"
 
 
 def read_checkpoint(path: Path, device: str = "cpu") -> dict:

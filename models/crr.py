@@ -11,7 +11,7 @@ uses the squashed mean. Terminal transitions do not bootstrap; truncated ones do
 terminals and timeouts apart for the same reason).
 With precision "bf16" (`Algorithm.autocast`) the network passes run in bfloat16 (2.5x the fp32
 seed-steps/s on a CPU with AMX, many times slower on one without bf16 in hardware: the pipeline picks,
-`models.algorithm.default_precision`); fp32 is the maths above exactly.
+`models.hardware.default_precision`); fp32 is the maths above exactly.
 """
 
 from __future__ import annotations

@@ -18,7 +18,7 @@ is private, so it is probed once and the batched pass is kept where it is missin
 
 In fp32 the same passes go member by member through `addmm` (torch's 2-D matmul with the bias),
 the ReLU in place: on an AVX2-only CPU (AMD EPYC, no bf16 in hardware, where fp32 is the default
-precision, `models.algorithm.default_precision`) a batched `baddbmm` over (E, 2,560, ·) runs at
+precision, `models.hardware.default_precision`) a batched `baddbmm` over (E, 2,560, ·) runs at
 half the 2-D kernel's speed (measured, one thread: (5, 2,560) rows 47.8 → 23.8 ms, (10, 1,280)
 31.6 → 22.5 ms; no gain at 256 rows with gradients): BCQ 1.25-1.4x, CRR 1.1x seed-steps/s. Its
 summation order is not the batched kernel's (differences of about 3e-6), but a member's pass is the

@@ -124,12 +124,14 @@ class Registry:
 
     def _write_card(self, version: str, model, digest: str, dataset_manifest: dict, history, profile, evaluation,
                     optuna, evaluation_curve, training=None) -> dict:
+        from models.hardware import machine  # torch; reading the registry does not need it
+
         card = {
             "format_version": CARD_FORMAT_VERSION, "version": version, "algorithm": model.name,
             "sha256": digest, "checkpoint": f"checkpoints/{digest}.pt",
             "created_utc": datetime.now(timezone.utc).isoformat(timespec="seconds"),
             "hyperparameters": model.config.as_dict(), "seeds": list(model.config.seeds),
-            "precision": model.precision, "state_features": list(model.features),
+            "precision": model.precision, "machine": machine(), "state_features": list(model.features),
             "network_input": model.inputs.as_dict(), "support": model.inputs.support,
             "control_zone": dataset_manifest.get("control_zone"),
             "normalisation": {"columns": list(model.inputs.columns), "mean": list(model.inputs.mean),

@@ -16,15 +16,13 @@ from __future__ import annotations
 import dataclasses
 import importlib.util
 import logging
-import os
-import platform
 import sys
 import time
 
 import numpy as np
 import torch
 
-from models.algorithm import PRECISION_ENV, default_precision, native_bf16, precision_for
+from models.hardware import PRECISION_ENV, default_precision, machine, precision_for
 from models.bcq import BCQ, BCQConfig
 from models.crr import CRR, CRRConfig
 from models.data import TensorData
@@ -36,19 +34,6 @@ D3RLPY_VERSION = "2.8.1"
 GOAL_RATIO = 10.0
 #: Steps in a synthetic episode; its last transition is terminal one time in four, else a timeout.
 EPISODE_STEPS = 200
-
-
-def machine() -> dict:
-    """What a speed figure was measured on: the CPU's model, its cores, whether it has bf16 in
-    hardware (which decides the default precision and most of the figures), torch's threads."""
-    model = platform.processor() or platform.machine()
-    try:
-        with open("/proc/cpuinfo") as f:
-            model = next((line.split(":", 1)[1].strip() for line in f if line.startswith("model name")), model)
-    except OSError:
-        pass
-    return {"cpu": model, "cpus": os.cpu_count(), "native_bf16": native_bf16("cpu"),
-            "threads": torch.get_num_threads(), "torch": torch.__version__}
 
 
 def bench_data(transitions: int = 30_000, seed: int = 0) -> dict[str, np.ndarray]:

@@ -225,7 +225,7 @@ def stage_tuning(c: Ctx) -> None:
     import numpy as np
     import optuna
 
-    from models.algorithm import default_precision, precision_for
+    from models.hardware import default_precision, precision_for
     from models.crr import CRR, CRRConfig
     from models.data import training_split
     from models.tuning import TuningConfig, _by_batch_size, _run_group, group_ensemble
@@ -335,7 +335,7 @@ def stage_tuning(c: Ctx) -> None:
               f"{cfg.trials} trials (generations of {cfg.generation} taken in turn), so training = "
               f"{s(train_serial)} x {slow:.2f} x {max(loads)}/{cfg.trials} = {s(train_total)}; evaluation counted as in one process (each worker's 2 SUMO workers share the "
               f"same 2 cores). " if pool else "")
-           + f"Total {h(train_total + eval_total)}. Precision {precision} (models.algorithm.default_precision() = "
+           + f"Total {h(train_total + eval_total)}. Precision {precision} (models.hardware.default_precision() = "
            f"{default_precision()}). Lower bound for training: later rungs hold ~1/{eta} of the members, so each "
            "step batches fewer of them (the per-member cost of a step rises).")
     c.rec.row("2_tuning", "2. tuning (Optuna, 100 trials)",
@@ -350,7 +350,8 @@ def stage_tuning(c: Ctx) -> None:
 # ----------------------------------------------------------------------------------- 3: training
 
 def stage_training(c: Ctx) -> None:
-    from models.algorithm import Algorithm, precision_for
+    from models.algorithm import Algorithm
+    from models.hardware import precision_for
     from models import algorithm_class
     from pipelines.evaluation.training_episodes import CurveEvaluator
     from pipelines.learning import recipe
@@ -881,7 +882,7 @@ def main() -> int:
 
     import torch
 
-    from models import training_speed
+    from models import hardware
     from models.algorithm import TORCH_THREADS
     from pipelines.paths import DataRoot, code_version
     from pipelines.profiles import get_profile
@@ -897,7 +898,7 @@ def main() -> int:
     rec.data.update({"started_utc": datetime.now(timezone.utc).isoformat(timespec="seconds"),
                      "command": " ".join([Path(sys.executable).name, *sys.argv]), "args": {k: str(v) for k, v in vars(args).items()},
                      "code_version": code_version(), "profile": profile.as_dict(), "home": str(args.home),
-                     "machine": {**training_speed.machine(), "platform": platform.platform(),
+                     "machine": {**hardware.machine(), "platform": platform.platform(),
                                  "torch_threads": TORCH_THREADS, "cuda": torch.cuda.is_available(),
                                  "load_at_start": machine_load()}})
     rec.save()

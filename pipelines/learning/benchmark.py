@@ -9,9 +9,9 @@ from __future__ import annotations
 import dataclasses
 import time
 
-from models.algorithm import default_precision
 from models.crr import CRRConfig
-from models.training_speed import bench_data, machine, standardise, tensor_data
+from models.hardware import default_precision, machine
+from models.training_speed import bench_data, standardise, tensor_data
 from pipelines.learning.ensemble_pool import EnsembleJob, train_ensembles
 
 

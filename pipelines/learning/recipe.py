@@ -15,7 +15,7 @@ from collections.abc import Callable
 import polars as pl
 
 from models import algorithm_class
-from models.algorithm import precision_for
+from models.hardware import precision_for
 from models.crr import CRR, CRRConfig
 from models.data import from_transitions, network_input, training_split, with_rewards
 from models.registry import Registry
@@ -56,7 +56,7 @@ def offline_version(root: DataRoot, profile: Profile, ds: Dataset, algo: str, *,
                     register: bool = True, progress: Progress | None = None,
                     precision: str | None = None, workers: int | None = None) -> tuple[TrainingRun, dict | None]:
     """Train an offline algorithm (crr, bc, bcq) on `ds`'s training split with `params` over its
-    config's defaults, in `precision` (default `models.algorithm.default_precision()` where the
+    config's defaults, in `precision` (default `models.hardware.default_precision()` where the
     algorithm has it); register it unless `register` is False. Returns the run and the card.
     With `workers` > 1 (default the profile's `train_workers`) the seeds train in that many parts
     side by side (`seed_parts`), each in its own process with its own curve episodes, joined

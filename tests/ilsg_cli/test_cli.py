@@ -8,7 +8,7 @@ import polars as pl
 from click.testing import CliRunner
 
 from ilsg_cli.main import cli
-from models.algorithm import default_precision
+from models.hardware import default_precision, native_bf16
 from pipelines import citysim
 from pipelines.paths import DataRoot
 
@@ -149,3 +149,4 @@ def test_tune_runs_and_resumes_the_study_on_the_lake_dataset(small_drop, tmp_pat
     assert card["hyperparameters"]["actor_lr"] == best["best_params"]["actor_lr"]
     assert card["dataset_id"] and card["drops"]["small"]["trajectories.csv"]
     assert card["precision"] == default_precision()  # bf16 only where this machine has it in hardware
+    assert card["machine"]["native_bf16"] == native_bf16("cpu") and card["machine"]["cpu"]

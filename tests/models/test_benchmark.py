@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from click.testing import CliRunner
 
-from models.algorithm import PRECISION_ENV, default_precision
+from models.hardware import PRECISION_ENV, default_precision
 from models.training_speed import bench_data, bench_train, bench_tune, d3rlpy_missing, standardise, tensor_data
 from models.inputs import NetworkInput
 from pipelines import features as F

@@ -7,7 +7,7 @@ import pytest
 import torch
 
 from models import algorithm_class
-from models.algorithm import PRECISION_ENV, default_precision, native_bf16, precision_for
+from models.hardware import PRECISION_ENV, default_precision, native_bf16, precision_for
 
 
 def test_the_default_follows_the_hardware(monkeypatch):

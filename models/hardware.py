@@ -1,0 +1,67 @@
+"""What this machine's hardware decides: the precision training runs in (bf16 only where the
+device has it in hardware) and the facts a speed figure or a model card records about it."""
+
+from __future__ import annotations
+
+import os
+import platform
+
+import torch
+
+#: Overrides `default_precision` for every run in this environment ("bf16" or "fp32"): to train
+#: as another machine did (at this machine's cost), or to pin fp32 for comparisons.
+PRECISION_ENV = "ILSG_PRECISION"
+PRECISIONS = ("fp32", "bf16")
+
+
+def resolve_device(device: str | torch.device) -> torch.device:
+    """A config's device: "auto" is CUDA when present, else the CPU."""
+    if str(device) == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    return torch.device(device)
+
+
+def native_bf16(device: str | torch.device = "cpu") -> bool:
+    """Whether `device` multiplies bfloat16 in hardware: AMX or AVX512-BF16 on a CPU, a CUDA GPU
+    that has bf16. Elsewhere oneDNN emulates bf16 and a step is many times slower than in fp32
+    (measured: 5-seed CRR 2,105 vs 70 ms per step on an AVX2-only AMD EPYC; README "Learning")."""
+    dev = resolve_device(device)
+    if dev.type == "cuda":
+        return torch.cuda.is_available() and torch.cuda.is_bf16_supported()
+    if dev.type != "cpu":
+        return False
+    probes = (getattr(torch.cpu, name, None) for name in ("_is_amx_tile_supported", "_is_avx512_bf16_supported"))
+    return any(probe is not None and probe() for probe in probes)
+
+
+def default_precision(device: str | torch.device = "cpu") -> str:
+    """The precision the pipeline trains in where an algorithm has it: bf16 autocast where the
+    device has it in hardware (`native_bf16`), checked against fp32 on the quick profile (README
+    "Learning": the same gate metrics within their seed intervals, the same champion decision);
+    fp32 elsewhere; `ILSG_PRECISION` overrides both. Every card records the precision it trained
+    in. Library code constructing a model directly gets fp32 unless it asks."""
+    forced = os.environ.get(PRECISION_ENV, "").strip()
+    if forced:
+        if forced not in PRECISIONS:
+            raise ValueError(f"{PRECISION_ENV}={forced!r}: it must be one of {', '.join(PRECISIONS)}")
+        return forced
+    return "bf16" if native_bf16(resolve_device(device)) else "fp32"
+
+
+def precision_for(cls, precision: str | None = None, device: str | torch.device = "cpu") -> str:
+    """`precision` (default `default_precision(device)`) where `cls` trains in it, else fp32."""
+    wanted = precision or default_precision(device)
+    return wanted if wanted in cls.precisions else "fp32"
+
+
+def machine() -> dict:
+    """What a speed figure was measured on: the CPU's model, its cores, whether it has bf16 in
+    hardware (which decides the default precision and most of the figures), torch's threads."""
+    model = platform.processor() or platform.machine()
+    try:
+        with open("/proc/cpuinfo") as f:
+            model = next((line.split(":", 1)[1].strip() for line in f if line.startswith("model name")), model)
+    except OSError:
+        pass
+    return {"cpu": model, "cpus": os.cpu_count(), "native_bf16": native_bf16("cpu"),
+            "threads": torch.get_num_threads(), "torch": torch.__version__}
