@@ -811,7 +811,7 @@ def write_markdown(data: dict, path: Path) -> None:
         f"({data.get('measurement_wall_s', 0) / 60:.0f} min of wall time), code version `{data.get('code_version')}`, "
         f"on {data['machine']['cpus']} CPUs ({data['machine'].get('cpu', 'CPU model not recorded')}, bf16 in "
         f"hardware: {data['machine'].get('native_bf16', 'not recorded')}), no GPU, torch {data['machine']['torch']} with "
-        f"{data['machine']['torch_threads']} thread(s). The full arithmetic of each row is in `paper_profile.json` "
+        f"{data['machine']['torch_threads']} thread(s). The full arithmetic of each row is in `{path.with_suffix('.json').name}` "
         "(`rows.<key>.how`), with every timing's load average at its start and end.",
         "",
         f"**Machine load.** 1-minute load average {min(loads):.1f}–{max(loads):.1f} (median "
