@@ -22,7 +22,7 @@ import time
 import numpy as np
 import torch
 
-from models.hardware import PRECISION_ENV, default_precision, machine, precision_for
+from models.hardware import PRECISION_ENV, default_precision, machine, native_bf16, precision_for
 from models.bcq import BCQ, BCQConfig
 from models.crr import CRR, CRRConfig
 from models.data import TensorData
@@ -194,10 +194,11 @@ def bench_train(algo: str = "crr", seeds: int = 5, steps: int = 20, repeats: int
     by_precision = {p: {"ensemble_steps_per_s": round(best[p], 1), "seed_steps_per_s": round(best[p] * seeds, 1),
                         "ratio": round(best[p] * seeds / best["d3rlpy"], 2) if run_d3 else None} for p in ours}
     for p in cls.precisions:
-        if p not in ours:
+        if p not in ours:  # bf16 where it is not the default: say which of the two reasons holds
+            why = (f"{PRECISION_ENV}={default} pins the default" if native_bf16("cpu") else
+                   f"this CPU has no {p} in hardware (emulated, many times slower than fp32)")
             by_precision[p] = {"ensemble_steps_per_s": None, "seed_steps_per_s": None, "ratio": None,
-                               "skipped": f"not timed: this CPU has no {p} in hardware (emulated, many times slower "
-                                          f"than fp32; {PRECISION_ENV}={p} times it)"}
+                               "skipped": f"not timed: {why}; {PRECISION_ENV}={p} times it"}
     out = {"algo": algo, "precision": default, **{k: by_precision[default][k] for k in
                                                   ("seed_steps_per_s", "ensemble_steps_per_s", "ratio")},
            "d3rlpy_steps_per_s": round(best["d3rlpy"], 1) if run_d3 else None, "goal_ratio": GOAL_RATIO,

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from click.testing import CliRunner
 
-from models.hardware import PRECISION_ENV, default_precision
+from models.hardware import PRECISION_ENV, default_precision, native_bf16
 from models.training_speed import bench_data, bench_train, bench_tune, d3rlpy_missing, standardise, tensor_data
 from models.inputs import NetworkInput
 from pipelines import features as F
@@ -40,7 +40,8 @@ def test_ours_alone_reports_the_keys_and_says_why_d3rlpy_is_missing(algo):
     assert res["precision"] == default_precision() and res["by_precision"]["fp32"]["seed_steps_per_s"] > 0
     for name, p in res["by_precision"].items():  # seed-steps: one gradient step of each of the seeds
         if name != res["precision"] and name != "fp32":  # bf16 on a CPU without it: left out, saying why
-            assert p["seed_steps_per_s"] is None and "no bf16 in hardware" in p["skipped"]
+            assert p["seed_steps_per_s"] is None
+            assert ("pins the default" if native_bf16("cpu") else "no bf16 in hardware") in p["skipped"]
             continue
         assert p["seed_steps_per_s"] == pytest.approx(p["ensemble_steps_per_s"] * 2, rel=0.01)
     assert res["seed_steps_per_s"] == res["by_precision"][res["precision"]]["seed_steps_per_s"]
@@ -54,6 +55,17 @@ def test_bf16_is_timed_where_it_is_the_default(monkeypatch):
     res = bench_train("crr", **TINY, d3rlpy=False)
     assert res["precision"] == "bf16" and res["cpu"] and isinstance(res["native_bf16"], bool)
     assert all(p["seed_steps_per_s"] > 0 for p in res["by_precision"].values())
+
+
+@pytest.mark.parametrize("has_bf16", [True, False])
+def test_a_bf16_left_out_says_the_reason_that_holds(monkeypatch, has_bf16):
+    import models.training_speed as bench
+
+    monkeypatch.setenv(PRECISION_ENV, "fp32")
+    monkeypatch.setattr(bench, "native_bf16", lambda device="cpu": has_bf16)
+    skipped = bench.bench_train("crr", **TINY, d3rlpy=False)["by_precision"]["bf16"]["skipped"]
+    assert ("ILSG_PRECISION=fp32 pins the default" in skipped) == has_bf16
+    assert ("no bf16 in hardware" in skipped) == (not has_bf16)
 
 
 @pytest.mark.parametrize("algo", ["crr", "bcq"])
