@@ -144,28 +144,28 @@ class EnsembleMLP(nn.Module):
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         if _fused(x):
-            return self._forward_fused(x)
+            return self._forward_fused(x) if _bf16_autocast() else self._forward_by_member(x)
         for layer in self.layers[:-1]:
             # In place: baddbmm's backward needs its inputs, not its output, so autograd allows it,
             # and it saves allocating and writing a second (E, B, hidden) tensor per layer.
             x = layer(x).relu_()
         return self.layers[-1](x)
 
+    def _forward_by_member(self, x: torch.Tensor) -> torch.Tensor:
+        """The no-grad fp32 pass member by member through `addmm` (module docstring)."""
+        last, outs = len(self.layers) - 1, []
+        for e in range(x.shape[0]):
+            h = x[e]
+            for i, layer in enumerate(self.layers):
+                h = torch.addmm(layer.bias[e], h, layer.weight[e])
+                if i < last:
+                    h.relu_()
+            outs.append(h)
+        return torch.stack(outs)
+
     def _forward_fused(self, x: torch.Tensor) -> torch.Tensor:
-        """The no-grad pass member by member: through the fused linear + ReLU in bf16, through
-        `addmm` in fp32 (module docstring)."""
-        last = len(self.layers) - 1
-        if not _bf16_autocast():
-            outs = []
-            for e in range(x.shape[0]):
-                h = x[e]
-                for i, layer in enumerate(self.layers):
-                    h = torch.addmm(layer.bias[e], h, layer.weight[e])
-                    if i < last:
-                        h.relu_()
-                outs.append(h)
-            return torch.stack(outs)
-        op = _linear_pointwise()
+        """The no-grad bf16 pass member by member through the fused linear + ReLU (module docstring)."""
+        op, last = _linear_pointwise(), len(self.layers) - 1
         # Weights as the op wants them, (out, in) in bf16: the cast and the transpose in one copy.
         params = [(layer.weight.transpose(1, 2).to(torch.bfloat16, memory_format=torch.contiguous_format),
                    layer.bias.to(torch.bfloat16).flatten(1)) for layer in self.layers]

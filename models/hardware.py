@@ -3,6 +3,7 @@ device has it in hardware) and the facts a speed figure or a model card records 
 
 from __future__ import annotations
 
+import functools
 import os
 import platform
 
@@ -45,7 +46,7 @@ def default_precision(device: str | torch.device = "cpu") -> str:
         if forced not in PRECISIONS:
             raise ValueError(f"{PRECISION_ENV}={forced!r}: it must be one of {', '.join(PRECISIONS)}")
         return forced
-    return "bf16" if native_bf16(resolve_device(device)) else "fp32"
+    return "bf16" if native_bf16(device) else "fp32"
 
 
 def precision_for(cls, precision: str | None = None, device: str | torch.device = "cpu") -> str:
@@ -55,13 +56,19 @@ def precision_for(cls, precision: str | None = None, device: str | torch.device 
 
 
 def machine() -> dict:
-    """What a speed figure was measured on: the CPU's model, its cores, whether it has bf16 in
-    hardware (which decides the default precision and most of the figures), torch's threads."""
+    """What a speed figure was measured on or a card trained on: the CPU's model, its cores, whether
+    it has bf16 in hardware (which decides the default precision and most of the figures), torch's
+    threads."""
+    return {"cpu": _cpu_model(), "cpus": os.cpu_count(), "native_bf16": native_bf16("cpu"),
+            "threads": torch.get_num_threads(), "torch": torch.__version__}
+
+
+@functools.cache
+def _cpu_model() -> str:
+    """The CPU's model name (read once: every card records it)."""
     model = platform.processor() or platform.machine()
     try:
         with open("/proc/cpuinfo") as f:
-            model = next((line.split(":", 1)[1].strip() for line in f if line.startswith("model name")), model)
+            return next((line.split(":", 1)[1].strip() for line in f if line.startswith("model name")), model)
     except OSError:
-        pass
-    return {"cpu": model, "cpus": os.cpu_count(), "native_bf16": native_bf16("cpu"),
-            "threads": torch.get_num_threads(), "torch": torch.__version__}
+        return model
