@@ -23,6 +23,12 @@ half the 2-D kernel's speed (measured, one thread: (5, 2,560) rows 47.8 → 23.8
 31.6 → 22.5 ms; no gain at 256 rows with gradients): BCQ 1.25-1.4x, CRR 1.1x seed-steps/s. Its
 summation order is not the batched kernel's (differences of about 3e-6), but a member's pass is the
 same computation alone as in any ensemble, so the ensemble stays its lone members.
+
+A layer with one output (a critic's value, BCQ's decoded or perturbed action) goes member by member
+through `addmm` in fp32 on the CPU, with or without gradients: batched matmuls with one output
+column fall on a slow kernel (measured, one thread, (10, 256, 256) × (10, 256, 1): the pass 0.82 →
+0.16 ms, its weight gradient 1.03 → 0.14 ms, its input gradient 0.69 → 0.23 ms; CRR 1.06-1.14x and
+BCQ 1.04-1.09x seed-steps/s in A/B runs, one BCQ run of five 0.93x).
 """
 
 from __future__ import annotations
@@ -77,6 +83,16 @@ def _fused(x: torch.Tensor) -> bool:
     return x.dtype == torch.float32 and not torch.is_autocast_enabled("cpu") and fuses(x.shape[1], x.device, "fp32")
 
 
+def _linear(x: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor) -> torch.Tensor:
+    """x (E, B, in) times weight (E, in, out) plus bias (E, 1, out); one output member by member in
+    fp32 on the CPU (the module docstring). `unbind` and `stack` keep autograd's backward to one
+    matmul per member, no full-size zero gradient per slice."""
+    if weight.shape[2] == 1 and x.device.type == "cpu" and x.dtype == torch.float32 \
+            and not torch.is_autocast_enabled("cpu"):
+        return torch.stack([torch.addmm(b, xe, w) for xe, w, b in zip(x.unbind(0), weight.unbind(0), bias.unbind(0))])
+    return torch.baddbmm(bias, x, weight)
+
+
 class EnsembleLinear(nn.Module):
     def __init__(self, members: int, d_in: int, d_out: int):
         super().__init__()
@@ -100,7 +116,7 @@ class EnsembleLinear(nn.Module):
             self.bias[e].copy_(torch.rand(self.bias.shape[1:], generator=generator) * 2 * bound - bound)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:  # x: (E, B, in) -> (E, B, out)
-        return torch.baddbmm(self.bias, x, self.weight)
+        return _linear(x, self.weight, self.bias)
 
     def select_members(self, rows: torch.Tensor) -> None:
         """Keep members `rows` only (new parameters: optimizers must be rebuilt on them)."""
@@ -137,10 +153,8 @@ class EnsembleMLP(nn.Module):
             return (w.detach(), b.detach()) if frozen else (w, b)
 
         for layer in self.layers[:-1]:
-            w, b = params(layer)
-            x = torch.baddbmm(b, x, w).relu_()
-        w, b = params(self.layers[-1])
-        return torch.baddbmm(b, x, w)
+            x = _linear(x, *params(layer)).relu_()
+        return _linear(x, *params(self.layers[-1]))
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         if _fused(x):

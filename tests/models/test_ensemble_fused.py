@@ -25,9 +25,11 @@ def _net(members: int, d_in: int, d_out: int, hidden: tuple[int, ...]) -> Ensemb
 
 
 def _batched(net: EnsembleMLP, x: torch.Tensor) -> torch.Tensor:
+    """The reference: every layer one batched `baddbmm`."""
     for layer in net.layers[:-1]:
-        x = layer(x).relu_()
-    return net.layers[-1](x)
+        x = torch.baddbmm(layer.bias, x, layer.weight).relu_()
+    last = net.layers[-1]
+    return torch.baddbmm(last.bias, x, last.weight)
 
 
 def test_the_fused_op_is_found_on_a_cpu_with_bf16():
@@ -111,6 +113,36 @@ def test_updates_train_the_same_weights_with_and_without_the_fused_pass(cls, con
     assert with_fused.keys() == without.keys()
     for k in with_fused:
         assert torch.equal(with_fused[k], without[k]), k
+
+
+def test_a_one_output_layer_by_member_is_the_batched_layer_and_each_member_alone():
+    """The fp32 one-output layer goes member by member with gradients too: its values and the
+    gradients of weights, biases and input are the batched kernel's to rounding, and member e's are
+    bit for bit what the same member computes alone (a lone seed is an ensemble of one)."""
+    g = torch.Generator().manual_seed(5)
+    net = EnsembleMLP(4, 9, 1, (32, 32))
+    for e in range(4):
+        net.reset_member(e, torch.Generator().manual_seed(e))
+    x = torch.randn(4, 50, 9, generator=g)
+
+    def pass_and_grads(module: EnsembleMLP, inp: torch.Tensor, run) -> list[torch.Tensor]:
+        inp = inp.clone().requires_grad_()
+        out = run(module, inp)
+        out.square().sum().backward()
+        grads = [out.detach(), inp.grad] + [p.grad.clone() for p in module.parameters()]
+        module.zero_grad(set_to_none=True)
+        return grads
+
+    by_member = pass_and_grads(net, x, EnsembleMLP.forward)
+    batched = pass_and_grads(net, x, _batched)
+    for ours, ref in zip(by_member, batched):
+        torch.testing.assert_close(ours, ref, rtol=1e-5, atol=1e-6)
+    lone = EnsembleMLP(1, 9, 1, (32, 32))
+    lone.load_state_dict({k: v[2:3] for k, v in net.state_dict().items()})
+    for ours, alone in zip(by_member, pass_and_grads(lone, x[2:3], EnsembleMLP.forward)):
+        assert torch.equal(ours[2:3], alone)
+    with torch.autocast(**BF16):  # under bf16 autocast the layer stays batched, as validated on the Xeon
+        assert ensemble._linear(x, net.layers[-1].weight[:, :9], net.layers[-1].bias).grad_fn.name() == "BaddbmmBackward0"
 
 
 def test_a_frozen_pass_sends_the_gradient_to_its_input_only():
