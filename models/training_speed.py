@@ -9,6 +9,12 @@ Both sides are timed as their training loops run them, minus logging: ours is `A
 `repeats` each, because this machine's speed wanders with its neighbours' load (STACK-NOTES):
 compare figures within one run only. d3rlpy is the optional `bench` extra, never imported
 elsewhere; without it the d3rlpy figures are None and `d3rlpy_skipped` says why.
+
+How near the hardware a figure is, it says itself: the matmul FLOPs of one seed-step (counted by
+torch's FlopCounterMode over a real step, d3rlpy's too, so the two sides are seen to do the same
+work), the speed of this CPU's kernel for the update's largest matmul timed in the same turns, and
+from the two the fraction of that speed a step reaches and the ceiling it puts on seed-steps/s and
+on the ratio to d3rlpy (a program doing this update's matmuls at that speed and nothing else).
 """
 
 from __future__ import annotations
@@ -21,6 +27,7 @@ import time
 
 import numpy as np
 import torch
+from torch.utils.flop_counter import FlopCounterMode
 
 from models.hardware import PRECISION_ENV, default_precision, machine, native_bf16, precision_for
 from models.bcq import BCQ, BCQConfig
@@ -146,6 +153,57 @@ def _quiet_d3rlpy() -> None:
 ALGOS = {"crr": (CRR, CRRConfig, d3rlpy_crr), "bcq": (BCQ, BCQConfig, d3rlpy_bcq)}
 
 
+def seed_step_gflop(cls, cfg, data: TensorData) -> float:
+    """GFLOP of matmuls in one seed's gradient step: one `fit` step of a fresh fp32 `cls` under torch's
+    FlopCounterMode, over its members. The same in either precision (the same networks and passes;
+    the oneDNN fused bf16 op, which the counter does not know, is not on the fp32 path)."""
+    model = cls(cfg, data.inputs, precision="fp32")
+    with FlopCounterMode(display=False) as counter:
+        model.fit(data, 1, log_every=10 ** 9)
+    return counter.get_total_flops() / len(cfg.seeds) / 1e9
+
+
+def d3rlpy_step_gflop(algo, dataset, batch_size: int) -> float:
+    """GFLOP of matmuls in one of d3rlpy's `update`s, counted as `seed_step_gflop` counts ours."""
+    batch = dataset.sample_transition_batch(batch_size)
+    with FlopCounterMode(display=False) as counter:
+        algo.update(batch)
+    return counter.get_total_flops() / 1e9
+
+
+def matmul_operands(precision: str, members: int, rows: int, hidden: tuple[int, ...]):
+    """The update's largest matmul, as a `bmm`'s operands: the critics' (2 per seed) hidden layer
+    over a batch, (members, rows, h_in) × (members, h_in, h_out), in `precision`'s dtype."""
+    dtype = torch.bfloat16 if precision == "bf16" else torch.float32
+    g = torch.Generator().manual_seed(0)
+    h_in, h_out = hidden[0], hidden[-1]
+    return (torch.randn((members, rows, h_in), generator=g).to(dtype),
+            torch.randn((members, h_in, h_out), generator=g).to(dtype))
+
+
+def _matmul_turn(x: torch.Tensor, w: torch.Tensor, calls: int = 20) -> float:
+    """GFLOP/s of `calls` bmm(x, w) after one untimed call."""
+    torch.bmm(x, w)
+    t0 = time.perf_counter()
+    for _ in range(calls):
+        torch.bmm(x, w)
+    return 2 * x.shape[0] * x.shape[1] * x.shape[2] * w.shape[2] * calls / (time.perf_counter() - t0) / 1e9
+
+
+def near_hardware(seed_steps_per_s: float, gflop: float, matmul_gflops: float, d3rlpy_steps_per_s: float | None) -> dict:
+    """What a seed-steps/s figure is against this CPU's matmul speed (the module docstring)."""
+    ceiling = matmul_gflops / gflop
+    return {"matmul_gflops": _sig(matmul_gflops), "achieved_gflops": _sig(seed_steps_per_s * gflop),
+            "hardware_fraction": round(seed_steps_per_s * gflop / matmul_gflops, 3),
+            "ceiling_seed_steps_per_s": _sig(ceiling),
+            "ceiling_ratio": round(ceiling / d3rlpy_steps_per_s, 2) if d3rlpy_steps_per_s else None}
+
+
+def _sig(x: float, digits: int = 4) -> float:
+    """`x` to `digits` significant digits: figures from a tiny test run to a full one."""
+    return float(f"{x:.{digits}g}")
+
+
 def _best_rate(best: dict[str, float], name: str, steps: int, run) -> None:
     t0 = time.perf_counter()
     run()
@@ -160,7 +218,8 @@ def bench_train(algo: str = "crr", seeds: int = 5, steps: int = 20, repeats: int
     model, so its steps are seed-steps; `ratio` compares seed-steps/s at our default precision.
     `d3rlpy`: None runs it when installed, True requires it, False leaves it out. bf16 is timed
     where it is the default (bf16 in hardware, or ILSG_PRECISION); elsewhere it is emulated, many
-    times slower than fp32, and its entry says why it was left out."""
+    times slower than fp32, and its entry says why it was left out. Each timed precision also gets
+    `near_hardware`'s figures, the kernel timed in the same turns."""
     if algo not in ALGOS:
         raise ValueError(f"no training benchmark for {algo!r}; known: {', '.join(ALGOS)}")
     cls, config_class, d3_builder = ALGOS[algo]
@@ -173,6 +232,8 @@ def bench_train(algo: str = "crr", seeds: int = 5, steps: int = 20, repeats: int
     cfg = config_class(seeds=tuple(range(seeds)), batch_size=batch_size, hidden=tuple(hidden))
     default = precision_for(cls)
     ours = {p: cls(cfg, data.inputs, precision=p) for p in cls.precisions if p in ("fp32", default)}
+    gflop = seed_step_gflop(cls, cfg, data)
+    operands = {p: matmul_operands(p, 2 * seeds, batch_size, tuple(hidden)) for p in ours}
     warmup = max(3, steps // 4)
     for model in ours.values():
         model.fit(data, warmup, log_every=10 ** 9)
@@ -180,6 +241,7 @@ def bench_train(algo: str = "crr", seeds: int = 5, steps: int = 20, repeats: int
         d3, dataset = d3_builder(arrays, cfg)
         for _ in range(warmup):
             d3.update(dataset.sample_transition_batch(batch_size))
+        d3_gflop = d3rlpy_step_gflop(d3, dataset, batch_size)
 
         def d3_loop():  # what d3rlpy's `fitter` does per step, less its logger
             for _ in range(steps):
@@ -191,17 +253,23 @@ def bench_train(algo: str = "crr", seeds: int = 5, steps: int = 20, repeats: int
             _best_rate(best, name, steps, lambda: model.fit(data, steps, log_every=10 ** 9))
         if run_d3:
             _best_rate(best, "d3rlpy", steps, d3_loop)
+        for p, (x, w) in operands.items():
+            best[f"matmul_{p}"] = max(best.get(f"matmul_{p}", 0.0), _matmul_turn(x, w))
+    d3_rate = best["d3rlpy"] if run_d3 else None
     by_precision = {p: {"ensemble_steps_per_s": round(best[p], 1), "seed_steps_per_s": round(best[p] * seeds, 1),
-                        "ratio": round(best[p] * seeds / best["d3rlpy"], 2) if run_d3 else None} for p in ours}
+                        "ratio": round(best[p] * seeds / best["d3rlpy"], 2) if run_d3 else None,
+                        **near_hardware(best[p] * seeds, gflop, best[f"matmul_{p}"], d3_rate)} for p in ours}
     for p in cls.precisions:
         if p not in ours:  # bf16 where it is not the default: say which of the two reasons holds
             why = (f"{PRECISION_ENV}={default} pins the default" if native_bf16("cpu") else
                    f"this CPU has no {p} in hardware (emulated, many times slower than fp32)")
-            by_precision[p] = {"ensemble_steps_per_s": None, "seed_steps_per_s": None, "ratio": None,
+            by_precision[p] = {**dict.fromkeys(next(iter(by_precision.values()))),
                                "skipped": f"not timed: {why}; {PRECISION_ENV}={p} times it"}
     out = {"algo": algo, "precision": default, **{k: by_precision[default][k] for k in
                                                   ("seed_steps_per_s", "ensemble_steps_per_s", "ratio")},
            "d3rlpy_steps_per_s": round(best["d3rlpy"], 1) if run_d3 else None, "goal_ratio": GOAL_RATIO,
+           "gflop_per_seed_step": _sig(gflop, 6), "d3rlpy_gflop_per_step": _sig(d3_gflop, 6) if run_d3 else None,
+           **{k: by_precision[default][k] for k in ("hardware_fraction", "ceiling_ratio")},
            "by_precision": by_precision, "seeds": seeds, "batch_size": batch_size, "hidden": list(hidden),
            "steps": steps, "repeats": repeats, "transitions": transitions, **machine(), "d3rlpy": None,
            "d3rlpy_skipped": None if run_d3 else (missing or "left out (d3rlpy=False)")}

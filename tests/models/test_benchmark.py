@@ -9,13 +9,16 @@ import pytest
 from click.testing import CliRunner
 
 from models.hardware import PRECISION_ENV, default_precision, native_bf16
-from models.training_speed import bench_data, bench_train, bench_tune, d3rlpy_missing, standardise, tensor_data
+from models.training_speed import (bench_data, bench_train, bench_tune, d3rlpy_missing, near_hardware, seed_step_gflop,
+                                   standardise, tensor_data)
 from models.inputs import NetworkInput
 from pipelines import features as F
 
 TINY = {"seeds": 2, "steps": 3, "repeats": 1, "batch_size": 32, "hidden": (16, 16), "transitions": 2_000}
 KEYS = {"algo", "precision", "seed_steps_per_s", "ensemble_steps_per_s", "by_precision", "seeds", "batch_size",
-        "hidden", "d3rlpy_steps_per_s", "ratio", "goal_ratio"}
+        "hidden", "d3rlpy_steps_per_s", "ratio", "goal_ratio", "gflop_per_seed_step", "d3rlpy_gflop_per_step",
+        "hardware_fraction", "ceiling_ratio"}
+NEAR = {"matmul_gflops", "achieved_gflops", "hardware_fraction", "ceiling_seed_steps_per_s", "ceiling_ratio"}
 
 
 def test_data_is_real_shaped_and_the_same_for_both_sides():
@@ -40,14 +43,66 @@ def test_ours_alone_reports_the_keys_and_says_why_d3rlpy_is_missing(algo):
     assert res["precision"] == default_precision() and res["by_precision"]["fp32"]["seed_steps_per_s"] > 0
     for name, p in res["by_precision"].items():  # seed-steps: one gradient step of each of the seeds
         if name != res["precision"] and name != "fp32":  # bf16 on a CPU without it: left out, saying why
-            assert p["seed_steps_per_s"] is None
+            assert p["seed_steps_per_s"] is None and all(p[k] is None for k in NEAR)
             assert ("pins the default" if native_bf16("cpu") else "no bf16 in hardware") in p["skipped"]
             continue
         assert p["seed_steps_per_s"] == pytest.approx(p["ensemble_steps_per_s"] * 2, rel=0.01)
+        assert NEAR <= set(p) and p["matmul_gflops"] > 0 and p["ceiling_ratio"] is None  # no d3rlpy here
+        assert p["achieved_gflops"] == pytest.approx(p["seed_steps_per_s"] * res["gflop_per_seed_step"], rel=0.01)
+        assert p["hardware_fraction"] == pytest.approx(p["achieved_gflops"] / p["matmul_gflops"], rel=0.01, abs=0.001)
     assert res["seed_steps_per_s"] == res["by_precision"][res["precision"]]["seed_steps_per_s"]
     assert res["d3rlpy_steps_per_s"] is None and res["ratio"] is None
     assert res["d3rlpy_skipped"]
     json.dumps(res)  # one JSON object
+
+
+def _crr_gflop(d: int, hidden: tuple[int, int], batch: int, m: int) -> float:
+    """CRR's seed-step counted by hand from its passes (`models.crr`), matmuls at 2 FLOP per
+    multiply-add: a pass of r rows through an MLP d → h1 → h2 → k is 2r(d·h1 + h1·h2 + h2·k); a
+    backward pass computes each layer's weight gradient and, but for the first (the data needs
+    none), its input gradient, each as much as the layer's forward."""
+    h1, h2 = hidden
+
+    def fwd(d_in, k):
+        return 2 * (d_in * h1 + h1 * h2 + h2 * k)
+
+    def bwd(d_in, k):
+        return 2 * (d_in * h1 + 2 * (h1 * h2 + h2 * k))
+
+    actor, critic = (d, 2), (d + 1, 1)
+    per_row = (fwd(*actor) + 2 * fwd(*critic)  # target: π(s') and both target twins at (s', a')
+               + 2 * (fwd(*critic) + bwd(*critic))  # the twins' TD loss
+               + fwd(*actor) + bwd(*actor)  # the actor's weighted log-likelihood
+               + (1 + m) * 2 * fwd(*critic))  # the advantage: both twins at the data's and m policy actions
+    return per_row * batch / 1e9
+
+
+@pytest.mark.parametrize("seeds,hidden,batch,m", [(1, (256, 256), 256, 4), (3, (32, 16), 64, 2)])
+def test_the_flop_count_is_crrs_passes_and_the_same_for_every_seed(seeds, hidden, batch, m):
+    """The counter sees exactly the matmuls the update's passes do, and an ensemble of any size
+    does per seed what one seed does alone: nothing is computed twice or thrown away."""
+    from models.crr import CRR, CRRConfig
+
+    data = tensor_data(standardise(bench_data(1_000)))
+    cfg = CRRConfig(seeds=tuple(range(seeds)), hidden=hidden, batch_size=batch, n_action_samples=m)
+    assert seed_step_gflop(CRR, cfg, data) == pytest.approx(_crr_gflop(len(F.STATE_NAMES), hidden, batch, m), rel=1e-9)
+
+
+def test_bcqs_flop_count_per_seed_does_not_grow_with_the_ensemble():
+    from models.bcq import BCQ, BCQConfig
+
+    data = tensor_data(standardise(bench_data(1_000)))
+    one, three = (seed_step_gflop(BCQ, BCQConfig(seeds=tuple(range(n)), hidden=(32, 32), batch_size=64), data)
+                  for n in (1, 3))
+    assert one > 0 and three == pytest.approx(one, rel=1e-9)
+
+
+def test_near_hardware_figures():
+    out = near_hardware(seed_steps_per_s=50.0, gflop=0.8, matmul_gflops=80.0, d3rlpy_steps_per_s=40.0)
+    assert out == {"matmul_gflops": 80.0, "achieved_gflops": 40.0, "hardware_fraction": 0.5,
+                   "ceiling_seed_steps_per_s": 100.0, "ceiling_ratio": 2.5}
+    assert near_hardware(0.123456, 0.001, 12.3456, None)["achieved_gflops"] == 0.0001235  # significant digits
+    assert near_hardware(50.0, 0.8, 80.0, None)["ceiling_ratio"] is None
 
 
 def test_bf16_is_timed_where_it_is_the_default(monkeypatch):
@@ -76,6 +131,11 @@ def test_side_by_side_with_d3rlpy(algo):
     res = bench_train(algo, **TINY, d3rlpy=True)
     assert res["d3rlpy"] == "2.8.1" and res["d3rlpy_skipped"] is None and res["d3rlpy_steps_per_s"] > 0
     assert res["ratio"] == pytest.approx(res["seed_steps_per_s"] / res["d3rlpy_steps_per_s"], rel=0.01, abs=0.006)  # rounded to 2 decimals
+    # the two sides do the same work, to within what each leaves out (ours: the critics' weight
+    # gradients in an actor loss through them, d3rlpy's: nothing of the kind)
+    assert res["gflop_per_seed_step"] == pytest.approx(res["d3rlpy_gflop_per_step"], rel=0.15)
+    assert res["ceiling_ratio"] == pytest.approx(res["by_precision"][res["precision"]]["ceiling_seed_steps_per_s"]
+                                                 / res["d3rlpy_steps_per_s"], rel=0.02)
 
 
 def test_tuning_generation_benchmark_times_the_same_trials_both_ways():
