@@ -15,7 +15,7 @@ import numpy as np
 import torch
 
 from models.data import Sampler, TensorData
-from models.hardware import resolve_device
+from models.hardware import resolve_device, reuse_freed_memory
 from models.inputs import NetworkInput
 from models.optim import MemberAdam
 
@@ -122,6 +122,7 @@ class Algorithm:
         self.precision = precision
         if torch.get_num_threads() != TORCH_THREADS:
             torch.set_num_threads(TORCH_THREADS)
+        reuse_freed_memory()
         self.config = config
         self.inputs = inputs
         self.features = inputs.features

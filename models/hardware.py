@@ -3,6 +3,7 @@ device has it in hardware) and the facts a speed figure or a model card records 
 
 from __future__ import annotations
 
+import ctypes
 import functools
 import os
 import platform
@@ -53,6 +54,35 @@ def precision_for(cls, precision: str | None = None, device: str | torch.device 
     """`precision` (default `default_precision(device)`) where `cls` trains in it, else fp32."""
     wanted = precision or default_precision(device)
     return wanted if wanted in cls.precisions else "fp32"
+
+
+#: glibc's mallopt parameters (malloc.h) and the values training sets (`reuse_freed_memory`).
+_M_TRIM_THRESHOLD, _M_MMAP_THRESHOLD = -1, -3
+#: Allocations up to this come from the heap, not from fresh mmaps: every activation and gradient of
+#: an update (the largest, a tuning generation's 64 critic members over a batch, about 17 MB), and
+#: glibc's own ceiling for the setting.
+MMAP_THRESHOLD = 32 << 20
+#: Freed heap kept for the next step's tensors up to this, instead of handed back to the kernel.
+TRIM_THRESHOLD = 256 << 20
+
+
+@functools.cache
+def reuse_freed_memory() -> bool:
+    """Keep freed tensors' memory in the process for the next step, where glibc's malloc (adapting its
+    thresholds to the frees it sees) hands part of each step's activations back to the kernel and
+    faults them in again, zeroed, at the next: 1,500-2,000 page faults per 5-seed CRR step and
+    4,000-8,000 per BCQ step, 0.35-1.5 s of system time per 60 steps, measured on an AMD EPYC; with
+    these thresholds 10-50 faults and none of that time. What PyTorch's CPU tuning guides get with
+    jemalloc or tcmalloc, without another allocator to install. Returns whether it was set: not
+    where the C library has no `mallopt` (not glibc) or the user set glibc's MALLOC_*_ variables."""
+    if any(name in os.environ for name in ("MALLOC_MMAP_THRESHOLD_", "MALLOC_TRIM_THRESHOLD_")):
+        return False
+    try:
+        mallopt = ctypes.CDLL(None).mallopt  # the C library this process runs on
+    except (OSError, AttributeError):
+        return False
+    mallopt.argtypes, mallopt.restype = (ctypes.c_int, ctypes.c_int), ctypes.c_int
+    return bool(mallopt(_M_MMAP_THRESHOLD, MMAP_THRESHOLD)) and bool(mallopt(_M_TRIM_THRESHOLD, TRIM_THRESHOLD))
 
 
 def machine() -> dict:
