@@ -32,8 +32,16 @@ def native_bf16(device: str | torch.device = "cpu") -> bool:
         return torch.cuda.is_available() and torch.cuda.is_bf16_supported()
     if dev.type != "cpu":
         return False
-    probes = (getattr(torch.cpu, name, None) for name in ("_is_amx_tile_supported", "_is_avx512_bf16_supported"))
-    return any(probe is not None and probe() for probe in probes)
+    return bf16_unit() is not None
+
+
+def bf16_unit() -> str | None:
+    """Which of the CPU's units multiplies bfloat16: "amx", "avx512_bf16", or None (emulated)."""
+    for unit, probe in (("amx", "_is_amx_tile_supported"), ("avx512_bf16", "_is_avx512_bf16_supported")):
+        found = getattr(torch.cpu, probe, None)
+        if found is not None and found():
+            return unit
+    return None
 
 
 def default_precision(device: str | torch.device = "cpu") -> str:
@@ -87,9 +95,13 @@ def reuse_freed_memory() -> bool:
 
 def machine() -> dict:
     """What a speed figure was measured on or a card trained on: the CPU's model, its cores, whether
-    it has bf16 in hardware (which decides the default precision and most of the figures), torch's
-    threads."""
-    return {"cpu": _cpu_model(), "cpus": os.cpu_count(), "native_bf16": native_bf16("cpu"),
+    it has bf16 in hardware (which decides the default precision and most of the figures) and in
+    which unit, the vector width torch's kernels use, torch's threads. The unit and the width tell
+    CPUs apart that share a model name ("AMD EPYC" is both an AVX2-only Zen 3 and a Zen 4 with
+    AVX-512 BF16)."""
+    unit = bf16_unit()
+    return {"cpu": _cpu_model(), "cpus": os.cpu_count(), "native_bf16": unit is not None, "bf16_unit": unit,
+            "cpu_capability": torch.backends.cpu.get_cpu_capability(),
             "threads": torch.get_num_threads(), "torch": torch.__version__}
 
 

@@ -7,7 +7,7 @@ import pytest
 import torch
 
 from models import algorithm_class
-from models.hardware import PRECISION_ENV, default_precision, native_bf16, precision_for
+from models.hardware import PRECISION_ENV, bf16_unit, default_precision, machine, native_bf16, precision_for
 
 
 def test_the_default_follows_the_hardware(monkeypatch):
@@ -17,6 +17,16 @@ def test_the_default_follows_the_hardware(monkeypatch):
         monkeypatch.setattr(torch.cpu, "_is_amx_tile_supported", lambda flag=flag: flag)
         monkeypatch.setattr(torch.cpu, "_is_avx512_bf16_supported", lambda: False)
         assert native_bf16("cpu") is flag and default_precision("cpu") == expected
+
+
+def test_the_machine_record_names_the_bf16_unit_and_the_vector_width(monkeypatch):
+    here = machine()
+    assert here["bf16_unit"] == bf16_unit() and here["native_bf16"] is (here["bf16_unit"] is not None)
+    assert here["cpu_capability"] == torch.backends.cpu.get_cpu_capability()
+    for amx, avx512, unit in ((True, True, "amx"), (False, True, "avx512_bf16"), (False, False, None)):
+        monkeypatch.setattr(torch.cpu, "_is_amx_tile_supported", lambda amx=amx: amx)
+        monkeypatch.setattr(torch.cpu, "_is_avx512_bf16_supported", lambda avx512=avx512: avx512)
+        assert machine()["bf16_unit"] == unit and native_bf16("cpu") is (unit is not None)
 
 
 def test_the_environment_overrides_the_hardware_and_a_wrong_value_is_named(monkeypatch):
