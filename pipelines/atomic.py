@@ -57,11 +57,14 @@ def write_text_atomic(target: Path, text: str) -> Path:
 
 
 @contextlib.contextmanager
-def atomic_dir(target: Path) -> Iterator[Path]:
+def atomic_dir(target: Path, first_wins: bool = False) -> Iterator[Path]:
     """Yield a temporary folder beside `target`; it replaces `target` as a whole on success.
 
     Used for outputs made of several files (a drop, a SUMO network) so that either all of
-    them appear or none does.
+    them appear or none does. `first_wins` is for a folder named by its content (a cache): when
+    another process published `target` while this one built it, that copy is as good as this one,
+    so this one is dropped instead of replacing it (two training workers built the same network at
+    once, and the slower one's rename failed with "Directory not empty").
     """
     target = Path(target)
     target.parent.mkdir(parents=True, exist_ok=True)
@@ -69,7 +72,13 @@ def atomic_dir(target: Path) -> Iterator[Path]:
     try:
         yield tmp
         os.chmod(tmp, 0o777 & ~_umask())
-        if target.exists():
+        if first_wins:
+            try:
+                os.rename(tmp, target)  # fails, atomically, where a non-empty target exists
+            except OSError:
+                if not target.is_dir():
+                    raise
+        elif target.exists():
             old = target.with_name(f".{target.name}.old-{os.getpid()}")
             os.replace(target, old)
             os.replace(tmp, target)

@@ -2,13 +2,18 @@
 
 from __future__ import annotations
 
+import multiprocessing
 import shutil
 import xml.etree.ElementTree as ET
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
 
 import numpy as np
 import pytest
 
 import pipelines.sites as sites
+from pipelines.atomic import atomic_dir
+from pipelines.paths import DataRoot
 from pipelines.sites.network import build_network, load_libsumo, network_key, sumo_binary
 
 
@@ -32,6 +37,30 @@ def test_network_is_cached_and_rebuilt_when_a_source_changes(site, session_root,
     assert network_key(site) != net.parent.name
     rebuilt = build_network(site, session_root)
     assert rebuilt != net and rebuilt.exists()
+
+
+def test_a_cache_folder_built_twice_at_once_keeps_the_first_copy_and_leaves_no_temporary(tmp_path):
+    target = tmp_path / "cache" / "key"
+    with atomic_dir(target, first_wins=True) as slow:
+        (slow / "net.xml").write_text("slow")
+        with atomic_dir(target, first_wins=True) as fast:  # another process, done first
+            (fast / "net.xml").write_text("fast")
+    assert (target / "net.xml").read_text() == "fast"
+    assert [p.name for p in target.parent.iterdir()] == ["key"]
+    with atomic_dir(target) as replacing:  # an ordinary output replaces what was there
+        (replacing / "net.xml").write_text("new")
+    assert (target / "net.xml").read_text() == "new"
+
+
+def _build_in_a_process(site_name: str, home: str) -> str:
+    return str(build_network(sites.get_site(site_name), DataRoot(Path(home))))
+
+
+def test_two_processes_building_the_network_at_once_both_get_it(site, tmp_path):
+    with ProcessPoolExecutor(2, mp_context=multiprocessing.get_context("spawn")) as pool:
+        nets = list(pool.map(_build_in_a_process, [site.name] * 2, [str(tmp_path)] * 2))
+    assert nets[0] == nets[1] and Path(nets[0]).stat().st_size > 0
+    assert [p.name for p in Path(nets[0]).parent.parent.iterdir()] == [Path(nets[0]).parent.name]
 
 
 def test_network_matches_the_site_file(site, net):

@@ -85,7 +85,7 @@ def build_network(site: Site, root: DataRoot) -> Path:
     if net.exists():
         return net
     nod, edg, con, tll = network_sources(site)
-    with atomic_dir(target_dir) as tmp:
+    with atomic_dir(target_dir, first_wins=True) as tmp:  # named by its sources: any copy will do
         cmd = [
             sumo_binary("netconvert"),
             "--node-files", str(nod), "--edge-files", str(edg),

@@ -1,6 +1,7 @@
 """Training keeps freed memory for the next step (`models.hardware.reuse_freed_memory`): a real
 5-seed CRR step at the paper's sizes page-faults almost never once the heap has grown to its size
-(a few steps; about 0.2 faults per step after 10), where glibc's defaults fault its activations in
+(0.1 faults per step after 20 warm-up steps; after 10 it still grows on a Zen 4 EPYC, 96–128
+faults per step), where glibc's defaults fault its activations in
 again at every step. Each side runs in its own process (malloc's settings are the
 process's), the faults counted by the kernel (ru_minflt)."""
 
@@ -31,7 +32,7 @@ print(json.dumps({"faults_per_step": (resource.getrusage(resource.RUSAGE_SELF).r
 """
 
 
-def _faults_per_step(mode: str, warmup: int = 10, steps: int = 10) -> float:
+def _faults_per_step(mode: str, warmup: int = 20, steps: int = 20) -> float:
     out = subprocess.run([sys.executable, "-c", SCRIPT, mode, str(warmup), str(steps)], capture_output=True, text=True,
                          check=True)
     return json.loads(out.stdout.strip().splitlines()[-1])["faults_per_step"]
