@@ -27,8 +27,9 @@ same computation alone as in any ensemble, so the ensemble stays its lone member
 A layer with one output (a critic's value, BCQ's decoded or perturbed action) goes member by member
 through `addmm` in fp32 on the CPU, with or without gradients: batched matmuls with one output
 column fall on a slow kernel (measured, one thread, (10, 256, 256) × (10, 256, 1): the pass 0.82 →
-0.16 ms, its weight gradient 1.03 → 0.14 ms, its input gradient 0.69 → 0.23 ms; CRR 1.06-1.14x and
-BCQ 1.04-1.09x seed-steps/s in A/B runs, one BCQ run of five 0.93x).
+0.16 ms, its weight gradient 1.03 → 0.14 ms, its input gradient 0.69 → 0.23 ms; CRR 1.02-1.12x and
+BCQ 0.94-1.05x seed-steps/s, pairwise medians of A/B runs in one process). Under bf16 autocast the
+batched kernel is the faster one and is kept.
 """
 
 from __future__ import annotations

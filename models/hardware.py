@@ -78,11 +78,10 @@ TRIM_THRESHOLD = 256 << 20
 def reuse_freed_memory() -> bool:
     """Keep freed tensors' memory in the process for the next step, where glibc's malloc (adapting its
     thresholds to the frees it sees) hands part of each step's activations back to the kernel and
-    faults them in again, zeroed, at the next: 1,500-2,000 page faults per 5-seed CRR step and
-    4,000-8,000 per BCQ step, 0.35-1.5 s of system time per 60 steps, measured on an AMD EPYC; with
-    these thresholds 10-50 faults and none of that time. What PyTorch's CPU tuning guides get with
-    jemalloc or tcmalloc, without another allocator to install. Returns whether it was set: not
-    where the C library has no `mallopt` (not glibc) or the user set glibc's MALLOC_*_ variables."""
+    faults them in again, zeroed, at the next (the figures before and after: README "Benchmarks").
+    What PyTorch's CPU tuning guides get with jemalloc or tcmalloc, without another allocator to
+    install. Returns whether it was set: not where the C library has no `mallopt` (not glibc) or the
+    user set glibc's MALLOC_*_ variables."""
     if any(name in os.environ for name in ("MALLOC_MMAP_THRESHOLD_", "MALLOC_TRIM_THRESHOLD_")):
         return False
     try:

@@ -57,6 +57,8 @@ def _build_in_a_process(site_name: str, home: str) -> str:
 
 
 def test_two_processes_building_the_network_at_once_both_get_it(site, tmp_path):
+    # The end state with real netconvert runs; the interleaving that failed (the other copy published
+    # first) is rare here and is the test above's, made certain.
     with ProcessPoolExecutor(2, mp_context=multiprocessing.get_context("spawn")) as pool:
         nets = list(pool.map(_build_in_a_process, [site.name] * 2, [str(tmp_path)] * 2))
     assert nets[0] == nets[1] and Path(nets[0]).stat().st_size > 0

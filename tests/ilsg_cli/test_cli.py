@@ -150,3 +150,5 @@ def test_tune_runs_and_resumes_the_study_on_the_lake_dataset(small_drop, tmp_pat
     assert card["dataset_id"] and card["drops"]["small"]["trajectories.csv"]
     assert card["precision"] == default_precision()  # bf16 only where this machine has it in hardware
     assert card["machine"]["native_bf16"] == native_bf16("cpu") and card["machine"]["cpu"]
+    assert (card["machine"]["bf16_unit"] is not None) == card["machine"]["native_bf16"]
+    assert card["machine"]["cpu_capability"]

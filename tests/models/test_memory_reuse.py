@@ -42,7 +42,7 @@ def _faults_per_step(mode: str, warmup: int = 20, steps: int = 20) -> float:
 def test_a_training_step_reuses_freed_memory_instead_of_faulting_it_in():
     on, off = _faults_per_step("on"), _faults_per_step("off")
     assert on < 100, f"{on} page faults per step with freed memory kept"
-    assert off > on  # glibc's defaults: 1,500-2,000 per step measured on an AMD EPYC
+    assert off > on  # glibc's defaults: 1,300-3,000 per step measured on AMD EPYCs
 
 
 def test_it_is_set_once_and_leaves_a_users_own_malloc_settings(monkeypatch):
@@ -53,4 +53,6 @@ def test_it_is_set_once_and_leaves_a_users_own_malloc_settings(monkeypatch):
     assert hardware.reuse_freed_memory() is False
     hardware.reuse_freed_memory.cache_clear()
     monkeypatch.delenv("MALLOC_TRIM_THRESHOLD_")
+    assert hardware.reuse_freed_memory() is (platform.libc_ver()[0] == "glibc")
+    monkeypatch.setenv("MALLOC_TRIM_THRESHOLD_", "1000000")  # once set, later calls do not set it again
     assert hardware.reuse_freed_memory() is (platform.libc_ver()[0] == "glibc")
