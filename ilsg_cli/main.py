@@ -456,7 +456,8 @@ def _print_e1(root: DataRoot) -> None:
 @click.option("--json", "as_json", is_flag=True, help="The criteria as JSON.")
 def drive_check(as_json: bool) -> None:
     """Whether E1's learned policies drive: reached share, zone travel time against IDM's, collisions,
-    out-of-support share, CRR's jerk and near-miss rate against IDM's; exit 1 when one fails."""
+    the share the safety law cut, out-of-support share, CRR's jerk and near-miss rate against IDM's;
+    exit 1 when one fails."""
     from pipelines.evaluation.acceptance import drive_checks, passed, render
     from warehouse.query import WarehouseError, canned, run_query
 

@@ -36,6 +36,10 @@ Controllers:
 - `ood_share`: share of a controller's decisions whose observation had a feature outside the
   policy's training support (clipped into it before the policy saw it); 0 for methods that were
   not learned or decide nothing (IDM, GLOSA), by definition;
+- `shield_share`: share of a controller's decisions whose acceleration the safety law cut by more
+  than `SHIELD_CUT_MPS2` for the leader or the signal (`harness.shield_cut`): how often the law,
+  not the controller, drove. A controller that floors it and lets the law brake for it at every
+  queue keeps a good TTC (the law's) and shows here; 0 for IDM and GLOSA, by definition;
 - decisions per second: controller decisions per second of controller time.
 Mean, standard deviation and coefficient of variation (CV = std / mean) as in Table 4.
 
@@ -54,6 +58,9 @@ TTC_CAP_S = 30.0
 HEADWAY_CAP_S = 10.0
 EMERGENCY_DECEL = 4.5
 STOP_SPEED = 0.1
+#: A cut of the safety law worth counting (m/s²): about what a passenger notices as a change of
+#: acceleration, well above the rounding of a command that only grazes the law's bound.
+SHIELD_CUT_MPS2 = 0.5
 NEAR_MISS_S = {"2s": 2.0, "05s": 0.5}
 #: A vehicle whose last step on the approach was this close to the stop line reached it
 #: (at 14 m/s a vehicle covers 7 m per 0.5 s step).
@@ -137,6 +144,8 @@ def summarize(steps: pl.DataFrame, vehicles: pl.DataFrame, collisions: pl.DataFr
         (pl.col("a") < -EMERGENCY_DECEL - 1e-6).sum().alias("emergency_braking"),
         pl.when(controlled > 0).then((pl.col("ood") & pl.col("controlled")).sum() / controlled)
         .otherwise(0.0).alias("ood_share"),
+        pl.when(controlled > 0).then((pl.col("controlled") & (pl.col("shield_cut") > SHIELD_CUT_MPS2)).sum()
+                                     / controlled).otherwise(0.0).alias("shield_share"),
     )
     veh = vehicle_table(steps, vehicles, episodes).group_by(by).agg(
         pl.col("entered").sum().alias("entered"),
@@ -160,7 +169,7 @@ def summarize(steps: pl.DataFrame, vehicles: pl.DataFrame, collisions: pl.DataFr
              .group_by(by).agg((pl.col("evaluated_s").sum() / 3600.0).alias("_hours")))
     out = (veh.join(per, on=by, how="full", coalesce=True).join(hours, on=by, how="left")
            .with_columns(pl.col("vehicle_steps").fill_null(0), pl.col("vehicles").fill_null(0),
-                         pl.col("ood_share").fill_null(0.0),
+                         pl.col("ood_share").fill_null(0.0), pl.col("shield_share").fill_null(0.0),
                          (pl.col("reached") / pl.col("_hours")).alias("throughput_veh_per_h"))
            .drop("_hours"))
     coll = _collisions(steps, collisions, by)

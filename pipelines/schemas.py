@@ -215,6 +215,9 @@ class EvaluationSteps(_EpisodeKeys):
     leader_id: str = pa.Field(nullable=True)
     controlled: bool
     ood: bool
+    #: m/s² the safety law took off the controller's acceleration for the leader or the signal
+    #: (`harness.shield_cut`); 0 where it took nothing or no controller decided.
+    shield_cut: float = pa.Field(ge=0)
 
     class Config:
         strict = True
@@ -265,6 +268,7 @@ class _Metrics(pa.DataFrameModel):
     near_miss_05s_all_steps: float = pa.Field(nullable=True, ge=0, le=1)
     emergency_braking: pl.UInt32 = pa.Field(nullable=True)
     ood_share: float = pa.Field(ge=0, le=1)
+    shield_share: float = pa.Field(ge=0, le=1)
     throughput_veh_per_h: float = pa.Field(nullable=True, ge=0)
     collisions: pl.UInt32
     decisions_per_s: float = pa.Field(nullable=True)

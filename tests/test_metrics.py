@@ -13,10 +13,10 @@ WINDOW = {"warmup_s": 9.5, "duration_s": 100.0, "step_s": 0.5, "zone_start_m": 3
 KEYS = {"mpr": 1.0, "volume": "medium", "variant": "default", "fault": "none"}
 
 
-def _row(method, seed, veh, t, d, v=10.0, jerk=0.0, ttc=None, controlled=True, ood=False):
+def _row(method, seed, veh, t, d, v=10.0, jerk=0.0, ttc=None, controlled=True, ood=False, shield_cut=0.0):
     return {"eval_id": f"{method}{seed}", "method": method, "seed": seed, **KEYS, "veh_id": veh, "is_cav": True,
             "t_s": t, "d": d, "v": v, "a": 0.0, "jerk": jerk, "gap": None, "ttc": ttc, "time_headway": None,
-            "controlled": controlled, "ood": ood}
+            "controlled": controlled, "ood": ood, "shield_cut": shield_cut}
 
 
 def _vehicle(method, seed, veh, depart, zone=None, line=None):
@@ -131,3 +131,17 @@ def test_ood_share_is_the_share_of_decisions_out_of_support():
     for r in steps:
         r["controlled"], r["ood"] = False, False
     assert _summary(steps, vehicles)["ood_share"].to_list() == [0.0]
+
+
+def test_shield_share_counts_the_decisions_the_safety_law_cut_by_more_than_the_threshold():
+    steps, vehicles = _episode("a", 0)
+    cut = metrics.SHIELD_CUT_MPS2
+    for r, c in zip(steps[:8], [cut + 0.01, 2.6, 7.1, cut + 1e-3, cut, cut - 0.2, 0.05, 3.0]):
+        r["shield_cut"] = c
+    steps[7]["controlled"] = False  # the law never overrides a step nobody decided; it does not count
+    out = _summary(steps, vehicles).row(0, named=True)
+    # Four cuts above the threshold; one at it, two below and one undecided do not count.
+    assert out["shield_share"] == pytest.approx(4 / (len(steps) - 1))
+    for r in steps:
+        r["controlled"] = False
+    assert _summary(steps, vehicles)["shield_share"].to_list() == [0.0]

@@ -6,6 +6,9 @@ For each learned method (CRR, BC, BCQ, TD3), beside plain IDM in the same runs:
   `REACHED_MARGIN` below IDM's;
 - they do not creep: the zone travel time at most `TRAVEL_TIME_RATIO` × IDM's;
 - no collision;
+- it drives, not the safety law: `shield_share` ≤ `SHIELD_MAX` (the share of its decisions the law
+  v = min(a, a_IDM) cut by more than `metrics.SHIELD_CUT_MPS2`; a policy that floors it and lets
+  the law brake at every queue has the law's TTC, not its own);
 - an offline policy stays in its data: `ood_share` ≤ `OOD_MAX`;
 and CRR, the paper's method, is no worse than IDM on mean jerk and on the near-miss rate (TTC < 2 s).
 A policy that stalls fails here whatever its TTC. This is a check of results, not a timed test:
@@ -23,6 +26,9 @@ REACHED_MIN = 0.95
 REACHED_MARGIN = 0.02
 TRAVEL_TIME_RATIO = 1.25
 OOD_MAX = 0.05
+#: At most one decision in ten overridden by the safety law (MPC, a model of the same road, needs
+#: it for about 2 % on the quick run; plain IDM never, as the law is its own response).
+SHIELD_MAX = 0.10
 #: CRR against IDM: these may not be higher than IDM's.
 CRR_NOT_WORSE = ("jerk_mean", "near_miss_2s")
 
@@ -56,6 +62,8 @@ def drive_checks(e1: pl.DataFrame) -> dict[str, list[dict]]:
                    and tt <= TRAVEL_TIME_RATIO * idm["travel_time_mean"] + 1e-9),
             _check("collisions", r.get("collisions"), 0, r.get("collisions") == 0),
         ]
+        shield = r.get("shield_share")
+        checks.append(_check("shield_share", shield, SHIELD_MAX, shield is not None and shield <= SHIELD_MAX))
         if m in OFFLINE:
             ood = r.get("ood_share")
             checks.append(_check("ood_share", ood, OOD_MAX, ood is not None and ood <= OOD_MAX))

@@ -32,7 +32,8 @@ from pipelines.worker_process import start_worker
 KEY_DTYPES = {"eval_id": pl.String, "method": pl.String, "mpr": pl.Float64, "volume": pl.String, "seed": pl.Int64,
               "variant": pl.String, "fault": pl.String}
 STEP_COLUMNS = ["eval_id", "method", "mpr", "volume", "seed", "variant", "fault", "veh_id", "is_cav", "t_s",
-                "lane", "d", "v", "a", "jerk", "gap", "ttc", "time_headway", "phase", "leader_id", "controlled", "ood"]
+                "lane", "d", "v", "a", "jerk", "gap", "ttc", "time_headway", "phase", "leader_id", "controlled", "ood",
+                "shield_cut"]
 
 
 @dataclass(frozen=True)

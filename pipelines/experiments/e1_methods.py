@@ -16,7 +16,7 @@ from pipelines.reports import parts, plots
 from pipelines.reports.document import Builder, Experiment as Results, Section
 from pipelines.reports.paper import PAPER_TEXT_CRR, PAPER_TEXT_RULE_BASED
 from pipelines.reports.tables import fmt, fmt_ci, markdown_table, method_table
-from pipelines.metrics import TTC_CAP_S
+from pipelines.metrics import SHIELD_CUT_MPS2, TTC_CAP_S
 
 NAME = "e1_methods"
 #: Time–distance diagrams: how many vehicles of one lane, entering one after another, are drawn.
@@ -101,14 +101,16 @@ def _sample_trajectories(steps: pl.DataFrame, names: list[str]) -> tuple[dict, d
 
 
 _T4_COLUMNS = [("reached_line_share", "reached line", True), ("travel_time_mean", "zone travel time [s]", True),
-               ("stopped_share", "stopped > 1 cycle", False), ("ood_share", "out of support", True),
+               ("stopped_share", "stopped > 1 cycle", False), ("stops_mean", "stops / CAV", True),
+               ("ood_share", "out of support", True), ("shield_share", "cut by the safety law", True),
                ("ttc_mean", "TTC mean [s]", True), ("ttc_std", "TTC std", False), ("ttc_cv", "TTC CV", False),
                ("jerk_mean", "jerk mean [m/s³]", True), ("jerk_std", "jerk std", False), ("jerk_cv", "jerk CV", False),
                ("time_headway_mean", "TH mean [s]", True), ("time_headway_std", "TH std", False),
                ("time_headway_cv", "TH CV", False), ("near_miss_2s", "near-miss TTC<2 s", True),
                ("near_miss_05s", "near-miss TTC<0.5 s", True), ("collisions", "collisions / episode", True)]
 #: Shares shown as percentages.
-_PERCENT = ("near_miss", "reached_line_share", "stopped_share", "ood_share", "_cap_share", "censored_share")
+_PERCENT = ("near_miss", "reached_line_share", "stopped_share", "ood_share", "shield_share", "_cap_share",
+            "censored_share")
 
 
 def _t4_format(m: str) -> tuple[int, bool]:
@@ -126,8 +128,9 @@ def _table4_markdown(table: pl.DataFrame) -> str:
         if r.get("paper_ttc_mean") is not None:
             rows.append([r["method"], "paper", "–", *[fmt(r.get(f"paper_{m}"), *_t4_format(m)) for m, _, _ in _T4_COLUMNS]])
     return ("**Table 4 — ours (mean over seeds [95 % t-interval]) beside the paper's values.** "
-            "The first four columns say whether a method drives at all — read them first: a vehicle that "
-            "stalls has no conflicts, so its safety columns look excellent. Intervals are shown for the means, "
+            "The first six columns say whether a method drives at all, and on its own — read them first: a vehicle "
+            "that stalls has no conflicts, so its safety columns look excellent, and one the safety law brakes for "
+            "has the law's TTC, not its own. Intervals are shown for the means, "
             "rates, collisions and travel time; the CSV holds them for every column, with the near-miss rates "
             "over all steps and the shares the TTC cap touched.\n\n" + markdown_table(header, rows))
 
@@ -143,7 +146,10 @@ def _table4_notes() -> str:
         "time in the zone of every CAV that entered it after the warm-up, a CAV still there at the end "
         "counting with its time so far; *stopped > 1 cycle*: the share that stood still longer than one "
         "cycle; *out of support*: the share of decisions with a feature outside the policy's training range "
-        "(clipped into it; 0 for methods that were not learned). Near-miss rates are shares of the steps "
+        "(clipped into it; 0 for methods that were not learned); *stops / CAV*: times a CAV in the zone came to "
+        "a standstill (v < 0.1 m/s) after moving; *cut by the safety law*: the share of the controller's decisions "
+        f"whose acceleration the law v = min(a, a_IDM) lowered by more than {SHIELD_CUT_MPS2:g} m/s² for the leader or "
+        "the signal (0 for IDM and GLOSA, which the law does not override). Near-miss rates are shares of the steps "
         f"where TTC is defined (closing on a leader), as the paper's Table 4 must be read; TTC above "
         f"{TTC_CAP_S:g} s counts as {TTC_CAP_S:g} s (`ttc_cap_share` in the CSV). The paper's values (its Table 4) come from its own network, "
         "demand and the real CitySim data, so they are a reference point, not a target. The paper's text "

@@ -41,7 +41,7 @@ def report(exp_dir: Path, out_dir: Path, report_dir: Path | None = None) -> Sect
     exp = Results.open(exp_dir)
     b = Builder(exp.name, "E2 — mixed traffic: MPR × volume, CAV vs HDV (Figs. 8–9)", out_dir, report_dir, exp.gaps)
     b.text(parts.run_summary(exp))
-    steps = exp.read("steps", [*metrics.KEYS, "veh_id", "is_cav", "t_s", "d", "v", "a", "controlled", "ood", *parts.SAFETY])
+    steps = exp.read("steps", [*metrics.KEYS, "veh_id", "is_cav", "t_s", "d", "v", "a", "controlled", "ood", "shield_cut", *parts.SAFETY])
     if steps is None or steps.height == 0:
         if steps is not None:
             b.gap("steps.parquet is empty: no curves")

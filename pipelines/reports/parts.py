@@ -88,12 +88,14 @@ def one_seed_note(table: pl.DataFrame, b: Builder, what: str) -> None:
 
 
 
-DRIVING_HEADER = ["reached line", "zone travel time [s]", "out of support"]
+DRIVING_HEADER = ["reached line", "zone travel time [s]", "out of support", "cut by the safety law"]
 
 
 def driving_cells(r: dict) -> list[str]:
-    """Whether the policy drives: reached share, zone travel time, out-of-support share."""
-    return [fmt_ci(r, "reached_line_share", 3, True), fmt_ci(r, "travel_time_mean", 1), fmt_ci(r, "ood_share", 3, True)]
+    """Whether the policy drives, and on its own: reached share, zone travel time, out-of-support
+    share, the share of decisions the safety law cut (`metrics.shield_share`)."""
+    return [fmt_ci(r, "reached_line_share", 3, True), fmt_ci(r, "travel_time_mean", 1), fmt_ci(r, "ood_share", 3, True),
+            fmt_ci(r, "shield_share", 3, True)]
 
 
 def signed_pct(x) -> str:

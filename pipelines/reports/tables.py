@@ -18,9 +18,9 @@ from pipelines.methods import METHODS
 from pipelines.reports.paper import PAPER_TABLE4, PAPER_TABLE5
 from pipelines.stats import t_quantile_975
 
-#: Whether a method drives at all (`pipelines.metrics`): read before any safety number, since a
-#: stalled vehicle has no conflicts.
-DRIVING_METRICS = ["reached_line_share", "travel_time_mean", "stopped_share", "ood_share"]
+#: Whether a method drives at all, and on its own (`pipelines.metrics`): read before any safety
+#: number, since a stalled vehicle has no conflicts and one the safety law brakes for has the law's.
+DRIVING_METRICS = ["reached_line_share", "travel_time_mean", "stopped_share", "stops_mean", "ood_share", "shield_share"]
 #: Table 4's columns, as `pipelines.metrics` names them, plus collisions, the driving metrics, the
 #: near-miss rates over all steps and the share of TTC values the cap touched.
 TABLE4_METRICS = [*DRIVING_METRICS, "ttc_mean", "ttc_std", "ttc_cv", "jerk_mean", "jerk_std", "jerk_cv",

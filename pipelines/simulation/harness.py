@@ -11,8 +11,9 @@ the law that never lets a CAV drive faster than SUMO's own IDM would. The contro
 over where it enters the control zone (`ScenarioConfig.zone_start`, the data's support): before
 that SUMO's IDM drives it. A CAV is released to SUMO (`setSpeed(-1)`) once it leaves the study
 approach. Only vehicle-steps inside the zone are recorded, so every method is measured over the
-same stretch; `controlled` marks the steps a controller decided and `ood` those whose observation
-lay outside the policy's training support (`Controller.out_of_support`).
+same stretch; `controlled` marks the steps a controller decided, `ood` those whose observation
+lay outside the policy's training support (`Controller.out_of_support`), and `shield_cut` how
+much the law lowered the controller's acceleration for its leader or the signal (`shield_cut`).
 """
 
 from __future__ import annotations
@@ -247,6 +248,16 @@ def shield_speeds(traci, veh_ids, obs, facts, accel, state_letter: str, step_s: 
     return v_cmd, a_idm
 
 
+def shield_cut(accel, a_idm: np.ndarray, v: np.ndarray, step_s: float) -> np.ndarray:
+    """How much the safety law lowered each commanded acceleration (m/s², ≥ 0) for the leader or
+    the signal: the command, after the action bounds and the speed limit, less the IDM bound. A
+    command the speed limit alone capped, or one braking harder than to a standstill, was not cut.
+    A policy that drives only because the law brakes for it shows here, whatever its TTC."""
+    v_max = IDM_PARAMS["maxSpeed"]
+    wanted = np.minimum(F.clip_action(np.asarray(accel, dtype=float)), (v_max - np.asarray(v)) / step_s)
+    return np.maximum(wanted - a_idm, 0.0)
+
+
 def sumo_command(net: Path, routes: Path, scn: ScenarioConfig, glosa: bool = False,
                  ssm_file: Path | None = None) -> list[str]:
     """The SUMO command line of a scenario (also what the benchmark runs as plain `sumo`)."""
@@ -306,6 +317,7 @@ class _Recording:
         self.floats = np.empty((len(self.FLOATS), capacity))
         self.lane = np.empty(capacity, dtype=np.int64)
         self.flags = np.empty((3, capacity), dtype=bool)  # has_leader, controlled, ood
+        self.cut = np.empty(capacity)  # shield_cut
         self.veh_id: list[str] = []
         self.leader_id: list[str | None] = []
         self.step_t: list[float] = []
@@ -316,14 +328,14 @@ class _Recording:
         if self.n + rows <= len(self.lane):
             return
         size = max(2 * len(self.lane), self.n + rows)
-        for name in ("floats", "lane", "flags"):
+        for name in ("floats", "lane", "flags", "cut"):
             old = getattr(self, name)
             new = np.empty((*old.shape[:-1], size), dtype=old.dtype)
             new[..., : self.n] = old[..., : self.n]
             setattr(self, name, new)
 
     def add(self, t: float, phase: str, veh_ids, leader_ids, block: np.ndarray, lanes, decided: np.ndarray,
-            ood: np.ndarray) -> None:
+            ood: np.ndarray, cut: np.ndarray) -> None:
         """One step's rows: `block` is `_observe`'s value block (or its in-zone columns)."""
         rows = block.shape[1]
         self._reserve(rows)
@@ -332,6 +344,7 @@ class _Recording:
         self.flags[0, start:end] = block[_HAS]
         self.flags[1, start:end] = decided
         self.flags[2, start:end] = ood
+        self.cut[start:end] = cut
         self.lane[start:end] = lanes
         self.veh_id.extend(veh_ids)
         self.leader_id.extend(leader_ids)
@@ -354,15 +367,17 @@ class _Recording:
                 pl.Series(np.repeat(np.arange(len(counts)), counts), dtype=pl.UInt32)),
             "controlled": pl.Series(self.flags[1, :n], dtype=pl.Boolean),
             "ood": pl.Series(self.flags[2, :n], dtype=pl.Boolean),
+            "shield_cut": pl.Series(self.cut[:n], dtype=pl.Float64),
         }
         return {k: out[k] for k in _STEP_COLUMNS}
 
 
-#: `decided` and `ood` of a step without a decision (the recording broadcasts it).
+#: `decided` and `ood` of a step without a decision, and its `shield_cut` (the recording broadcasts them).
 _NONE = np.zeros(1, dtype=bool)
+_NO_CUT = np.zeros(1)
 
 _STEP_COLUMNS = ("veh_id", "t_s", "lane", "d", "v", "a", "gap", "v_leader", "has_leader", "leader_id", "phase",
-                 "controlled", "ood")
+                 "controlled", "ood", "shield_cut")
 
 
 def _loop(traci, site, scn, controller, fault_model, demand, method) -> EpisodeResult:
@@ -441,6 +456,7 @@ def _loop(traci, site, scn, controller, fault_model, demand, method) -> EpisodeR
                 entered[vid] = t
         n = len(on_approach)
         decided = ood = _NONE
+        cut = _NO_CUT
         if controller.external:
             cav = [z and kinds.get(vid, False) for vid, z in zip(on_approach, zone_list)]
             if any(cav):
@@ -458,7 +474,9 @@ def _loop(traci, site, scn, controller, fault_model, demand, method) -> EpisodeR
                 leaders = facts["leader_id"]
                 cav_facts = {"leader_id": [leaders[k] for k in cav_idx], "gap": block[_GAP, cav_idx],
                              "v_leader": block[_VL, cav_idx]}
-                v_cmd, _ = shield_speeds(traci, cav_ids, cav_obs, cav_facts, accel, letter, step_s)
+                v_cmd, a_idm = shield_speeds(traci, cav_ids, cav_obs, cav_facts, accel, letter, step_s)
+                cut = np.zeros(n)
+                cut[cav_idx] = shield_cut(accel, a_idm, cav_obs[:, _I["v"]], step_s)
                 controller.applied(cav_ids, (v_cmd - cav_obs[:, _I["v"]]) / step_s)
                 for vid, vc in zip(cav_ids, v_cmd.tolist()):
                     set_speed(vid, vc)
@@ -467,11 +485,12 @@ def _loop(traci, site, scn, controller, fault_model, demand, method) -> EpisodeR
             continue
         # Every method is measured over the same zone: only its vehicle-steps are recorded.
         if all(zone_list):
-            rec.add(t, letter, on_approach, facts["leader_id"], block, facts["lane"], decided, ood)
+            rec.add(t, letter, on_approach, facts["leader_id"], block, facts["lane"], decided, ood, cut)
         elif any(zone_list):
             rec.add(t, letter, compress(on_approach, zone_list), compress(facts["leader_id"], zone_list),
                     block[:, in_zone], list(compress(facts["lane"], zone_list)),
-                    decided if decided is _NONE else decided[in_zone], ood if ood is _NONE else ood[in_zone])
+                    decided if decided is _NONE else decided[in_zone], ood if ood is _NONE else ood[in_zone],
+                    cut if cut is _NO_CUT else cut[in_zone])
     steps_df = _steps_frame(rec.columns(), kinds, scn)
     ids = list(demand.study_departures)
     vehicles = pl.DataFrame({

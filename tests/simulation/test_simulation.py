@@ -182,3 +182,34 @@ def test_every_controller_passes_the_safety_fixture(site, session_root, tmp_path
         assert cav["a"].max() <= F.ACTION_HIGH + 1e-6 and cav["controlled"].all()
     else:
         assert not ep.steps["controlled"].any() and not ep.steps["ood"].any()
+
+
+def test_shield_cut_is_what_the_law_took_off_for_the_leader_or_the_signal():
+    from pipelines.simulation.harness import shield_cut
+
+    v_max, dt = IDM_PARAMS["maxSpeed"], 0.5
+    accel = np.array([2.6, 2.6, -1.0, 9.0, 2.6, -4.5])
+    a_idm = np.array([-3.0, 2.6, -2.0, 1.0, (v_max - 13.9) / dt, -4.5 * 0 - 1.0])
+    v = np.array([10.0, 10.0, 10.0, 10.0, 13.9, 0.2])
+    cut = shield_cut(accel, a_idm, v, dt)
+    # braked for a leader: 5.6 taken off; bound not binding; a cut of a brake command; an action
+    # clipped to its bound first (2.6 − 1.0); the speed limit alone, not the law's safety; braking
+    # harder than to a standstill (−4.5 against the bound −0.4 for v = 0.2) is not a cut.
+    assert cut == pytest.approx([5.6, 0.0, 1.0, 1.6, 0.0, 0.0])
+
+
+def test_the_law_cuts_an_adversary_that_floors_it_and_never_one_braking_at_the_limit(episodes, site, session_root):
+    from pipelines.metrics import SHIELD_CUT_MPS2
+
+    floored = episodes["constant:2.6"].steps
+    cav = floored.filter("controlled")
+    # +2.6 all the time: the law brakes for every queue and red; where the leader or the signal
+    # lets it, the command goes through.
+    assert (cav["shield_cut"] > SHIELD_CUT_MPS2).mean() > 0.3 and (cav["shield_cut"] == 0).any()
+    assert (floored.filter(~pl.col("controlled"))["shield_cut"] == 0).all()
+    assert (episodes["idm"].steps["shield_cut"] == 0).all()  # IDM decides nothing: the law never cuts
+    scn = ScenarioConfig(**{**SCN.as_dict(), "duration_s": 150.0})
+    # Braking at the law's own limit leaves it nothing to take off (at −1 m/s² it still brakes harder
+    # behind a slower leader: that is a cut).
+    braking = run_episode(site, scn, make_controller("constant:-4.5"), root=session_root).steps
+    assert braking.filter("controlled").height > 50 and (braking["shield_cut"] == 0).all()

@@ -1,9 +1,9 @@
 -- ablations: E3 (ablated MDPs) and E4 (reward weights) — per variant, the retrained CRR's version,
 -- its MDP variant and weights, and the controlled vehicles' metrics in the control zone (driving,
--- out-of-support share, safety) with 95 % t-intervals over seeds.
+-- out-of-support share, the share the safety law cut, safety) with 95 % t-intervals over seeds.
 SELECT s.experiment, s.variant, s.method, m.model_version, m.mdp_variant, m.w1, m.w2, m.w3, ci.seeds,
        s.reached_line_share, ci.reached_line_share_lo, ci.reached_line_share_hi, s.stopped_share,
-       s.ood_share, ci.ood_share_lo, ci.ood_share_hi,
+       s.ood_share, ci.ood_share_lo, ci.ood_share_hi, s.shield_share, ci.shield_share_lo, ci.shield_share_hi,
        s.ttc_mean, ci.ttc_mean_lo, ci.ttc_mean_hi, s.ttc_cv,
        s.jerk_mean, ci.jerk_mean_lo, ci.jerk_mean_hi, s.jerk_cv,
        s.time_headway_mean, s.near_miss_2s, s.near_miss_05s, s.collisions,

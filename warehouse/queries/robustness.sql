@@ -1,9 +1,9 @@
 -- robustness: E5, the paper's Table 5 — the champion under each communication fault (none, V2V
 -- loss, V2I loss, delay, packet loss, sensor noise): the controlled vehicles' driving (reached share,
--- zone travel time), out-of-support share and safety metrics.
+-- zone travel time), out-of-support share, the share the safety law cut and safety metrics.
 SELECT s.fault, s.method, f.config AS fault_config, ci.seeds,
        s.reached_line_share, ci.reached_line_share_lo, ci.reached_line_share_hi, s.stopped_share,
-       s.ood_share, ci.ood_share_lo, ci.ood_share_hi,
+       s.ood_share, ci.ood_share_lo, ci.ood_share_hi, s.shield_share, ci.shield_share_lo, ci.shield_share_hi,
        s.ttc_mean, ci.ttc_mean_lo, ci.ttc_mean_hi, s.ttc_cv, s.jerk_mean, s.jerk_cv,
        s.time_headway_mean, s.near_miss_2s, ci.near_miss_2s_lo, ci.near_miss_2s_hi,
        s.near_miss_05s, s.near_miss_2s_all_steps, s.collisions, s.emergency_braking,

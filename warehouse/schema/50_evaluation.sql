@@ -57,6 +57,7 @@ CREATE OR REPLACE TABLE evaluation_summaries (
     near_miss_05s_all_steps DOUBLE,
     emergency_braking BIGINT,
     ood_share DOUBLE,                    -- decisions with a feature outside the policy's training support
+    shield_share DOUBLE,                 -- decisions the safety law cut by more than 0.5 m/s² (leader or signal)
     entered BIGINT,                      -- vehicles entering the control zone after the warm-up
     eligible BIGINT,                     -- of those, early enough to cross it and wait out one cycle
     reached BIGINT,                      -- vehicles reaching the stop line
@@ -95,6 +96,7 @@ CREATE OR REPLACE TABLE evaluation_episodes (
     near_miss_05s_all_steps DOUBLE,
     emergency_braking BIGINT,
     ood_share DOUBLE,                    -- decisions with a feature outside the policy's training support
+    shield_share DOUBLE,                 -- decisions the safety law cut by more than 0.5 m/s² (leader or signal)
     entered BIGINT,                      -- vehicles entering the control zone after the warm-up
     eligible BIGINT,                     -- of those, early enough to cross it and wait out one cycle
     reached BIGINT,                      -- vehicles reaching the stop line

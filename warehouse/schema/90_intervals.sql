@@ -13,12 +13,13 @@ WITH long AS (
                emergency_braking::DOUBLE AS emergency_braking, travel_time_mean::DOUBLE AS travel_time_mean,
                stops_mean::DOUBLE AS stops_mean, throughput_veh_per_h::DOUBLE AS throughput_veh_per_h,
                reached_line_share::DOUBLE AS reached_line_share, stopped_share::DOUBLE AS stopped_share,
-               ood_share::DOUBLE AS ood_share, near_miss_2s_all_steps::DOUBLE AS near_miss_2s_all_steps
+               ood_share::DOUBLE AS ood_share,
+               shield_share::DOUBLE AS shield_share, near_miss_2s_all_steps::DOUBLE AS near_miss_2s_all_steps
         FROM evaluation_episodes
     )
     ON ttc_mean, jerk_mean, time_headway_mean, near_miss_2s, near_miss_05s, collisions, emergency_braking,
        travel_time_mean, stops_mean, throughput_veh_per_h, reached_line_share, stopped_share, ood_share,
-       near_miss_2s_all_steps
+       shield_share, near_miss_2s_all_steps
     INTO NAME metric VALUE value
 ), g AS (
     SELECT experiment, method, mpr, volume, variant, fault, is_cav, metric,
@@ -39,7 +40,8 @@ SELECT *
 FROM (PIVOT (SELECT experiment, method, mpr, volume, variant, fault, is_cav, metric, lo, hi FROM evaluation_intervals)
       ON metric IN ('ttc_mean', 'jerk_mean', 'time_headway_mean', 'near_miss_2s', 'near_miss_05s', 'collisions',
                     'emergency_braking', 'travel_time_mean', 'stops_mean', 'throughput_veh_per_h',
-                    'reached_line_share', 'stopped_share', 'ood_share', 'near_miss_2s_all_steps')
+                    'reached_line_share', 'stopped_share', 'ood_share', 'shield_share',
+                    'near_miss_2s_all_steps')
       USING max(lo) AS lo, max(hi) AS hi
       GROUP BY experiment, method, mpr, volume, variant, fault, is_cav)
 JOIN (SELECT experiment, method, mpr, volume, variant, fault, is_cav, max(n) AS seeds

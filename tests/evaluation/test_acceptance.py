@@ -1,0 +1,56 @@
+"""`ilsg drive-check`'s criteria on E1 tables built by hand: a policy passes only when it drives
+like IDM on its own, and each criterion fails the policy it describes."""
+
+import polars as pl
+import pytest
+
+from pipelines.evaluation import acceptance as A
+
+IDM = {"method": "idm", "reached_line_share": 1.0, "travel_time_mean": 37.0, "collisions": 0, "ood_share": 0.0,
+       "shield_share": 0.0, "jerk_mean": 0.26, "near_miss_2s": 0.09}
+
+
+def _table(**changes: dict) -> pl.DataFrame:
+    """E1 with every learned method driving as IDM does, but for `changes` (method → columns)."""
+    good = {**IDM, "ood_share": 0.005, "shield_share": 0.02, "jerk_mean": 0.17, "near_miss_2s": 0.07}
+    rows = [IDM] + [{**good, "method": m, **changes.get(m, {})} for m in A.LEARNED]
+    return pl.DataFrame(rows)
+
+
+def _failed(checks, method):
+    return [c["criterion"] for c in checks[method] if not c["passed"]]
+
+
+def test_policies_that_drive_like_idm_on_their_own_pass():
+    checks = A.drive_checks(_table())
+    assert A.passed(checks) and set(checks) == set(A.LEARNED)
+    assert "PASS" in A.render(checks) and "FAIL" not in A.render(checks)
+
+
+@pytest.mark.parametrize("method,change,criterion", [
+    ("bc", {"reached_line_share": 0.5}, "reached_line_share"),
+    ("bcq", {"travel_time_mean": 60.0}, "zone travel time vs IDM"),  # creeps
+    ("crr", {"collisions": 1}, "collisions"),
+    ("crr", {"ood_share": 0.2}, "ood_share"),
+    ("crr", {"jerk_mean": 0.3}, "jerk_mean vs IDM"),
+    # Floors it and lets the safety law brake at every queue: its TTC is the law's.
+    ("td3", {"shield_share": 0.7}, "shield_share"),
+    ("bc", {"shield_share": None}, "shield_share"),  # a missing value fails
+])
+def test_each_criterion_fails_the_policy_it_describes(method, change, criterion):
+    checks = A.drive_checks(_table(**{method: change}))
+    assert not A.passed(checks) and criterion in _failed(checks, method)
+    assert all(not _failed(checks, m) for m in A.LEARNED if m != method)
+    assert f"{method:>4}: FAIL" in A.render(checks)
+
+
+def test_a_policy_at_the_shield_limit_passes_and_one_above_it_fails():
+    assert A.SHIELD_MAX <= 0.1
+    checks = A.drive_checks(_table(td3={"shield_share": A.SHIELD_MAX}))
+    assert A.passed(checks)  # at the limit passes; above it fails
+    assert not A.passed(A.drive_checks(_table(td3={"shield_share": A.SHIELD_MAX + 1e-6})))
+
+
+def test_without_an_idm_row_there_is_nothing_to_compare_with():
+    with pytest.raises(ValueError, match="no `idm` row"):
+        A.drive_checks(_table().filter(pl.col("method") != "idm"))
