@@ -6,6 +6,10 @@ member's first `start_steps` environment steps, then its deterministic action pl
 N(0, (exploration_noise · H)²), H the action half range, clipped to the bounds; after each of its
 steps past `start_steps`, one gradient step on a batch from its own replay buffer.
 
+The stored action is the commanded one and the reward the environment's. Every command at or
+above the safety law's bound moves the vehicle alike, so a member can floor it and let the law
+brake (each episode's `shield_cut`, the m/s² the law took off its commands, shows how much).
+
 How the ensemble shares one environment (libsumo holds one simulation per process):
 - members take turns by episode — member 0's episode, member 1's, … — each until it has its
   `steps` environment steps (its last episode is cut there and not stored as terminal or truncated);
@@ -65,7 +69,8 @@ class OnlineConfig:
 class OnlineHistory:
     #: Losses every `log_every` gradient steps (and the first): {step, **update logs}.
     updates: list[dict] = field(default_factory=list)
-    #: Per finished (or cut) episode: {member, seed, episode, return, length, env_steps, terminated}.
+    #: Per finished (or cut) episode: {member, seed, episode, return, shield_cut (m/s² the safety
+    #: law took off its commands, summed), length, env_steps, terminated}.
     episodes: list[dict] = field(default_factory=list)
     #: Transitions in each member's replay buffer at the end.
     buffer_sizes: list[int] = field(default_factory=list)
@@ -152,17 +157,18 @@ def train_online(model, env, steps: int, start_steps: int, exploration_noise: fl
         nonlocal updates
         obs, _ = env.reset(seed=episode_seed(seeds[e], episodes[e]))
         state = obs[cols].astype(np.float32)
-        total, length, done, terminated = 0.0, 0, False, False
+        total, cut, length, done, terminated = 0.0, 0.0, 0, False, False
         while not done and buffers.sizes[e] < steps:
             if buffers.sizes[e] < start_steps:
                 a = rngs[e].uniform(F.ACTION_LOW, F.ACTION_HIGH)
             else:
                 a = float(model.act(state[None, :], member=e)[0])
                 a = float(F.clip_action(a + rngs[e].normal(0.0, exploration_noise * HALF_RANGE)))
-            obs, r, terminated, truncated, _ = env.step(np.array([a], dtype=np.float32))
+            obs, r, terminated, truncated, info = env.step(np.array([a], dtype=np.float32))
             state2 = obs[cols].astype(np.float32)
             buffers.add(e, normalised(state), a, float(r), normalised(state2), terminated)
-            total, length, state = total + float(r), length + 1, state2
+            total, cut, length = total + float(r), cut + float(info.get("shield_cut", 0.0)), length + 1
+            state = state2
             done = terminated or truncated
             # One batched gradient step per transition of the slowest member past `first`.
             while updates < min(buffers.sizes) - first + 1:
@@ -174,7 +180,8 @@ def train_online(model, env, steps: int, start_steps: int, exploration_noise: fl
                     if callback:
                         callback(model.steps, logs)
         history.episodes.append({"member": e, "seed": seeds[e], "episode": episodes[e], "return": total,
-                                 "length": length, "env_steps": buffers.sizes[e], "terminated": bool(terminated)})
+                                 "shield_cut": cut, "length": length, "env_steps": buffers.sizes[e],
+                                 "terminated": bool(terminated)})
         episodes[e] += 1
 
     try:

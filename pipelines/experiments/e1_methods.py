@@ -44,7 +44,8 @@ def report(exp_dir: Path, out_dir: Path, report_dir: Path | None = None) -> Sect
     b.text(parts.run_summary(exp))
     b.text("Every controlled vehicle (CAV) in the control zone at every 0.5 s step; the metrics are "
            "those of `pipelines/metrics.py`.")
-    steps = exp.read("steps", ["method", "seed", "veh_id", "t_s", "lane", "d", "phase", *parts.SAFETY],
+    steps = exp.read("steps", ["method", "seed", "veh_id", "t_s", "lane", "d", "phase", "controlled", "shield_cut",
+                               *parts.SAFETY],
                      where=pl.col("is_cav"))
     if steps is not None and steps.height:
         names = plots.ordered(steps["method"].unique().to_list())
@@ -60,7 +61,9 @@ def report(exp_dir: Path, out_dir: Path, report_dir: Path | None = None) -> Sect
                  f"Fig. 7 — time–distance diagrams: up to {TRAJECTORY_VEHICLES} CAVs of one lane entering one "
                  "after another (the same vehicles in every panel: the seed fixes the demand); each point is a "
                  "0.5 s step coloured by the signal state, so its spacing shows speed; the band at the stop "
-                 "line is the signal, the dashed line the start of the control zone.", "time–distance diagrams")
+                 "line is the signal, the dashed line the start of the control zone; a black cross marks a step "
+                 f"where the safety law cut the controller's command by more than {SHIELD_CUT_MPS2:g} m/s² (the law, "
+                 "not the controller, drove there).", "time–distance diagrams")
     elif steps is not None:
         b.gap("steps.parquet holds no CAV step: no ECDF and no trajectories")
     episodes = exp.read("episodes")
@@ -94,7 +97,8 @@ def _sample_trajectories(steps: pl.DataFrame, names: list[str]) -> tuple[dict, d
     traj, sig = {}, {}
     for n in names:
         mine = ep.filter(pl.col("method") == n)
-        traj[n] = mine.filter(pl.col("veh_id").is_in(ids)).select("veh_id", "t_s", "d", "phase")
+        traj[n] = mine.filter(pl.col("veh_id").is_in(ids)).select(
+            "veh_id", "t_s", "d", "phase", *[c for c in ("controlled", "shield_cut") if c in mine.columns])
         lo, hi = (traj[n]["t_s"].min(), traj[n]["t_s"].max()) if traj[n].height else (0.0, -1.0)
         sig[n] = mine.filter(pl.col("t_s").is_between(lo, hi)).select("t_s", "phase")
     return traj, sig, seed

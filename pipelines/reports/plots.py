@@ -146,8 +146,13 @@ def time_distance_figure(trajectories: dict[str, pl.DataFrame], signals: dict[st
     """Time–distance diagrams (paper Fig. 7): one panel per method, each sampled vehicle's
     positions every step as points coloured by the signal state at that moment, the signal
     itself as a band at the stop line, the control zone's start as a dashed line. Point spacing
-    shows speed."""
+    shows speed. Where the trajectories carry `shield_cut` and `controlled`, a black cross marks
+    each step the safety law cut the controller's command by more than `metrics.SHIELD_CUT_MPS2`
+    (the law, not the controller, drove there) and the title gives their share."""
+    from matplotlib.lines import Line2D
     from matplotlib.patches import Patch
+
+    from pipelines.metrics import SHIELD_CUT_MPS2
 
     names = list(trajectories)
     fig, axes = _axes_grid(len(names), 2, width=6.0, height=4.0, sharey=True)
@@ -160,6 +165,11 @@ def time_distance_figure(trajectories: dict[str, pl.DataFrame], signals: dict[st
         for state, colour in SIGNAL_COLOURS.items():
             pts = tr.filter(pl.col("phase") == state)
             ax.scatter(pts["t_s"], -pts["d"], s=5, color=colour, zorder=2, linewidths=0)
+        panel = f"{name}: {tr['veh_id'].n_unique()} vehicles"
+        if {"shield_cut", "controlled"} <= set(tr.columns) and tr["controlled"].any():
+            cut = tr.filter(pl.col("controlled") & (pl.col("shield_cut") > SHIELD_CUT_MPS2))
+            ax.scatter(cut["t_s"], -cut["d"], s=9, marker="x", color="black", zorder=3, linewidths=0.6)
+            panel += f", law cut {cut.height / tr['controlled'].sum():.0%} of decisions"
         band = _signal_runs(signals.get(name, pl.DataFrame({"t_s": [], "phase": []})), step_s)
         for state, start, width in band:
             ax.broken_barh([(start, width)], (4.0, 12.0), facecolors=SIGNAL_COLOURS.get(state, "#333333"))
@@ -168,11 +178,13 @@ def time_distance_figure(trajectories: dict[str, pl.DataFrame], signals: dict[st
             ax.axhline(-zone_start_m, color="black", lw=0.8, ls="--")
             ax.annotate("control zone starts", (ax.get_xlim()[0], -zone_start_m), xytext=(4, 3),
                         textcoords="offset points", fontsize=7)
-        ax.set_title(f"{name}: {tr['veh_id'].n_unique()} vehicles")
+        ax.set_title(panel)
         ax.set_xlabel("time [s]")
         ax.set_ylabel("position [m] (stop line at 0)")
         ax.grid(alpha=0.3)
     handles = [Patch(color=c, label=f"{SIGNAL_NAMES[s]} ({s})") for s, c in SIGNAL_COLOURS.items()]
+    if any("shield_cut" in tr.columns for tr in trajectories.values()):
+        handles.append(Line2D([], [], marker="x", color="black", lw=0, label=f"law cut > {SHIELD_CUT_MPS2:g} m/s²"))
     fig.legend(handles=handles, loc="upper right", title="signal state", fontsize=8)
     fig.suptitle(title)
     fig.tight_layout(rect=(0, 0, 0.9, 1))

@@ -8,7 +8,9 @@ drone's view at speed). Each step is 0.5 s; the observation is the MDP state
 (`pipelines.features`), the action the acceleration, applied through the same safety law as
 every evaluated controller, and the reward comes from `pipelines.rewards`, exactly as in the
 offline MDP. The episode terminates when the ego reaches the stop line and is truncated after
-`max_steps`.
+`max_steps`. `info["shield_cut"]` says how many m/s² the law took off the commanded acceleration
+for the leader or the signal (`harness.shield_cut`); the reward does not see it, since it rewards
+the executed motion.
 libsumo holds one simulation per process: one environment per process.
 """
 
@@ -25,7 +27,7 @@ from pipelines import features as F
 from pipelines.paths import DataRoot
 from pipelines.rewards import RewardConfig, reward_parts, time_to_collision, total_reward
 from pipelines.simulation.scenario import CAV_TYPE, IDM_PARAMS, ScenarioConfig, write_routes
-from pipelines.simulation.harness import SignalProgram, observe, shield_speeds, sumo_command
+from pipelines.simulation.harness import SignalProgram, observe, shield_cut, shield_speeds, sumo_command
 from pipelines.sites import DEFAULT_SITE, get_site
 from pipelines.demand import approach_lanes
 from pipelines.sites.network import build_network, load_libsumo
@@ -126,7 +128,8 @@ class SpeedGuidanceEnv(gym.Env):
         t = traci.simulation.getTime()
         letter = self._program.state(t)
         facts = {k: self._facts[k] for k in ("leader_id", "gap", "v_leader")}
-        v_cmd, _ = shield_speeds(traci, [EGO], s[None, :], facts, np.array([a]), str(letter), self.scenario.step_s)
+        v_cmd, a_idm = shield_speeds(traci, [EGO], s[None, :], facts, np.array([a]), str(letter), self.scenario.step_s)
+        cut = float(shield_cut(np.array([a]), a_idm, s[None, _I["v"]], self.scenario.step_s)[0])
         traci.vehicle.setSpeed(EGO, float(v_cmd[0]))
         traci.simulationStep()
         self._steps += 1
@@ -150,7 +153,7 @@ class SpeedGuidanceEnv(gym.Env):
         truncated = not terminated and self._steps >= self.max_steps
         ttc = float(ttc)
         info = {k: float(v) for k, v in parts.items()} | {"ttc": None if np.isnan(ttc) else ttc, "jerk": jerk,
-                                                            "a": a_exec}
+                                                            "a": a_exec, "shield_cut": cut}
         return self._clip(s2), reward, terminated, truncated, info
 
     def _clip(self, s: np.ndarray) -> np.ndarray:

@@ -184,6 +184,10 @@ def test_method_table_has_table4_columns_intervals_and_the_papers_values(section
     assert {"bcq", "td3", "mpc"} <= set(table.filter(pl.col("seeds") == 0)["method"])
     md = sections[1]["e1"].markdown
     assert "7.046" in md and "49.43 %" in md and "paper" in md
+    # +0.5 m/s² everywhere: the law brakes it at every queue; it never overrides IDM or GLOSA.
+    shield = dict(zip(ours["method"], ours["shield_share"]))
+    assert shield["crr"] > 0.05 and shield["idm"] == 0.0 and shield["bc"] == 0.0
+    assert "cut by the safety law" in md and "stops / CAV" in md and "black cross" in md
 
 
 def test_paper_tables_are_transcribed_from_the_paper():

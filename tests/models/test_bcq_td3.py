@@ -107,6 +107,8 @@ def test_td3_trains_online_in_sumo_deterministically_per_seed(session_root):
     assert history.buffer_sizes == [150, 150] and model.steps == 100
     assert [e["member"] for e in history.episodes][:4] == [0, 1, 0, 1]  # episodes alternate
     assert sum(e["length"] for e in history.episodes if e["member"] == 1) == 150
+    # Uniform random commands up to +2.6 m/s² meet the law's bound: each episode says how much it cut.
+    assert all(e["shield_cut"] >= 0 for e in history.episodes) and sum(e["shield_cut"] for e in history.episodes) > 0
     buf = history.buffers
     assert torch.isfinite(buf.s).all() and torch.isfinite(buf.r).all()
     assert ((buf.a >= F.ACTION_LOW) & (buf.a <= F.ACTION_HIGH)).all()
