@@ -27,12 +27,18 @@ CARD_FORMAT_VERSION = 1
 #: The E1 safety metrics the promotion gate compares with the alias's holder (lower is better).
 GATE_METRICS = ("near_miss_2s", "near_miss_05s", "collisions")
 #: The driving metrics the gate compares with plain IDM in the same runs: a policy that does not
-#: bring its CAVs to the stop line fails whatever its TTC (a stalled vehicle has no conflicts).
-DRIVING_METRICS = ("reached_line_share", "travel_time_mean")
+#: bring its CAVs to the stop line fails whatever its TTC (a stalled vehicle has no conflicts), and
+#: so does one the safety law drives (its TTC is the law's).
+DRIVING_METRICS = ("reached_line_share", "travel_time_mean", "shield_share")
 #: The candidate's reached_line_share may be at most this far below IDM's ...
 REACHED_MARGIN = 0.02
 #: ... and its zone travel time at most this many times IDM's.
 TRAVEL_TIME_RATIO = 1.5
+#: At most this share of its decisions may the safety law cut by more than
+#: `metrics.SHIELD_CUT_MPS2` (`shield_share`), here and in `ilsg drive-check`: one in ten (MPC, a
+#: model of the same road, needs it for about 2 % on the quick run; plain IDM never, as the law is
+#: its own response).
+SHIELD_MAX = 0.10
 ALIASES = ("champion", "challenger")
 _VERSION = re.compile(r"^(?P<algo>[a-z0-9]+)-v(?P<n>\d+)$")
 
@@ -231,6 +237,10 @@ def driving_shortfalls(candidate: dict, idm: dict) -> list[str]:
     tt, tt_ref = candidate.get("travel_time_mean"), idm.get("travel_time_mean")
     if tt_ref is not None and (tt is None or float(tt) > TRAVEL_TIME_RATIO * float(tt_ref) + 1e-9):
         out.append(f"zone travel time {_fmt(tt)} s exceeds {TRAVEL_TIME_RATIO:g}× IDM's {_fmt(tt_ref)} s")
+    shield = candidate.get("shield_share")
+    if shield is None or float(shield) > SHIELD_MAX + 1e-12:
+        out.append(f"the safety law cut {_fmt(shield)} of its decisions (at most {SHIELD_MAX:g}): the law, "
+                   "not the policy, drove")
     return out
 
 

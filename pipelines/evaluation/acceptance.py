@@ -19,6 +19,8 @@ from __future__ import annotations
 
 import polars as pl
 
+from models.registry import SHIELD_MAX  # the promotion gate's limit too: one definition
+
 LEARNED = ("crr", "bc", "bcq", "td3")
 OFFLINE = ("crr", "bc", "bcq")
 REFERENCE = "idm"
@@ -26,9 +28,6 @@ REACHED_MIN = 0.95
 REACHED_MARGIN = 0.02
 TRAVEL_TIME_RATIO = 1.25
 OOD_MAX = 0.05
-#: At most one decision in ten overridden by the safety law (MPC, a model of the same road, needs
-#: it for about 2 % on the quick run; plain IDM never, as the law is its own response).
-SHIELD_MAX = 0.10
 #: CRR against IDM: these may not be higher than IDM's.
 CRR_NOT_WORSE = ("jerk_mean", "near_miss_2s")
 

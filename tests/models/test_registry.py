@@ -15,7 +15,7 @@ from tests.models.test_algorithms import FEATURES, INPUTS, bandit
 
 #: Plain IDM's driving in the gate's runs, and a candidate that drives like it.
 IDM = {"reached_line_share": 1.0, "travel_time_mean": 40.0, "near_miss_2s": 0.2, "near_miss_05s": 0.0, "collisions": 0}
-DRIVES = {"reached_line_share": 0.99, "travel_time_mean": 42.0}
+DRIVES = {"reached_line_share": 0.99, "travel_time_mean": 42.0, "shield_share": 0.03}
 MANIFEST = {"dataset_id": "ds123", "drops": {"d1": {"trajectories_csv": "ab" * 32}}, "mdp_config_hash": "h",
             "mdp_config": {"reward": {"w1": 1.0, "w2": 1.0, "w3": 1.0}}}
 
@@ -149,10 +149,18 @@ def test_a_policy_that_does_not_drive_gets_no_alias_whatever_its_safety(tmp_path
     ok, why = reg.promote("bc-v1", "champion", {**perfect_safety, "reached_line_share": 0.0, "travel_time_mean": 300.0},
                           None, idm=IDM)
     assert not ok and "does not drive" in why and "reached_line_share" in why and "travel time" in why
-    creeps = {**perfect_safety, "reached_line_share": 0.99, "travel_time_mean": 1.6 * IDM["travel_time_mean"]}
+    creeps = {**perfect_safety, "reached_line_share": 0.99, "travel_time_mean": 1.6 * IDM["travel_time_mean"],
+              "shield_share": 0.0}
     ok, why = reg.promote("bc-v1", "champion", creeps, None, idm=IDM)
     assert not ok and "travel time" in why and "reached" not in why
-    short = {**perfect_safety, "reached_line_share": IDM["reached_line_share"] - 0.03, "travel_time_mean": 40.0}
+    short = {**perfect_safety, "reached_line_share": IDM["reached_line_share"] - 0.03, "travel_time_mean": 40.0,
+             "shield_share": 0.0}
     assert not reg.promote("bc-v1", "champion", short, None, idm=IDM)[0]
+    # Drives like IDM only because the safety law brakes for it: its TTC is the law's.
+    floored = {**perfect_safety, **DRIVES, "shield_share": 0.7}
+    ok, why = reg.promote("bc-v1", "champion", floored, None, idm=IDM)
+    assert not ok and "safety law" in why and "reached" not in why and "travel time" not in why
+    ok, why = reg.promote("bc-v1", "champion", {**floored, "shield_share": None}, None, idm=IDM)
+    assert not ok and "safety law" in why  # a missing share fails
     assert reg.aliases() == {}
     assert reg.promote("bc-v1", "champion", {**perfect_safety, **DRIVES}, None, idm=IDM)[0]

@@ -109,7 +109,8 @@ def wh_root(tmp_path_factory, small_drop) -> dict:
     bc = BC(BCConfig(seeds=(0,), hidden=(16,), batch_size=32), data.inputs)
     bc_card = reg.register(bc, dataset_manifest=ds.manifest, history=bc.fit(data, 3, log_every=1), profile="smoke")
     gate_row = {"method": crr_card["version"], "is_cav": True, "near_miss_2s": 0.0, "near_miss_05s": 0.0,
-                "collisions": 0, "ttc_mean": 15.0, "jerk_mean": 0.5, "reached_line_share": 1.0, "travel_time_mean": 40.0}
+                "collisions": 0, "ttc_mean": 15.0, "jerk_mean": 0.5, "reached_line_share": 1.0, "travel_time_mean": 40.0,
+                "shield_share": 0.02}
     idm_row = {**gate_row, "method": "idm"}
     assert reg.promote(crr_card["version"], "champion", gate_row, None, idm=idm_row)[0]
     assert reg.promote(bc_card["version"], "challenger", {**gate_row, "method": bc_card["version"]}, None,

@@ -64,7 +64,7 @@ def test_a_reload_reflects_a_changed_source(loaded, tmp_path):
     before = load_warehouse(root, "smoke")
     reg = Registry(root)
     row = {"near_miss_2s": 0.0, "near_miss_05s": 0.0, "collisions": 0, "reached_line_share": 1.0,
-           "travel_time_mean": 40.0}
+           "travel_time_mean": 40.0, "shield_share": 0.02}
     assert reg.promote(loaded["bc"]["version"], "champion", row, row, idm=row)[0]
     after = load_warehouse(root, "smoke")
     assert after["promotions"] == before["promotions"] + 1
