@@ -42,28 +42,28 @@ def test_the_models_cli_and_a_policy_that_drives_on_its_own_becomes_the_champion
     assert acts.shape == (3,) and (acts >= F.ACTION_LOW).all() and (acts <= F.ACTION_HIGH).all()
 
 
-def test_the_gate_refuses_a_stalled_policy_in_sumo(tmp_path, monkeypatch):
-    """A registered policy that never accelerates (a = 0: once stopped at a red it stays) has no
-    conflict to speak of; the gate's runs beside plain IDM show its CAVs do not reach the line."""
+def _gate_a_constant_policy(tmp_path, monkeypatch, accel: float):
+    """Register a policy that always asks for `accel` m/s² and run the gate on it (smoke, 1 seed)."""
     home = tmp_path / "home"
     monkeypatch.setenv("ILSG_HOME", str(home))
     reg = Registry(DataRoot(home))
-    reg.register(_constant_policy(0.0), dataset_manifest=MANIFEST, history=[], profile="smoke")
+    reg.register(_constant_policy(accel), dataset_manifest=MANIFEST, history=[], profile="smoke")
     gate = run_gate(DataRoot(home), get_profile("smoke"), "bc-v1", seeds=1)
     assert not gate.promoted and "does not drive" in gate.reason and reg.aliases() == {}
-    rows = {r["method"]: r for r in gate.summary.iter_rows(named=True)}
+    return gate, {r["method"]: r for r in gate.summary.iter_rows(named=True)}
+
+
+def test_the_gate_refuses_a_stalled_policy_in_sumo(tmp_path, monkeypatch):
+    """A registered policy that never accelerates (a = 0: once stopped at a red it stays) has no
+    conflict to speak of; the gate's runs beside plain IDM show its CAVs do not reach the line."""
+    _, rows = _gate_a_constant_policy(tmp_path, monkeypatch, 0.0)
     assert rows["bc-v1"]["reached_line_share"] < 0.1 and rows["idm"]["reached_line_share"] > 0.9
 
 
 def test_the_gate_refuses_a_policy_the_safety_law_drives(tmp_path, monkeypatch):
     """+2.6 m/s² all the time reaches the line as fast as IDM with IDM's TTC, because the law
     min(a, a_IDM) brakes for it at every queue and red: the law drove, not the policy."""
-    home = tmp_path / "home"
-    monkeypatch.setenv("ILSG_HOME", str(home))
-    reg = Registry(DataRoot(home))
-    reg.register(_constant_policy(2.59), dataset_manifest=MANIFEST, history=[], profile="smoke")
-    gate = run_gate(DataRoot(home), get_profile("smoke"), "bc-v1", seeds=1)
-    assert not gate.promoted and "safety law" in gate.reason and reg.aliases() == {}
+    gate, rows = _gate_a_constant_policy(tmp_path, monkeypatch, 2.59)
+    assert "safety law" in gate.reason
     assert "reached" not in gate.reason and "travel time" not in gate.reason  # it does reach the line
-    row = {r["method"]: r for r in gate.summary.iter_rows(named=True)}["bc-v1"]
-    assert row["shield_share"] > 0.1 and "shield_share" in gate.table()
+    assert rows["bc-v1"]["shield_share"] > 0.1 and "shield_share" in gate.table()
