@@ -109,6 +109,7 @@ def test_every_canned_query_runs(loaded):
     sweep = results["mpr_sweep"]
     assert sorted(set(sweep["mpr"])) == [0.5, 1.0] and set(sweep["vehicles_class"]) == {"CAV", "HDV"}
     assert results["champion_history"]["alias"].to_list() == ["champion", "challenger"]
+    assert results["champion_history"]["candidate_shield_share"].to_list() == [0.02, 0.02]  # the gate's rows
     assert results["decision_time"]["method"].sort().to_list() == ["crr", "mpc"]
     assert results["decision_time"]["decisions"].to_list() == [20, 20]
     tuning = results["tuning_summary"].row(0, named=True)
