@@ -39,6 +39,11 @@ TRAVEL_TIME_RATIO = 1.5
 #: model of the same road, needs it for about 2 % on the quick run; plain IDM never, as the law is
 #: its own response).
 SHIELD_MAX = 0.10
+
+
+def within_shield_limit(share) -> bool:
+    """Whether a policy drives on its own: its `shield_share` is known and at most `SHIELD_MAX`."""
+    return share is not None and float(share) <= SHIELD_MAX + 1e-12
 ALIASES = ("champion", "challenger")
 _VERSION = re.compile(r"^(?P<algo>[a-z0-9]+)-v(?P<n>\d+)$")
 
@@ -238,7 +243,7 @@ def driving_shortfalls(candidate: dict, idm: dict) -> list[str]:
     if tt_ref is not None and (tt is None or float(tt) > TRAVEL_TIME_RATIO * float(tt_ref) + 1e-9):
         out.append(f"zone travel time {_fmt(tt)} s exceeds {TRAVEL_TIME_RATIO:g}× IDM's {_fmt(tt_ref)} s")
     shield = candidate.get("shield_share")
-    if shield is None or float(shield) > SHIELD_MAX + 1e-12:
+    if not within_shield_limit(shield):
         out.append(f"the safety law cut {_fmt(shield)} of its decisions (at most {SHIELD_MAX:g}): the law, "
                    "not the policy, drove")
     return out

@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import polars as pl
 
-from models.registry import SHIELD_MAX  # the promotion gate's limit too: one definition
+from models.registry import SHIELD_MAX, within_shield_limit  # the promotion gate's criterion too
 
 LEARNED = ("crr", "bc", "bcq", "td3")
 OFFLINE = ("crr", "bc", "bcq")
@@ -62,7 +62,7 @@ def drive_checks(e1: pl.DataFrame) -> dict[str, list[dict]]:
             _check("collisions", r.get("collisions"), 0, r.get("collisions") == 0),
         ]
         shield = r.get("shield_share")
-        checks.append(_check("shield_share", shield, SHIELD_MAX, shield is not None and shield <= SHIELD_MAX))
+        checks.append(_check("shield_share", shield, SHIELD_MAX, within_shield_limit(shield)))
         if m in OFFLINE:
             ood = r.get("ood_share")
             checks.append(_check("ood_share", ood, OOD_MAX, ood is not None and ood <= OOD_MAX))

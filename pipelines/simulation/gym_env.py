@@ -27,7 +27,7 @@ from pipelines import features as F
 from pipelines.paths import DataRoot
 from pipelines.rewards import RewardConfig, reward_parts, time_to_collision, total_reward
 from pipelines.simulation.scenario import CAV_TYPE, IDM_PARAMS, ScenarioConfig, write_routes
-from pipelines.simulation.harness import SignalProgram, observe, shield_cut, shield_speeds, sumo_command
+from pipelines.simulation.harness import SignalProgram, observe, shield_speeds, sumo_command
 from pipelines.sites import DEFAULT_SITE, get_site
 from pipelines.demand import approach_lanes
 from pipelines.sites.network import build_network, load_libsumo
@@ -128,8 +128,7 @@ class SpeedGuidanceEnv(gym.Env):
         t = traci.simulation.getTime()
         letter = self._program.state(t)
         facts = {k: self._facts[k] for k in ("leader_id", "gap", "v_leader")}
-        v_cmd, a_idm = shield_speeds(traci, [EGO], s[None, :], facts, np.array([a]), str(letter), self.scenario.step_s)
-        cut = float(shield_cut(np.array([a]), a_idm, s[None, _I["v"]], self.scenario.step_s)[0])
+        v_cmd, cut = shield_speeds(traci, [EGO], s[None, :], facts, np.array([a]), str(letter), self.scenario.step_s)
         traci.vehicle.setSpeed(EGO, float(v_cmd[0]))
         traci.simulationStep()
         self._steps += 1
@@ -153,7 +152,7 @@ class SpeedGuidanceEnv(gym.Env):
         truncated = not terminated and self._steps >= self.max_steps
         ttc = float(ttc)
         info = {k: float(v) for k, v in parts.items()} | {"ttc": None if np.isnan(ttc) else ttc, "jerk": jerk,
-                                                            "a": a_exec, "shield_cut": cut}
+                                                            "a": a_exec, "shield_cut": float(cut[0])}
         return self._clip(s2), reward, terminated, truncated, info
 
     def _clip(self, s: np.ndarray) -> np.ndarray:

@@ -223,7 +223,7 @@ def _observe(traci, veh_ids, spat, min_gap, subs=None, approach_ids=None):
 
 
 def shield_speeds(traci, veh_ids, obs, facts, accel, state_letter: str, step_s: float) -> tuple[np.ndarray, np.ndarray]:
-    """The safety law: the commanded speeds and the IDM accelerations they were bounded by.
+    """The safety law: the commanded speeds, and how much it cut each command (`shield_cut`).
 
     Uses the true observation (`obs`, `facts` from `observe`), never the faulted one: the shield
     is the vehicle's own sensing, not V2X."""
@@ -245,7 +245,7 @@ def shield_speeds(traci, veh_ids, obs, facts, accel, state_letter: str, step_s: 
     a_idm = (np.array(v_safe) - v_col) / step_s
     a_cmd = np.minimum(F.clip_action(accel), a_idm)
     v_cmd = np.clip(v_col + a_cmd * step_s, 0.0, v_max)
-    return v_cmd, a_idm
+    return v_cmd, shield_cut(accel, a_idm, v_col, step_s)
 
 
 def shield_cut(accel, a_idm: np.ndarray, v: np.ndarray, step_s: float) -> np.ndarray:
@@ -474,9 +474,9 @@ def _loop(traci, site, scn, controller, fault_model, demand, method) -> EpisodeR
                 leaders = facts["leader_id"]
                 cav_facts = {"leader_id": [leaders[k] for k in cav_idx], "gap": block[_GAP, cav_idx],
                              "v_leader": block[_VL, cav_idx]}
-                v_cmd, a_idm = shield_speeds(traci, cav_ids, cav_obs, cav_facts, accel, letter, step_s)
+                v_cmd, cav_cut = shield_speeds(traci, cav_ids, cav_obs, cav_facts, accel, letter, step_s)
                 cut = np.zeros(n)
-                cut[cav_idx] = shield_cut(accel, a_idm, cav_obs[:, _I["v"]], step_s)
+                cut[cav_idx] = cav_cut
                 controller.applied(cav_ids, (v_cmd - cav_obs[:, _I["v"]]) / step_s)
                 for vid, vc in zip(cav_ids, v_cmd.tolist()):
                     set_speed(vid, vc)

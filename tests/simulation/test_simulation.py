@@ -189,7 +189,7 @@ def test_shield_cut_is_what_the_law_took_off_for_the_leader_or_the_signal():
 
     v_max, dt = IDM_PARAMS["maxSpeed"], 0.5
     accel = np.array([2.6, 2.6, -1.0, 9.0, 2.6, -4.5])
-    a_idm = np.array([-3.0, 2.6, -2.0, 1.0, (v_max - 13.9) / dt, -4.5 * 0 - 1.0])
+    a_idm = np.array([-3.0, 2.6, -2.0, 1.0, (v_max - 13.9) / dt, -0.2 / dt])
     v = np.array([10.0, 10.0, 10.0, 10.0, 13.9, 0.2])
     cut = shield_cut(accel, a_idm, v, dt)
     # braked for a leader: 5.6 taken off; bound not binding; a cut of a brake command; an action
