@@ -15,7 +15,9 @@ Safety (as the paper's Table 4 defines it):
   (`time_headway_cap_share`: the share the cap touched).
 - jerk (m/s³): |Δa| / Δt between consecutive steps of a vehicle.
 - collisions: SUMO's collision events involving a vehicle of the group; emergency braking:
-  vehicle-steps decelerating harder than the IDM's 4.5 m/s².
+  vehicle-steps braking at the IDM's maximum deceleration b = 4.5 m/s² or harder (within
+  `EMERGENCY_TOL`). A CAV's command is bounded at −4.5, so "harder than 4.5" could never count a
+  controller that brakes as hard as it may; at the bound is where it shows.
 Driving — metrics a stalled or creeping vehicle cannot win:
 - `reached_line_share`: of the vehicles the demand sent onto the study approach after the
   warm-up early enough to cross the whole approach at free speed and wait out one full signal
@@ -57,6 +59,9 @@ import polars as pl
 TTC_CAP_S = 30.0
 HEADWAY_CAP_S = 10.0
 EMERGENCY_DECEL = 4.5
+#: How close to −EMERGENCY_DECEL a recorded acceleration counts as braking at the bound (m/s²):
+#: above the rounding of SUMO's speeds over a step (about 1e-5), far below anything felt.
+EMERGENCY_TOL = 0.01
 STOP_SPEED = 0.1
 #: A cut of the safety law worth counting (m/s²): about what a passenger notices as a change of
 #: acceleration, well above the rounding of a command that only grazes the law's bound.
@@ -141,7 +146,7 @@ def summarize(steps: pl.DataFrame, vehicles: pl.DataFrame, collisions: pl.DataFr
         (pl.col("time_headway") > HEADWAY_CAP_S).sum().truediv(pl.col("time_headway").count())
         .alias("time_headway_cap_share"),
         *near,
-        (pl.col("a") < -EMERGENCY_DECEL - 1e-6).sum().alias("emergency_braking"),
+        (pl.col("a") <= -EMERGENCY_DECEL + EMERGENCY_TOL).sum().alias("emergency_braking"),
         pl.when(controlled > 0).then((pl.col("ood") & pl.col("controlled")).sum() / controlled)
         .otherwise(0.0).alias("ood_share"),
         pl.when(controlled > 0).then((pl.col("controlled") & (pl.col("shield_cut") > SHIELD_CUT_MPS2)).sum()

@@ -145,3 +145,13 @@ def test_shield_share_counts_the_decisions_the_safety_law_cut_by_more_than_the_t
     for r in steps:
         r["controlled"] = False
     assert _summary(steps, vehicles)["shield_share"].to_list() == [0.0]
+
+
+def test_emergency_braking_counts_braking_at_the_bound_of_the_command_or_harder():
+    steps, vehicles = _episode("a", 0)
+    b = metrics.EMERGENCY_DECEL
+    # A CAV's command is clipped at −b, and SUMO's rounding leaves it a little above: both count,
+    # as does SUMO's own emergency braking beyond it; strong braking short of the bound does not.
+    for r, a in zip(steps[:6], [-b, -b + 2e-6, -7.3, -b + 0.5 * metrics.EMERGENCY_TOL, -b + 0.1, -3.0]):
+        r["a"] = a
+    assert _summary(steps, vehicles)["emergency_braking"].to_list() == [4]
