@@ -22,7 +22,8 @@ import dagster as dg
 from ilsg_assets.defs.ingest.partitions import drops_partitions
 from ilsg_assets.instance import fail_orphaned_runs, instance_for, process_tags
 from pipelines.drops.ingest import DropChangedError, HashCache, check_unchanged, lake_hashes, scan_landing
-from pipelines.paths import DataRoot
+from pipelines.experiments import computed_by_other_code
+from pipelines.paths import DataRoot, code_version
 from pipelines.profiles import Profile
 from pipelines.worker_process import keep_sigterm
 from pipelines.writer_lock import one_writer
@@ -67,6 +68,11 @@ def _execute(job, instance, result: MainJobResult, key: str, profile: Profile, s
         result.failed[key] = (message or (errors[0].message if errors and errors[0] else "run failed")).strip()
         say(f"    failed: {result.failed[key]}")
     return run.success
+
+
+def _short(version: str) -> str:
+    sha, dirty, _ = version.partition("+")
+    return sha[:12] + (f"+{_}" if dirty else "")
 
 
 def _chain_up_to_date(instance: dg.DagsterInstance) -> bool:
@@ -150,6 +156,12 @@ def run_main_job(root: DataRoot, profile: Profile, defs: dg.Definitions,
             say("no drop is in the lake: nothing to run over all drops")
         elif not new and not force and _chain_up_to_date(instance):
             say("no new drop and the chain is up to date: nothing to run (--force re-runs it)")
+            stale = computed_by_other_code(root)
+            if stale:
+                versions = ", ".join(sorted({_short(v) for v in stale.values()}))
+                say(f"  note: {len(stale)} experiment(s) ({', '.join(stale)}) were computed by other code ({versions}; "
+                    f"this checkout is {_short(code_version())}): their metrics are that code's. "
+                    "`ilsg run --force` recomputes the chain with this one")
         else:
             say("over all drops: materializing chain_job (dataset, tuning, training, experiments, report, warehouse) ...")
             _execute(defs.resolve_job_def("chain_job"), instance, result, ALL_DROPS, profile, say)

@@ -16,6 +16,7 @@ that hands it its inputs.
 from pipelines.experiments import (e1_methods, e2_mixed_traffic, e3_ablations, e4_reward_weights, e5_robustness,
                                    e6_decision_time)
 from pipelines.experiments.common import Experiment, Inputs, Outcome, experiment_dir, read_run
+from pipelines.paths import DataRoot, code_version
 
 #: In the paper's order; the report shows them so.
 EXPERIMENTS: tuple[Experiment, ...] = (e1_methods.EXPERIMENT, e2_mixed_traffic.EXPERIMENT, e3_ablations.EXPERIMENT,
@@ -23,4 +24,23 @@ EXPERIMENTS: tuple[Experiment, ...] = (e1_methods.EXPERIMENT, e2_mixed_traffic.E
                                        e6_decision_time.EXPERIMENT)
 BY_NAME = {e.name: e for e in EXPERIMENTS}
 
-__all__ = ["EXPERIMENTS", "BY_NAME", "Experiment", "Inputs", "Outcome", "experiment_dir", "read_run"]
+
+def computed_by_other_code(root: DataRoot, current: str | None = None) -> dict[str, str]:
+    """Experiment -> the code version its results were computed by, for those that ran with code
+    other than `current` (this checkout's): after a pull, results of the previous metric and
+    evaluation code would otherwise read as this code's. Experiments that never ran are left out;
+    a '+dirty' version equals itself whatever the uncommitted changes were."""
+    current = code_version() if current is None else current
+    found = {}
+    for e in EXPERIMENTS:
+        try:
+            version = read_run(root, e.name).get("code_version", "unknown")
+        except FileNotFoundError:
+            continue
+        if version != current:
+            found[e.name] = version
+    return found
+
+
+__all__ = ["EXPERIMENTS", "BY_NAME", "Experiment", "Inputs", "Outcome", "computed_by_other_code",
+           "experiment_dir", "read_run"]

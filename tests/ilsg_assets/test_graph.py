@@ -17,7 +17,7 @@ from ilsg_assets.instance import instance_for, prepare_dagster_home
 from ilsg_assets.defs.resources import IlsgResource
 from ilsg_cli.main import cli
 from models.registry import Registry
-from pipelines.experiments import EXPERIMENTS, experiment_dir
+from pipelines.experiments import EXPERIMENTS, computed_by_other_code, experiment_dir
 from pipelines.methods import METHODS
 from pipelines.paths import DataRoot
 from tests.conftest import copy_drop
@@ -68,6 +68,26 @@ def test_the_main_job_materializes_the_whole_graph_and_prints_the_e1_table(graph
     with duckdb.connect(str(root.warehouse), read_only=True) as con:
         methods = {r[0] for r in con.execute("SELECT method FROM evaluation_summaries WHERE experiment = 'e1_methods'").fetchall()}
     assert methods == set(METHODS)
+
+
+def test_with_nothing_to_run_the_main_job_names_the_results_of_other_code(graph_root, graph_run, monkeypatch):
+    """After a pull, results of the previous code must not read as this code's without a word."""
+    monkeypatch.setenv("ILSG_HOME", str(graph_root.home))
+    monkeypatch.setenv("DAGSTER_HOME", str(prepare_dagster_home(graph_root)))
+    assert graph_run.exit_code == 0
+    assert computed_by_other_code(graph_root) == {}  # all of it is this checkout's
+    run_json = experiment_dir(graph_root, "e5_robustness") / "run.json"
+    original = run_json.read_text()
+    run_json.write_text(json.dumps({**json.loads(original), "code_version": "0123456789abcdef0123"}))
+    try:
+        assert computed_by_other_code(graph_root) == {"e5_robustness": "0123456789abcdef0123"}
+        res = CliRunner().invoke(cli, ["--home", str(graph_root.home), "--profile", "smoke", "run"])
+        assert res.exit_code == 0 and "nothing to run" in res.output
+        note = next(line for line in res.output.splitlines() if "other code" in line)
+        assert "e5_robustness" in note and "0123456789ab" in note and "--force" in note
+        assert "e1_methods" not in note
+    finally:
+        run_json.write_text(original)
 
 
 def test_a_second_drop_updates_everything_downstream_but_not_the_first_drop(graph_root, graph_run, small_drop,
