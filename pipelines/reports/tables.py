@@ -110,7 +110,8 @@ def robustness_table(episodes: pl.DataFrame, baseline: str = "none", cav_only: b
     base = seeds.filter(pl.col("fault") == baseline).select(
         "method", "seed", *[pl.col(m).alias(f"_base_{m}") for m in TABLE5_METRICS])
     rel = seeds.join(base, on=["method", "seed"], how="inner").select(
-        *by, "seed", *[((pl.col(m) - pl.col(f"_base_{m}")) / pl.col(f"_base_{m}")).fill_nan(None)
+        *by, "seed", *[pl.when(pl.col(f"_base_{m}") != 0)  # no relative change from 0 (collisions, braking)
+                       .then((pl.col(m) - pl.col(f"_base_{m}")) / pl.col(f"_base_{m}")).fill_nan(None)
                        .alias(f"{m}_change") for m in TABLE5_METRICS])
     change_cols = [f"{m}_change" for m in TABLE5_METRICS]
     changes = ci_over_seeds(rel, by, change_cols, non_negative=False).drop("seeds")

@@ -221,6 +221,14 @@ def test_robustness_table_gives_the_change_against_no_fault_beside_table5(sectio
     assert v2v["paper_ttc_mean_change"] == pytest.approx((7.299 - 7.046) / 7.046)
     md = sections[1]["e5"].markdown
     assert "CRR without SPaT" in md and "7.739" in md
+    # A count that is 0 without the fault has no relative change (not infinity): the real
+    # episodes with their collisions and braking counts set so, seed by seed.
+    counted = episodes.with_columns(
+        pl.when(pl.col("fault") == "none").then(0).otherwise(2).alias("emergency_braking"),
+        pl.when(pl.col("fault") == "none").then(4).otherwise(6).alias("collisions"))
+    v2v = robustness_table(counted).filter(pl.col("fault") == "v2v_loss").row(0, named=True)
+    assert v2v["emergency_braking"] == 2 and v2v["emergency_braking_change"] is None
+    assert v2v["collisions_change"] == pytest.approx(0.5)
 
 
 def test_thin_inputs_are_reported_as_gaps_not_errors(experiments, tmp_path):
