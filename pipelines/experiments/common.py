@@ -22,7 +22,7 @@ from pipelines.atomic import write_atomic, write_text_atomic
 from pipelines.drops.dataset import Dataset
 from pipelines.drops.mdp import MdpConfig
 from pipelines.evaluation.runs import EpisodeSpec, EvaluationResult, base_scenario, evaluate, write_evaluation
-from pipelines.paths import DataRoot, code_version
+from pipelines.paths import DataRoot, code_fingerprint, code_version
 from pipelines.profiles import Profile
 from pipelines.reports.document import Section
 
@@ -101,13 +101,14 @@ def finish(inputs: Inputs, name: str, run: dict, result: EvaluationResult | None
            tables: dict[str, pl.DataFrame] | None = None) -> Outcome:
     """Write the experiment: its tables (each atomically), then run.json last — a reader that finds
     run.json finds a complete experiment; a re-run replaces everything. run.json records the
-    profile, the code version, the scenario and the control zone beside what `run` says."""
+    profile, the code version and fingerprint, the scenario and the control zone beside what `run` says."""
     out = experiment_dir(inputs.root, name)
     if result is not None:
         write_evaluation(out, result)
     for table, df in (tables or {}).items():
         write_atomic(out / f"{table}.parquet", lambda tmp, df=df: df.write_parquet(tmp))
-    meta = {"experiment": name, "code_version": code_version(), "profile": inputs.profile.name,
+    meta = {"experiment": name, "code_version": code_version(), "code_fingerprint": code_fingerprint(),
+            "profile": inputs.profile.name,
             "created_utc": datetime.now(timezone.utc).isoformat(timespec="seconds"),
             "control_zone": inputs.zone, "scenario": inputs.scenario().as_dict(), "seeds": inputs.profile.eval_seeds,
             **run}

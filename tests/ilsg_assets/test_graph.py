@@ -19,7 +19,7 @@ from ilsg_cli.main import cli
 from models.registry import Registry
 from pipelines.experiments import EXPERIMENTS, computed_by_other_code, experiment_dir
 from pipelines.methods import METHODS
-from pipelines.paths import DataRoot
+from pipelines.paths import DataRoot, code_fingerprint
 from tests.conftest import copy_drop
 
 PNG = b"\x89PNG\r\n\x1a\n"
@@ -78,8 +78,21 @@ def test_with_nothing_to_run_the_main_job_names_the_results_of_other_code(graph_
     assert computed_by_other_code(graph_root) == {}  # all of it is this checkout's
     run_json = experiment_dir(graph_root, "e5_robustness") / "run.json"
     original = run_json.read_text()
-    run_json.write_text(json.dumps({**json.loads(original), "code_version": "0123456789abcdef0123"}))
+    recorded = json.loads(original)
+    assert recorded["code_fingerprint"] == code_fingerprint()
     try:
+        # Another commit with the same code (a README change): nothing to say.
+        run_json.write_text(json.dumps({**recorded, "code_version": "0123456789abcdef0123"}))
+        assert computed_by_other_code(graph_root) == {}
+        # Other code: named, with its commit.
+        run_json.write_text(json.dumps({**recorded, "code_version": "0123456789abcdef0123",
+                                        "code_fingerprint": "f" * 16}))
+        assert computed_by_other_code(graph_root) == {"e5_robustness": "0123456789abcdef0123"}
+        # Recorded before fingerprints were: compared by its commit.
+        legacy = {k: v for k, v in recorded.items() if k != "code_fingerprint"}
+        run_json.write_text(json.dumps(legacy))
+        assert computed_by_other_code(graph_root) == {}
+        run_json.write_text(json.dumps({**legacy, "code_version": "0123456789abcdef0123"}))
         assert computed_by_other_code(graph_root) == {"e5_robustness": "0123456789abcdef0123"}
         res = CliRunner().invoke(cli, ["--home", str(graph_root.home), "--profile", "smoke", "run"])
         assert res.exit_code == 0 and "nothing to run" in res.output
