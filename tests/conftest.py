@@ -56,6 +56,20 @@ def small_drop(session_root, tmp_path_factory) -> Path:
     return out
 
 
+@pytest.fixture(scope="session")
+def small_dataset(small_drop):
+    """The MDP dataset of `small_drop` (default config, smoke profile), shared read-only: what a
+    training, a tuning worker or the gym environment's support reads."""
+    from pipelines.drops.dataset import build_dataset
+    from pipelines.drops.ingest import read_drop
+    from pipelines.drops.mdp import MdpConfig, build_transitions
+
+    drop = read_drop(small_drop)
+    cfg = MdpConfig()
+    return build_dataset({"small": build_transitions(drop.trajectories, drop.signal_timing, drop.meta, cfg).transitions},
+                         {"small": drop.sha256}, cfg, "smoke")
+
+
 def copy_drop(src: Path, dst_parent: Path, name: str, max_rows: int | None = None) -> Path:
     """A copy of a drop under a new drop_id, optionally cut to its first rows (for cheap mutation)."""
     dst = dst_parent / name

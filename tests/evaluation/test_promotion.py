@@ -15,22 +15,22 @@ from pipelines import features as F
 from pipelines.evaluation.promotion import run_gate
 from pipelines.paths import DataRoot
 from pipelines.profiles import get_profile
-from tests.learning.test_ensemble_pool import dataset  # noqa: F401  (a fixture: a real MDP dataset)
 from tests.models.test_registry import MANIFEST, _constant_policy
 
 
-def test_the_models_cli_and_a_policy_that_drives_on_its_own_becomes_the_champion(tmp_path, monkeypatch, dataset):
+def test_the_models_cli_and_a_policy_that_drives_on_its_own_becomes_the_champion(tmp_path, monkeypatch,
+                                                                                 small_dataset):
     from pipelines.learning.recipe import offline_version
 
     home = tmp_path / "home"
     monkeypatch.setenv("ILSG_HOME", str(home))
     reg = Registry(DataRoot(home))
     # BC on the synthetic drivers of a real (small) dataset: 1,000 steps and it drives as they do.
-    offline_version(DataRoot(home), get_profile("smoke"), dataset, "bc", steps=1000, eval_episodes=0)
+    offline_version(DataRoot(home), get_profile("smoke"), small_dataset, "bc", steps=1000, eval_episodes=0)
     listed = json.loads(CliRunner().invoke(cli, ["models", "list", "--json"]).output)
     assert [r["version"] for r in listed] == ["bc-v1"]
     shown = CliRunner().invoke(cli, ["models", "show", "bc-v1"])
-    assert shown.exit_code == 0 and json.loads(shown.output)["dataset_id"] == dataset.dataset_id
+    assert shown.exit_code == 0 and json.loads(shown.output)["dataset_id"] == small_dataset.dataset_id
     assert CliRunner().invoke(cli, ["models", "show", "nope"]).exit_code == 1
     res = CliRunner().invoke(cli, ["--profile", "smoke", "models", "promote", "bc-v1", "--seeds", "1"])
     assert res.exit_code == 0, res.output

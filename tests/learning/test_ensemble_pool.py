@@ -11,22 +11,11 @@ import pytest
 from models.bcq import BCQ
 from models.crr import CRR, CRRConfig
 from models.data import training_split
-from pipelines.drops.dataset import build_dataset
-from pipelines.drops.ingest import read_drop
-from pipelines.drops.mdp import MdpConfig, build_transitions
 from pipelines.learning.recipe import offline_version, seed_parts
 from pipelines.paths import DataRoot
 from pipelines.profiles import get_profile
 
 PARAMS = {"hidden": (32, 32), "batch_size": 64}
-
-
-@pytest.fixture(scope="module")
-def dataset(small_drop):
-    drop = read_drop(small_drop)
-    cfg = MdpConfig()
-    return build_dataset({"small": build_transitions(drop.trajectories, drop.signal_timing, drop.meta, cfg).transitions},
-                         {"small": drop.sha256}, cfg, "smoke")
 
 
 def test_seed_parts_are_near_equal_runs_in_order():
@@ -37,12 +26,12 @@ def test_seed_parts_are_near_equal_runs_in_order():
 
 
 @pytest.mark.parametrize("algo", ["crr", "bcq"])
-def test_seeds_trained_in_two_worker_processes_are_the_version_one_process_trains(dataset, tmp_path, algo):
+def test_seeds_trained_in_two_worker_processes_are_the_version_one_process_trains(small_dataset, tmp_path, algo):
     profile = get_profile("smoke")
     kw = dict(params=PARAMS, steps=40, epochs=2, eval_episodes=1, seeds=(0, 1, 2))
-    _, here = offline_version(DataRoot(tmp_path / "here"), profile, dataset, algo, workers=1, **kw)
+    _, here = offline_version(DataRoot(tmp_path / "here"), profile, small_dataset, algo, workers=1, **kw)
     epochs = []
-    _, apart = offline_version(DataRoot(tmp_path / "apart"), profile, dataset, algo, workers=2,
+    _, apart = offline_version(DataRoot(tmp_path / "apart"), profile, small_dataset, algo, workers=2,
                                progress=lambda e, n, rows: epochs.append((e, n, [r["member"] for r in rows])), **kw)
     assert epochs == [(1, 2, [0, 1, 2]), (2, 2, [0, 1, 2])]  # each epoch once, when every part has it
     assert here.get("training") is None
@@ -52,7 +41,7 @@ def test_seeds_trained_in_two_worker_processes_are_the_version_one_process_train
     from models.registry import Registry
 
     a, b = Registry(DataRoot(tmp_path / "here")).load(here["version"]), Registry(DataRoot(tmp_path / "apart")).load(apart["version"])
-    states = dataset.transitions.select(a.features).to_numpy()[:300]
+    states = small_dataset.transitions.select(a.features).to_numpy()[:300]
     np.testing.assert_allclose(a.act(states), b.act(states), atol=1e-5)
     key = [(r["epoch"], r["member"], r["seed"], r["step"]) for r in here["evaluation_curve"]]
     assert [(r["epoch"], r["member"], r["seed"], r["step"]) for r in apart["evaluation_curve"]] == key
@@ -65,13 +54,13 @@ def test_seeds_trained_in_two_worker_processes_are_the_version_one_process_train
             assert g[k] == pytest.approx(h[k], rel=1e-4, abs=1e-6), k
 
 
-def test_only_ensembles_that_differ_in_their_seeds_join(dataset):
-    data = training_split(dataset)
+def test_only_ensembles_that_differ_in_their_seeds_join(small_dataset):
+    data = training_split(small_dataset)
     one = CRR(CRRConfig(seeds=(0,), hidden=(8,)), data.inputs)
     other = CRR(CRRConfig(seeds=(1,), hidden=(8,)), data.inputs)
     joined = CRR.join_members([one, other])
     assert joined.config.seeds == (0, 1)
-    states = dataset.transitions.select(one.features).to_numpy()[:50]
+    states = small_dataset.transitions.select(one.features).to_numpy()[:50]
     np.testing.assert_allclose(joined.act(states)[1], other.act(states, member=0), atol=1e-6)
     wider = CRR(dataclasses.replace(CRRConfig(seeds=(1,), hidden=(8,)), beta=2.0), data.inputs)
     with pytest.raises(ValueError, match="differ in their seeds alone"):
@@ -89,7 +78,7 @@ def test_the_pool_benchmark_times_both_sides_in_one_run():
     assert res["one_process"]["seed_steps_per_s"] > 0 and res["in_workers"]["seed_steps_per_s"] > 0
 
 
-def test_td3_seeds_trained_online_in_two_worker_processes_are_its_parts_joined(dataset, tmp_path):
+def test_td3_seeds_trained_online_in_two_worker_processes_are_its_parts_joined(small_dataset, tmp_path):
     """Online, a member's updates wait for its ensemble's slowest member, so the split is not the
     one-process model; it is its parts, each trained as an ensemble of its own, joined."""
     from models.td3 import TD3
@@ -97,16 +86,16 @@ def test_td3_seeds_trained_online_in_two_worker_processes_are_its_parts_joined(d
 
     profile = get_profile("smoke")  # 30 random steps first
     kw = dict(steps=70, eval_episodes=1, params={"hidden": (32, 32), "batch_size": 16})
-    _, apart = online_version(DataRoot(tmp_path / "apart"), profile, dataset, seeds=(0, 1, 2), workers=2, **kw)
+    _, apart = online_version(DataRoot(tmp_path / "apart"), profile, small_dataset, seeds=(0, 1, 2), workers=2, **kw)
     parts = apart["training"]["parts"]
     assert [p["seeds"] for p in parts] == [[0, 1], [2]] and len({p["pid"] for p in parts}) == 2
-    runs = [online_version(DataRoot(tmp_path / "here"), profile, dataset, seeds=seeds, workers=1, register=False, **kw)[0]
+    runs = [online_version(DataRoot(tmp_path / "here"), profile, small_dataset, seeds=seeds, workers=1, register=False, **kw)[0]
             for seeds in ((0, 1), (2,))]
     from models.registry import Registry
 
     joined, b = TD3.join_members([r.model for r in runs]), Registry(DataRoot(tmp_path / "apart")).load(apart["version"])
     assert joined.steps == b.steps == 70 - 30  # one gradient step per own step past the random ones
-    states = dataset.transitions.select(b.features).to_numpy()[:300]
+    states = small_dataset.transitions.select(b.features).to_numpy()[:300]
     np.testing.assert_allclose(joined.act(states), b.act(states), atol=1e-5)
     episodes = [(e["member"] + (2 if k else 0), e["episode"], e["env_steps"]) for k, r in enumerate(runs)
                 for e in r.online_episodes]

@@ -12,7 +12,6 @@ import sys
 from pathlib import Path
 
 import optuna
-import pytest
 from click.testing import CliRunner
 
 from ilsg_cli.main import cli
@@ -21,17 +20,6 @@ from pipelines.paths import DataRoot
 from tests.services.postgres import query
 
 FINISHED = ("COMPLETE", "PRUNED")
-
-
-@pytest.fixture(scope="module")
-def dataset(small_drop):
-    from pipelines.drops.dataset import build_dataset
-    from pipelines.drops.ingest import read_drop
-    from pipelines.drops.mdp import MdpConfig, build_transitions
-
-    drop = read_drop(small_drop)
-    t = build_transitions(drop.trajectories, drop.signal_timing, drop.meta).transitions
-    return build_dataset({"small": t}, {"small": drop.sha256}, MdpConfig(), "smoke")
 
 
 def _home(tmp_path: Path, name: str, dataset) -> Path:
@@ -55,9 +43,9 @@ def _trials(url: str, study: str) -> list[tuple[int, str, dict]]:
     return [(n, state, json.loads(owner) if owner else None) for n, state, owner in rows]
 
 
-def test_two_workers_share_one_postgresql_study_and_finish_exactly_its_trials(dataset, tmp_path, pg_url,
+def test_two_workers_share_one_postgresql_study_and_finish_exactly_its_trials(small_dataset, tmp_path, pg_url,
                                                                               monkeypatch):
-    home = _home(tmp_path, "home", dataset)
+    home = _home(tmp_path, "home", small_dataset)
     monkeypatch.setenv(POSTGRES_ENV, pg_url)
     res = CliRunner().invoke(cli, ["--home", str(home), "--profile", "smoke", "tune", "--study", "w",
                                    "--trials", "4", "--workers", "2"])
@@ -76,8 +64,8 @@ def test_two_workers_share_one_postgresql_study_and_finish_exactly_its_trials(da
     assert not (home / "optuna").exists()  # no journal anywhere
 
 
-def test_two_workers_share_a_journal_file_on_one_machine(dataset, tmp_path):
-    home = _home(tmp_path, "home", dataset)
+def test_two_workers_share_a_journal_file_on_one_machine(small_dataset, tmp_path):
+    home = _home(tmp_path, "home", small_dataset)
     res = CliRunner().invoke(cli, ["--home", str(home), "--profile", "smoke", "tune", "--study", "j",
                                    "--trials", "4", "--workers", "2"])
     assert res.exit_code == 0, res.output
@@ -91,12 +79,12 @@ def test_two_workers_share_a_journal_file_on_one_machine(dataset, tmp_path):
                for t in study.trials)
 
 
-def test_tuners_of_two_machines_on_one_postgresql_study_never_exceed_its_trials(dataset, tmp_path, pg_url):
+def test_tuners_of_two_machines_on_one_postgresql_study_never_exceed_its_trials(small_dataset, tmp_path, pg_url):
     """Two data roots (two machines: each its own writer lock) run `ilsg tune --study NAME` at once
     against one database: together they finish exactly the trials asked for."""
     env = {**os.environ, POSTGRES_ENV: pg_url}
     exe = Path(sys.executable).with_name("ilsg")
-    procs = [subprocess.Popen([str(exe), "--home", str(_home(tmp_path, f"machine{i}", dataset)), "--profile", "smoke",
+    procs = [subprocess.Popen([str(exe), "--home", str(_home(tmp_path, f"machine{i}", small_dataset)), "--profile", "smoke",
                                "tune", "--study", "shared", "--trials", "3"], env=env, stdout=subprocess.PIPE,
                               stderr=subprocess.STDOUT, text=True) for i in range(2)]
     outputs = [p.communicate(timeout=600)[0] for p in procs]
@@ -106,11 +94,11 @@ def test_tuners_of_two_machines_on_one_postgresql_study_never_exceed_its_trials(
     assert not [t for t in trials if t[1] == "RUNNING"]
 
 
-def test_a_tuner_that_finds_the_study_full_mid_generation_runs_the_trials_it_got(dataset, tmp_path):
+def test_a_tuner_that_finds_the_study_full_mid_generation_runs_the_trials_it_got(small_dataset, tmp_path):
     """Smoke generations are two trials. With one of a study's two trials running in another live
     process (this one), a tuner gets one trial, then the study is full: it runs that trial to the
     end — giving it up would leave the study short of its trials once the other finishes."""
-    home = _home(tmp_path, "home", dataset)
+    home = _home(tmp_path, "home", small_dataset)
     store = StudyStore(DataRoot(home), url=None)
     study = optuna.create_study(study_name="mid", storage=store.storage("mid", trials=2), direction="maximize")
     held = study.ask()  # RUNNING, owned by this process, which outlives the tuner

@@ -37,17 +37,11 @@ def test_env_passes_the_checker_and_reaches_the_stop_line(session_root):
         env.close()
 
 
-def test_the_first_observation_lies_in_the_datasets_support(session_root, small_drop):
+def test_the_first_observation_lies_in_the_datasets_support(session_root, small_dataset):
     """The ego is handed over where the data begins: its first state is one the data covers."""
-    from pipelines.drops.dataset import build_dataset
-    from pipelines.drops.ingest import read_drop
-    from pipelines.drops.mdp import MdpConfig, build_transitions
     from pipelines.simulation.scenario import ScenarioConfig
 
-    drop = read_drop(small_drop)
-    cfg = MdpConfig()
-    ds = build_dataset({"small": build_transitions(drop.trajectories, drop.signal_timing, drop.meta, cfg).transitions},
-                       {"small": {}}, cfg, "smoke")
+    ds = small_dataset
     support, zone = ds.manifest["support"], ds.manifest["control_zone"]
     assert zone["start_m"] == support["d"][1] <= zone["site_view_m"]
     env = SpeedGuidanceEnv(ScenarioConfig(mpr=0.0, duration_s=3600.0, zone_start_m=zone["start_m"]),
