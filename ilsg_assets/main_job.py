@@ -71,8 +71,9 @@ def _execute(job, instance, result: MainJobResult, key: str, profile: Profile, s
 
 
 def _short(version: str) -> str:
-    sha, dirty, _ = version.partition("+")
-    return sha[:12] + (f"+{_}" if dirty else "")
+    """A commit as `code_version` gives it, its sha cut to 12 characters ('…+dirty' kept)."""
+    sha, plus, dirty = version.partition("+")
+    return sha[:12] + plus + dirty
 
 
 def _chain_up_to_date(instance: dg.DagsterInstance) -> bool:

@@ -32,7 +32,6 @@ def computed_by_other_code(root: DataRoot, fingerprint: str | None = None) -> di
     A commit that changed only the docs keeps the fingerprint. Experiments that never ran are left
     out; one recorded before fingerprints were is compared by its commit."""
     current = code_fingerprint() if fingerprint is None else fingerprint
-    version = code_version()
     found = {}
     for e in EXPERIMENTS:
         try:
@@ -42,8 +41,8 @@ def computed_by_other_code(root: DataRoot, fingerprint: str | None = None) -> di
         recorded = run.get("code_version", "unknown")
         if "code_fingerprint" in run:
             changed = run["code_fingerprint"] != current
-        else:
-            changed = recorded != version
+        else:  # recorded before fingerprints were: by its commit (git only then)
+            changed = recorded != code_version()
         if changed:
             found[e.name] = recorded
     return found
