@@ -56,9 +56,12 @@ from __future__ import annotations
 
 import polars as pl
 
+from pipelines import features as F
+
 TTC_CAP_S = 30.0
 HEADWAY_CAP_S = 10.0
-EMERGENCY_DECEL = 4.5
+#: Braking counted as emergency (m/s²): the bound of a controller's command, the IDM's b (Table 2).
+EMERGENCY_DECEL = -F.ACTION_LOW
 #: How close to −EMERGENCY_DECEL a recorded acceleration counts as braking at the bound (m/s²):
 #: above the rounding of SUMO's speeds over a step (about 1e-5), far below anything felt.
 EMERGENCY_TOL = 0.01
