@@ -8,6 +8,8 @@ from pathlib import Path
 
 import pytest
 
+from pipelines.code_versions import imports_of as _imports
+
 ROOT = Path(__file__).resolve().parents[1]
 #: The stages in `pipelines/`; every other module there is a shared contract.
 STAGES = ("drops", "simulation", "evaluation", "learning", "experiments", "reports")
@@ -17,18 +19,6 @@ SIMULATORS = ("libsumo", "traci", "sumolib", "gymnasium", "casadi")
 
 def _modules(package: str) -> list[Path]:
     return sorted(p for p in (ROOT / package).rglob("*.py"))
-
-
-def _imports(path: Path) -> set[str]:
-    """Every module a file imports, at its top or inside a function."""
-    out = set()
-    for node in ast.walk(ast.parse(path.read_text(), str(path))):
-        if isinstance(node, ast.Import):
-            out |= {a.name for a in node.names}
-        elif isinstance(node, ast.ImportFrom) and node.module:
-            out.add(node.module)
-            out |= {f"{node.module}.{a.name}" for a in node.names}
-    return out
 
 
 def _stage_imports(path: Path) -> set[str]:

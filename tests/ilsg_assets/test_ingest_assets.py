@@ -161,6 +161,7 @@ def test_a_changed_drop_is_refused_by_the_asset_and_the_sensor_until_replaced_on
         assert _materialize(instance, home, "drop_a").success
         old = lake_hashes(home, "drop_a")["trajectories_csv"]
         lake_before = home.lake_partition("raw_trajectories", "drop_a").read_bytes()
+        version = instance.get_latest_materialization_event(dg.AssetKey("raw_trajectories")).tags
         new = _replace_trajectories(drop_dir, 200)
         # The sensor, on its next tick: the drop, the file, both hashes, what to do.
         result, _ = _evaluate(instance, home, cursor=json.dumps(["drop_a"]))
@@ -182,6 +183,9 @@ def test_a_changed_drop_is_refused_by_the_asset_and_the_sensor_until_replaced_on
                                   run_config={"ops": {"raw_drop": {"config": {"replace": True}}}})
         assert replaced.success
         assert lake_hashes(home, "drop_a")["trajectories_csv"] == new
+        # New files, new data version: what was built from the old data shows as stale in the UI.
+        now = instance.get_latest_materialization_event(dg.AssetKey("raw_trajectories")).tags
+        assert now["dagster/data_version"] != version["dagster/data_version"]
         assert pl.read_parquet(home.lake_partition("raw_trajectories", "drop_a")).height == 200
         result, _ = _evaluate(instance, home, cursor=json.dumps(["drop_a"]))
         assert "changed" not in _skip_text(result)
@@ -220,3 +224,34 @@ def test_the_sensor_waits_while_another_process_writes_to_the_data_root(home, sm
     with dg.instance_for_test() as instance:
         result, _ = _evaluate(instance, home)
         assert [r.partition_key for r in result.run_requests] == ["drop_a"]
+
+
+def test_the_ui_marks_a_drop_unsynced_when_the_ingest_code_changes(home, small_drop):
+    """The materialization records the asset's code version; the staleness Dagster's UI shows
+    compares it with the definitions' (here: the same asset with another code version)."""
+    from dagster._core.definitions.data_version import CachingStaleStatusResolver, StaleStatus
+    from dagster._core.loader import LoadingContextForTest
+
+    from ilsg_assets.defs.ingest.assets import CODE_VERSION
+
+    copy_drop(small_drop, home.landing, "drop_a", max_rows=200)
+    key = dg.AssetKey("raw_trajectories")
+    with dg.instance_for_test() as instance:
+        instance.add_dynamic_partitions(drops_partitions.name, ["drop_a"])
+        assert _materialize(instance, home, "drop_a").success
+        mat = instance.get_latest_materialization_event(key).asset_materialization
+        assert mat.tags["dagster/code_version"] == CODE_VERSION
+        # The drop's files name its data: ingesting them again changes nothing downstream would see.
+        assert _materialize(instance, home, "drop_a").success
+        again = instance.get_latest_materialization_event(key).asset_materialization
+        assert again.tags["dagster/data_version"] == mat.tags["dagster/data_version"]
+        assert again.tags["dagster/data_version"] != CODE_VERSION
+
+        def status(assets_def):
+            graph = dg.Definitions(assets=[assets_def],
+                                   resources={"ilsg": IlsgResource(home=str(home.home))}).resolve_asset_graph()
+            return CachingStaleStatusResolver(instance, graph, LoadingContextForTest(instance)).get_status(key, "drop_a")
+
+        assert status(raw_drop) == StaleStatus.FRESH
+        changed = raw_drop.map_asset_specs(lambda spec: spec.replace_attributes(code_version="0" * 16))
+        assert status(changed) == StaleStatus.STALE

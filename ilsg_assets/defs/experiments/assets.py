@@ -8,9 +8,14 @@ import dagster as dg
 from ilsg_assets.defs.automation import CHAIN
 from ilsg_assets.defs.ingest.assets import DROP_MANIFEST, RAW_SIGNAL_TIMING, RAW_TRAJECTORIES
 from ilsg_assets.defs.mdp.assets import MDP_DATASET
+from ilsg_assets.defs.metadata import run_version
 from ilsg_assets.defs.resources import IlsgResource
 from pipelines import experiments as X
+from pipelines.code_versions import module_code_version
 from pipelines.drops.dataset import Dataset
+
+#: This group's assets' code version: what the UI compares to mark them unsynced.
+CODE_VERSION = module_code_version(__name__)
 
 GROUP = "experiments"
 #: Every experiment's inputs: the policies' dataset and the champion.
@@ -49,11 +54,12 @@ def _materialize(context, ilsg: IlsgResource, experiment: X.Experiment, dataset:
         meta.update(_section_metadata(experiment.report(out.path, root.reports / experiment.name, None)))
     except Exception as e:  # the runs are kept even when a figure fails; the report asset retries
         context.log.warning(f"{experiment.name}: report section failed: {e!r}")
-    return dg.MaterializeResult(metadata=meta)
+    return dg.MaterializeResult(data_version=run_version(context), metadata=meta)
 
 
 def _asset(experiment: X.Experiment, ins: dict, deps=(), kinds=("sumo",)):
-    return dg.asset(name=experiment.name, description=experiment.title, group_name=GROUP, kinds=set(kinds),
+    return dg.asset(name=experiment.name, description=experiment.title, group_name=GROUP, code_version=CODE_VERSION,
+                    kinds=set(kinds),
                     automation_condition=CHAIN, pool="sumo", ins=ins, deps=list(deps))
 
 

@@ -3,11 +3,15 @@
 import dagster as dg
 
 from ilsg_assets.defs.ingest.partitions import drops_partitions
-from ilsg_assets.defs.metadata import preview, table_schema
+from ilsg_assets.defs.metadata import content_version, preview, table_schema
 from ilsg_assets.defs.resources import IlsgResource
+from pipelines.code_versions import module_code_version
 from pipelines.drops.ingest import DropChangedError, DropError, ingest_drop, lake_hashes
 
 from pipelines import lake
+
+#: This group's assets' code version: what the UI compares to mark them unsynced.
+CODE_VERSION = module_code_version(__name__)
 
 #: The drop's assets are its lake tables, by the tables' own handles.
 RAW_TRAJECTORIES = dg.AssetKey(lake.RAW_TRAJECTORIES.name)
@@ -34,11 +38,11 @@ def _failure(e: DropError) -> dg.Failure:
 @dg.multi_asset(
     specs=[
         dg.AssetSpec(RAW_TRAJECTORIES, description="Validated drone trajectories of one drop: metres, m/s, one row per frame and vehicle.",
-                     kinds={"polars", "parquet"}, group_name="ingest"),
+                     kinds={"polars", "parquet"}, group_name="ingest", code_version=CODE_VERSION),
         dg.AssetSpec(RAW_SIGNAL_TIMING, description="Validated signal state intervals of one drop, states G/Y/R.",
-                     kinds={"polars", "parquet"}, group_name="ingest"),
+                     kinds={"polars", "parquet"}, group_name="ingest", code_version=CODE_VERSION),
         dg.AssetSpec(DROP_MANIFEST, description="One row per drop: site, fps, study approach, source files' sha256.",
-                     kinds={"parquet"}, group_name="ingest"),
+                     kinds={"parquet"}, group_name="ingest", code_version=CODE_VERSION),
     ],
     partitions_def=drops_partitions,
     can_subset=False,
@@ -73,7 +77,9 @@ def _results(ingested, config: IngestConfig):
     drop, paths = ingested.drop, ingested.paths
     traj, signal, meta = drop.trajectories, drop.signal_timing, drop.meta
     hashes = {f"sha256 {name}": digest for name, digest in drop.sha256.items()}
-    yield dg.MaterializeResult(asset_key=RAW_TRAJECTORIES, metadata={
+    # The drop's files and the code that reads them name all three tables' content.
+    version = content_version(CODE_VERSION, *(f"{name}={digest}" for name, digest in sorted(drop.sha256.items())))
+    yield dg.MaterializeResult(asset_key=RAW_TRAJECTORIES, data_version=version, metadata={
         "dagster/row_count": traj.height,
         "dagster/column_schema": table_schema(traj),
         "vehicles": traj["car_id"].n_unique(),
@@ -82,14 +88,14 @@ def _results(ingested, config: IngestConfig):
         "preview": preview(traj),
         **hashes,
     })
-    yield dg.MaterializeResult(asset_key=RAW_SIGNAL_TIMING, metadata={
+    yield dg.MaterializeResult(asset_key=RAW_SIGNAL_TIMING, data_version=version, metadata={
         "dagster/row_count": signal.height,
         "signal_groups": ", ".join(sorted(signal["signal_group"].unique())),
         "path": dg.MetadataValue.path(str(paths[lake.RAW_SIGNAL_TIMING.name])),
         "preview": preview(signal),
         **hashes,
     })
-    yield dg.MaterializeResult(asset_key=DROP_MANIFEST, metadata={
+    yield dg.MaterializeResult(asset_key=DROP_MANIFEST, data_version=version, metadata={
         "site": meta.site, "fps": meta.fps,
         "study_approach": dg.MetadataValue.json(meta.study_approach),
         "study_approach_is_default": meta.study_approach_is_default,

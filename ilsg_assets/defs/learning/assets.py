@@ -6,9 +6,14 @@ import dagster as dg
 
 from ilsg_assets.defs.automation import CHAIN
 from ilsg_assets.defs.mdp.assets import MDP_DATASET
+from ilsg_assets.defs.metadata import content_version, run_version, versioned_output
 from ilsg_assets.defs.resources import IlsgResource
+from pipelines.code_versions import module_code_version
 from pipelines.drops.dataset import Dataset
 from pipelines.learning import recipe
+
+#: This group's assets' code version: what the UI compares to mark them unsynced.
+CODE_VERSION = module_code_version(__name__)
 
 GROUP = "learning"
 DATASET = {"mdp_dataset": dg.AssetIn(MDP_DATASET)}
@@ -62,7 +67,8 @@ def _training_metadata(context, card: dict, root) -> dict:
 def _version(context, ilsg: IlsgResource, ds: Dataset, algo: str, card: dict) -> dg.Output:
     context.log.info(f"registered {card['version']} ({card['sha256'][:12]})")
     value = {"version": card["version"], "algorithm": algo, "sha256": card["sha256"], "dataset_id": ds.dataset_id}
-    return dg.Output(value, metadata=_training_metadata(context, card, ilsg.root()))
+    return versioned_output(value, data_version=content_version(card["sha256"]),
+                            metadata=_training_metadata(context, card, ilsg.root()))
 
 
 def _offline(context, ilsg: IlsgResource, ds: Dataset, algo: str, params=None, optuna=None) -> dg.Output:
@@ -92,8 +98,8 @@ class CrrTuningConfig(dg.Config):
     workers: int | None = None
 
 
-@dg.asset(ins=DATASET, group_name=GROUP, kinds={"optuna", "pytorch"}, io_manager_key="json_io",
-          automation_condition=CHAIN, pool="sumo")
+@dg.asset(ins=DATASET, group_name=GROUP, code_version=CODE_VERSION, kinds={"optuna", "pytorch"},
+          io_manager_key="json_io", automation_condition=CHAIN, pool="sumo")
 def crr_tuning(context: dg.AssetExecutionContext, config: CrrTuningConfig, ilsg: IlsgResource,
                mdp_dataset: Dataset) -> dg.Output:
     """Optuna over CRR's learning rates, batch size, γ and β; objective the mean SUMO return over seeds.
@@ -115,15 +121,15 @@ def crr_tuning(context: dg.AssetExecutionContext, config: CrrTuningConfig, ilsg:
                          "nothing to train CRR from")
     value = {**recipe.study_lineage(study, name, storage), "dataset_id": mdp_dataset.dataset_id,
              "trials": len(study.trials)}
-    return dg.Output(value, metadata={
+    return versioned_output(value, data_version=run_version(context), metadata={
         "study": name, "best_trial": study.best_trial.number, "best_value": round(study.best_value, 4),
         "best_params": dg.MetadataValue.json(study.best_params), "trials": len(study.trials),
         "trial_table": dg.MetadataValue.md(_trial_table(study)), "storage": dg.MetadataValue.path(str(storage)),
         "dashboard": f"ilsg dashboard --study {name}"})
 
 
-@dg.asset(ins=DATASET, group_name=GROUP, kinds={"pytorch"}, io_manager_key="json_io", automation_condition=CHAIN,
-          pool="sumo")
+@dg.asset(ins=DATASET, group_name=GROUP, code_version=CODE_VERSION, kinds={"pytorch"}, io_manager_key="json_io",
+          automation_condition=CHAIN, pool="sumo")
 def crr_policy(context: dg.AssetExecutionContext, ilsg: IlsgResource, mdp_dataset: Dataset,
                crr_tuning: dict) -> dg.Output:
     """CRR trained with the study's best hyperparameters (Table 3 for the rest), registered with its
@@ -132,21 +138,21 @@ def crr_policy(context: dg.AssetExecutionContext, ilsg: IlsgResource, mdp_datase
     return _offline(context, ilsg, mdp_dataset, "crr", crr_tuning["params"], optuna)
 
 
-@dg.asset(ins=DATASET, group_name=GROUP, kinds={"pytorch"}, io_manager_key="json_io", automation_condition=CHAIN,
-          pool="sumo")
+@dg.asset(ins=DATASET, group_name=GROUP, code_version=CODE_VERSION, kinds={"pytorch"}, io_manager_key="json_io",
+          automation_condition=CHAIN, pool="sumo")
 def bc_policy(context: dg.AssetExecutionContext, ilsg: IlsgResource, mdp_dataset: Dataset) -> dg.Output:
     """Behaviour cloning of the drivers' actions (Table 3)."""
     return _offline(context, ilsg, mdp_dataset, "bc")
 
 
-@dg.asset(ins=DATASET, group_name=GROUP, kinds={"pytorch"}, io_manager_key="json_io", automation_condition=CHAIN,
-          pool="sumo")
+@dg.asset(ins=DATASET, group_name=GROUP, code_version=CODE_VERSION, kinds={"pytorch"}, io_manager_key="json_io",
+          automation_condition=CHAIN, pool="sumo")
 def bcq_policy(context: dg.AssetExecutionContext, ilsg: IlsgResource, mdp_dataset: Dataset) -> dg.Output:
     """BCQ (Fujimoto et al. 2019) on the same dataset (Table 3)."""
     return _offline(context, ilsg, mdp_dataset, "bcq")
 
 
-@dg.asset(ins=DATASET, group_name=GROUP, kinds={"pytorch", "sumo"}, io_manager_key="json_io",
+@dg.asset(ins=DATASET, group_name=GROUP, code_version=CODE_VERSION, kinds={"pytorch", "sumo"}, io_manager_key="json_io",
           automation_condition=CHAIN, pool="sumo")
 def td3_policy(context: dg.AssetExecutionContext, ilsg: IlsgResource, mdp_dataset: Dataset) -> dg.Output:
     """TD3 trained online in the SUMO environment (Table 3), in the dataset's control zone, reading
@@ -158,7 +164,8 @@ def td3_policy(context: dg.AssetExecutionContext, ilsg: IlsgResource, mdp_datase
     return _version(context, ilsg, mdp_dataset, "td3", card)
 
 
-@dg.asset(group_name=GROUP, kinds={"sumo"}, io_manager_key="json_io", automation_condition=CHAIN, pool="sumo")
+@dg.asset(group_name=GROUP, code_version=CODE_VERSION, kinds={"sumo"}, io_manager_key="json_io",
+          automation_condition=CHAIN, pool="sumo")
 def champion(context: dg.AssetExecutionContext, ilsg: IlsgResource, crr_policy: dict) -> dg.Output:
     """The promotion gate's outcome: the new CRR becomes the champion only if it drives like IDM and is
     not worse than the current champion on E1's safety metrics in the same SUMO runs; the experiments
@@ -173,5 +180,6 @@ def champion(context: dg.AssetExecutionContext, ilsg: IlsgResource, crr_policy: 
         raise dg.Failure(f"no champion: {gate.reason}", metadata={"comparison": dg.MetadataValue.md(gate.table())})
     value = {"version": holder, "candidate": gate.candidate, "promoted": gate.promoted, "reason": gate.reason,
              "previous": gate.incumbent}
-    return dg.Output(value, metadata={"champion": holder, "candidate": gate.candidate, "promoted": gate.promoted,
-                                      "reason": gate.reason, "comparison": dg.MetadataValue.md(gate.table())})
+    return versioned_output(value, data_version=content_version(holder), metadata={
+        "champion": holder, "candidate": gate.candidate, "promoted": gate.promoted, "reason": gate.reason,
+        "comparison": dg.MetadataValue.md(gate.table())})

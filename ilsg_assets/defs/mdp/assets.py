@@ -7,15 +7,19 @@ from ilsg_assets.defs.automation import CHAIN
 from ilsg_assets.defs.ingest.assets import DROP_MANIFEST, RAW_SIGNAL_TIMING, RAW_TRAJECTORIES
 from ilsg_assets.defs.ingest.partitions import drops_partitions
 from ilsg_assets.defs.mdp.resources import MdpResource
-from ilsg_assets.defs.metadata import preview, table_schema
+from ilsg_assets.defs.metadata import content_version, preview, run_version, table_schema, versioned_output
 from ilsg_assets.defs.resources import IlsgResource
 from pipelines import features as F
 from pipelines.atomic import write_atomic
+from pipelines.code_versions import module_code_version
 from pipelines.drops.dataset import dataset_over_drops
 from pipelines.reports.plots import markdown_image, state_distributions
 from pipelines.drops.ingest import DropMeta
 from pipelines import lake
 from pipelines.drops.mdp import build_transitions
+
+#: This group's assets' code version: what the UI compares to mark them unsynced.
+CODE_VERSION = module_code_version(__name__)
 
 MDP_TRANSITIONS = dg.AssetKey(lake.MDP_TRANSITIONS.name)
 MDP_DATASET = dg.AssetKey("mdp_dataset")
@@ -47,7 +51,7 @@ def _state_figure(root, drop: str, t) -> dict:
 @dg.asset(
     partitions_def=drops_partitions,
     deps=[RAW_TRAJECTORIES, RAW_SIGNAL_TIMING, DROP_MANIFEST],
-    group_name="mdp",
+    group_name="mdp", code_version=CODE_VERSION,
     kinds={"polars", "parquet"},
 )
 def mdp_transitions(context: dg.AssetExecutionContext, ilsg: IlsgResource, mdp: MdpResource) -> dg.MaterializeResult:
@@ -66,7 +70,7 @@ def mdp_transitions(context: dg.AssetExecutionContext, ilsg: IlsgResource, mdp: 
                      f"signal repaired {build.spat.repaired_s:.1f} s in {build.spat.gaps} gaps")
     if not t.height:
         context.log.warning(f"drop {drop} gives no episode on the study approach {meta.study_approach}")
-    return dg.MaterializeResult(metadata={
+    return dg.MaterializeResult(data_version=run_version(context), metadata={
         "dagster/row_count": t.height,
         "dagster/column_schema": table_schema(t),
         "episodes": episodes,
@@ -107,8 +111,8 @@ def _dataset_metadata(ds, drops: list[str], missing: list[str]) -> dict:
     }
 
 
-@dg.asset(deps=[MDP_TRANSITIONS], group_name="mdp", kinds={"polars", "parquet"}, automation_condition=CHAIN,
-          io_manager_key="dataset_io")
+@dg.asset(deps=[MDP_TRANSITIONS], group_name="mdp", code_version=CODE_VERSION, kinds={"polars", "parquet"},
+          automation_condition=CHAIN, io_manager_key="dataset_io")
 def mdp_dataset(context: dg.AssetExecutionContext, ilsg: IlsgResource, mdp: MdpResource) -> dg.Output:
     """Every drop's transitions, split into train and validation by episode, with normalisation
     statistics, the support the training split covers and the control zone it defines."""
@@ -124,4 +128,5 @@ def mdp_dataset(context: dg.AssetExecutionContext, ilsg: IlsgResource, mdp: MdpR
         raise dg.Failure(str(e)) from e
     context.log.info(f"dataset {ds.dataset_id}: {len(drops)} drops, {ds.transitions.height:,} transitions, "
                      f"episodes {ds.manifest['episodes']}, control zone {ds.manifest['control_zone']['start_m']:.1f} m")
-    return dg.Output(ds, metadata=_dataset_metadata(ds, drops, missing))
+    return versioned_output(ds, data_version=content_version(CODE_VERSION, ds.dataset_id),
+                            metadata=_dataset_metadata(ds, drops, missing))

@@ -5,14 +5,19 @@ the sections also in the asset's metadata."""
 import dagster as dg
 
 from ilsg_assets.defs.automation import CHAIN
+from ilsg_assets.defs.metadata import run_version
 from ilsg_assets.defs.resources import IlsgResource
 from pipelines import experiments as X
+from pipelines.code_versions import module_code_version
 from pipelines.methods import LEARNED
+
+#: This group's assets' code version: what the UI compares to mark them unsynced.
+CODE_VERSION = module_code_version(__name__)
 
 POLICIES = {f"{m}_policy": dg.AssetIn(f"{m}_policy") for m in LEARNED}
 
 
-@dg.asset(group_name="reports", kinds={"markdown"}, automation_condition=CHAIN,
+@dg.asset(group_name="reports", code_version=CODE_VERSION, kinds={"markdown"}, automation_condition=CHAIN,
           ins={**POLICIES, "champion": dg.AssetIn("champion"),
                **{e.name: dg.AssetIn(e.name, dagster_type=dg.Nothing) for e in X.EXPERIMENTS}})
 def report(context: dg.AssetExecutionContext, ilsg: IlsgResource, crr_policy: dict, bc_policy: dict,
@@ -36,4 +41,5 @@ def report(context: dg.AssetExecutionContext, ilsg: IlsgResource, crr_policy: di
     figures = sum(len(s.figures) for s in sections)
     context.log.info(f"report {path}: {len(sections)} sections, {figures} figures")
     meta = {"path": dg.MetadataValue.path(str(path)), "sections": len(sections), "figures": figures}
-    return dg.MaterializeResult(metadata=meta | {s.title: dg.MetadataValue.md(s.markdown_inline()) for s in sections})
+    return dg.MaterializeResult(data_version=run_version(context),
+                                metadata=meta | {s.title: dg.MetadataValue.md(s.markdown_inline()) for s in sections})
