@@ -93,13 +93,15 @@ class Registry:
 
     def register(self, model, *, dataset_manifest: dict, history: list[dict], profile: str,
                  evaluation: dict | None = None, optuna: dict | None = None,
-                 evaluation_curve: list[dict] | None = None, training: dict | None = None) -> dict:
+                 evaluation_curve: list[dict] | None = None, training: dict | None = None,
+                 training_code: str | None = None) -> dict:
         """Write the model's checkpoint (named by the sha256 of the bytes written) and its card.
 
         `history` is the training curve (losses per logged step); `evaluation_curve` the SUMO
         evaluations made during training (rows of epoch, step, member, seed, return, ttc_mean, jerk_mean);
         `training` how it was trained when that is more than its config says (the ensemble of
-        variants it was one part of).
+        variants it was one part of); `training_code` the version of the code that trained it
+        (`find_trained` matches it).
         """
         with tempfile.TemporaryDirectory(prefix="ilsg-register-") as tmp, self._lock():
             written = model.save(Path(tmp) / "model.pt")
@@ -119,7 +121,24 @@ class Registry:
             n = 1 + max((int(_VERSION.match(c["version"])["n"]) for c in cards if c["algorithm"] == model.name),
                         default=0)
             return self._write_card(f"{model.name}-v{n}", model, digest, dataset_manifest, history, profile,
-                                    evaluation, optuna, evaluation_curve, training)
+                                    evaluation, optuna, evaluation_curve, training, training_code)
+
+    def find_trained(self, algorithm: str, *, dataset_id: str, hyperparameters: dict, steps: int, precision: str,
+                     training_code: str) -> dict | None:
+        """The oldest version trained to exactly this spec — algorithm, dataset, hyperparameters (the
+        seeds among them), gradient steps, precision and the code that trained it — whose checkpoint
+        is here; None if there is none. Training is deterministic per seed on a machine, so training
+        the spec again would give these weights (which `register` would return as this version), only
+        hours later. A card without `training_code` (registered before it was recorded) never matches."""
+        wanted = json.loads(json.dumps(hyperparameters))  # as a card holds them
+        for c in self.list():
+            if (c["algorithm"] == algorithm and c.get("dataset_id") == dataset_id and c["hyperparameters"] == wanted
+                    and c.get("steps") == steps and c.get("precision") == precision
+                    and c.get("training_code") is not None and c.get("training_code") == training_code
+                    and (self.base / c["checkpoint"]).is_file()):
+                c.pop("aliases", None)
+                return c
+        return None
 
     @contextlib.contextmanager
     def _lock(self):
@@ -134,7 +153,7 @@ class Registry:
                 fcntl.flock(fh, fcntl.LOCK_UN)
 
     def _write_card(self, version: str, model, digest: str, dataset_manifest: dict, history, profile, evaluation,
-                    optuna, evaluation_curve, training=None) -> dict:
+                    optuna, evaluation_curve, training=None, training_code=None) -> dict:
         from models.hardware import machine  # torch; reading the registry does not need it
 
         card = {
@@ -152,7 +171,7 @@ class Registry:
             "mdp_config_hash": dataset_manifest.get("mdp_config_hash"), "profile": profile,
             "optuna": optuna, "code_version": code_version(), "steps": model.steps,
             "training_curve": history, "evaluation_curve": evaluation_curve, "evaluation": evaluation,
-            "training": training,
+            "training": training, "training_code": training_code,
         }
         write_text_atomic(self._cards() / f"{version}.json", json.dumps(card, indent=2, sort_keys=True))
         return card

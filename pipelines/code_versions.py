@@ -101,11 +101,11 @@ def reached_files(module: str) -> tuple[Path, ...]:
 
 
 @cache
-def module_code_version(module: str) -> str:
-    """A sha256 (16 hex digits) of the files `module` reaches, each by its path and bytes."""
-    files = reached_files(module)
+def module_code_version(*modules: str) -> str:
+    """A sha256 (16 hex digits) of the files the modules reach, each by its path and bytes."""
+    files = sorted({f for m in modules for f in reached_files(m)})
     if not files:
-        raise ValueError(f"{module!r} is not a module of this project ({', '.join(CODE_DIRS)})")
+        raise ValueError(f"{', '.join(map(repr, modules))} is not a module of this project ({', '.join(CODE_DIRS)})")
     h = hashlib.sha256()
     for path in files:
         h.update(path.relative_to(REPO_ROOT).as_posix().encode() + b"\0" + path.read_bytes() + b"\0")

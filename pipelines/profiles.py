@@ -60,7 +60,9 @@ class Profile:
     #: E2: market penetration rates × volume levels.
     mprs: tuple[float, ...]
     volumes: tuple[str, ...]
-    #: E3/E4: gradient steps of each retrained CRR, and the grid of reward weights w1 × w2.
+    #: E3/E4: gradient steps of each retrained CRR, and the grid of reward weights w1 × w2. Where
+    #: the steps are `train_steps` (smoke, paper) the variant with the champion's own MDP (E3's full
+    #: model, E4's cell (1, 1)) is the champion's version, not trained again (`Registry.find_trained`).
     ablation_train_steps: int
     reward_weights: tuple[float, ...]
     #: E5: sweeps of V2X delay (decision steps), packet loss (probability) and sensor noise (m, m/s),
@@ -83,7 +85,7 @@ PROFILES: dict[str, Profile] = {
                      tune_trials=2, tune_epochs=1, tune_steps_per_epoch=10, tune_eval_episodes=1,
                      tune_seeds=1, tune_generation=2, tune_min_epochs=1, tune_reduction_factor=3,
                      train_epochs=1, train_eval_episodes=1, td3_env_steps=60, td3_start_steps=30,
-                     mprs=(0.0, 1.0), volumes=("medium",), ablation_train_steps=20, reward_weights=(1.0,),
+                     mprs=(0.0, 1.0), volumes=("medium",), ablation_train_steps=50, reward_weights=(1.0,),
                      delay_sweep=(2,), packet_loss_sweep=(0.2,), noise_sweep=(0.5,), decision_samples=200),
     "quick": Profile(name="quick", synth_minutes=10.0, synth_seed=7,
                      eval_duration_s=600.0, eval_warmup_s=120.0, eval_seeds=2, eval_workers=2,

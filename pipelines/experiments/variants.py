@@ -15,7 +15,7 @@ from pipelines.drops.mdp import build_transitions
 from pipelines.evaluation.runs import EpisodeSpec
 from pipelines.experiments.common import Inputs, Outcome, finish, run_episodes
 from pipelines.lake import DROP_MANIFEST, RAW_SIGNAL_TIMING, RAW_TRAJECTORIES
-from pipelines.learning.recipe import offline_variants, variant_groups
+from pipelines.learning.recipe import offline_variants
 from pipelines.reports.document import Experiment as Results
 
 
@@ -46,20 +46,18 @@ def retrain(inputs: Inputs, variants: dict[str, dict]) -> dict[str, dict]:
         datasets[name] = build_dataset(parts, {d: h for d, (*_, h) in raw.items()}, cfg, prof.name,
                                        inputs.dataset.manifest.get("site"))
         write_dataset(inputs.root, datasets[name], variant_table(name))
-    groups = variant_groups(list(datasets), tuple(range(prof.train_seeds)), workers=prof.train_workers)
-    inputs.log(f"{len(datasets)} variant datasets built; training their {len(datasets) * prof.train_seeds} "
-               f"members as {len(groups)} ensembles ({', '.join(str(sum(len(s) for _, s in g)) for g in groups)} "
-               f"members) in {prof.train_workers} worker process(es) for {prof.ablation_train_steps} steps")
+    inputs.log(f"{len(datasets)} variant datasets built")
 
     def progress(k: int, n: int, rows: list[dict]) -> None:
         inputs.log(f"[{k}/{n}] ensembles trained")
 
     cards = offline_variants(inputs.root, prof, datasets, params=params, optuna=champion.get("optuna"),
-                             steps=prof.ablation_train_steps, progress=progress)
+                             steps=prof.ablation_train_steps, progress=progress, log=inputs.log)
     out = {}
     for i, (name, v) in enumerate(variants.items(), 1):
         ds, card = datasets[name], cards[name]
-        out[name] = {**v, "model_version": card["version"], "dataset_id": ds.dataset_id}
+        out[name] = {**v, "model_version": card["version"], "dataset_id": ds.dataset_id,
+                     "reused": bool(card.get("reused"))}
         inputs.log(f"[{i}/{len(variants)}] variant {name}: features {','.join(ds.manifest['state_features'])} "
                    f"-> {card['version']}")
     return out
@@ -97,4 +95,9 @@ def retraining_text(exp: Results) -> str:
             "with each other at the same training length")
     if champion is not None and champion != steps:
         text += f"; the champion itself trained {champion:,} steps"
-    return text + "."
+    text += "."
+    reused = {n: v["model_version"] for n, v in (exp.run.get("variants") or {}).items() if v.get("reused")}
+    if reused:
+        text += (" Already trained to the same spec (dataset, hyperparameters, seeds, steps, precision and training "
+                 "code), so not trained again: " + ", ".join(f"{n} is `{m}`" for n, m in reused.items()) + ".")
+    return text

@@ -21,6 +21,7 @@ from models.data import from_transitions, network_input, training_split, with_re
 from models.registry import Registry
 from models.training import TrainingRun, train_offline, train_online_run
 from pipelines import features as F
+from pipelines.code_versions import module_code_version
 from pipelines.drops.dataset import Dataset
 from pipelines.evaluation.training_episodes import curve_evaluator, training_scenario
 from pipelines.learning.studies import StudyStore
@@ -43,11 +44,18 @@ def _evaluator(root: DataRoot, profile: Profile, ds: Dataset, episodes: int):
             ev.close()
 
 
+def training_code() -> str:
+    """The version of the code a trained version depends on: this recipe and everything it reaches
+    (the algorithms, the dataset's tensors, the MDP that built the transitions; the curve's SUMO
+    code too, which can only over-count). A card records it; `Registry.find_trained` matches it."""
+    return module_code_version(__name__)
+
+
 def _register(root: DataRoot, profile: Profile, ds: Dataset, run: TrainingRun, optuna: dict | None,
               training: dict | None = None) -> dict:
     return Registry(root).register(run.model, dataset_manifest=ds.manifest, history=run.history, profile=profile.name,
                                    optuna=optuna, evaluation_curve=run.evaluation_curve,
-                                   evaluation=run.card_evaluation(), training=training)
+                                   evaluation=run.card_evaluation(), training=training, training_code=training_code())
 
 
 def offline_version(root: DataRoot, profile: Profile, ds: Dataset, algo: str, *, params: dict | None = None,
@@ -230,7 +238,8 @@ def variant_groups(names: list[str], seeds: tuple[int, ...], max_members: int = 
 def offline_variants(root: DataRoot, profile: Profile, datasets: dict[str, Dataset], *, params: dict | None = None,
                      optuna: dict | None = None, steps: int | None = None, seeds: tuple[int, ...] | None = None,
                      progress: Progress | None = None, precision: str | None = None,
-                     max_members: int = VARIANT_ENSEMBLE_MEMBERS, workers: int | None = None) -> dict[str, dict]:
+                     max_members: int = VARIANT_ENSEMBLE_MEMBERS, workers: int | None = None,
+                     log: Callable[[str], None] | None = None) -> dict[str, dict]:
     """One CRR per variant dataset (E3's ablations, E4's reward weights), trained as ensembles of
     variants × seeds (`variant_groups`), the ensembles side by side in `workers` processes (default
     the profile's `train_workers`; `pipelines.learning.ensemble_pool`): the variants' datasets
@@ -238,13 +247,30 @@ def offline_variants(root: DataRoot, profile: Profile, datasets: dict[str, Datas
     their reward, so each variant's members read their own features (`member_inputs`) and their own
     reward (`member_rewards`) from the widest one's tensors — exactly what training on the variant's
     own dataset would do (tests/models/test_member_ensembles). Each variant is registered as its own
-    version with its own dataset; `progress(k, n, [])` as the k-th of n ensembles ends. Returns
-    name → card."""
+    version with its own dataset; `progress(k, n, [])` as the k-th of n ensembles ends. A variant
+    already trained to the same spec (`Registry.find_trained`: its dataset, hyperparameters, seeds,
+    steps, precision and training code) is that version, not trained again: E4's weight cell (1, 1)
+    is E3's full model, and on the paper profile both are the champion's own training; its card
+    comes back with `reused` True. Returns name → card."""
     from pipelines.learning.ensemble_pool import EnsembleJob, train_ensembles
 
-    names = list(datasets)
+    seeds = seeds or tuple(range(profile.train_seeds))
+    steps = steps or profile.train_steps
+    precision = precision_for(CRR, precision)
+    registry, code = Registry(root), training_code()
+    spec = CRRConfig(seeds=seeds, **(params or {})).as_dict()
+    reused = {n: card for n, ds in datasets.items()
+              if (card := registry.find_trained("crr", dataset_id=ds.dataset_id, hyperparameters=spec, steps=steps,
+                                                precision=precision, training_code=code)) is not None}
+    say = log or (lambda message: None)
+    for n, card in reused.items():
+        say(f"variant {n}: already trained to this spec as {card['version']} (same dataset, hyperparameters, "
+            f"seeds, {steps:,} steps, {precision}, training code {code}): not trained again")
+    if len(reused) == len(datasets):
+        return {n: {**reused[n], "reused": True} for n in datasets}
+    names = [n for n in datasets if n not in reused]
     widest = max(names, key=lambda n: len(datasets[n].manifest["state_features"]))
-    train = {n: d.transitions.filter(pl.col("split") == "train") for n, d in datasets.items()}
+    train = {n: datasets[n].transitions.filter(pl.col("split") == "train") for n in names}
     key = train[widest].select("episode_id", "step", "a", "terminal")
     for n in names:
         features = datasets[n].manifest["state_features"]
@@ -258,14 +284,16 @@ def offline_variants(root: DataRoot, profile: Profile, datasets: dict[str, Datas
     encodings = {n: network_input(datasets[n]) for n in names}
     for n, enc in encodings.items():
         base.inputs.rows_of(enc)  # the variant's own encoding is the widest one's restricted to its features
-    seeds = seeds or tuple(range(profile.train_seeds))
     workers = workers or profile.train_workers
     groups = variant_groups(names, seeds, max_members, workers)
+    say(f"training {len(names)} variant(s), {len(names) * len(seeds)} members, as {len(groups)} ensemble(s) "
+        f"({', '.join(str(sum(len(own) for _, own in g)) for g in groups)} members) in {workers} worker "
+        f"process(es) for {steps:,} steps")
     jobs = []
     for group in groups:
         members = [(k, s) for k, (_, own) in enumerate(group) for s in own]
         job = EnsembleJob("crr", CRRConfig(seeds=tuple(s for _, s in members), **(params or {})), base.inputs,
-                          precision_for(CRR, precision), steps or profile.train_steps,
+                          precision, steps,
                           member_inputs=tuple(base.inputs.subset(encodings[group[k][0]].features) for k, _ in members),
                           member_rewards=tuple(k for k, _ in members))
         jobs.append((job, with_rewards(base, [train[n]["r"].to_numpy() for n, _ in group])))
@@ -291,4 +319,4 @@ def offline_variants(root: DataRoot, profile: Profile, datasets: dict[str, Datas
                   "seeds": list(dict(groups[i])[n]), **trained[i].timing()} for i, _ in pieces[n]]
         cards[n] = _register(root, profile, datasets[n], run, optuna,
                              training={"ensembles": where, "groups": len(groups), "workers": workers})
-    return cards
+    return {n: {**reused[n], "reused": True} if n in reused else cards[n] for n in datasets}

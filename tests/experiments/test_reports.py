@@ -278,3 +278,17 @@ def test_t_quantiles_match_the_tables():
         assert t_quantile_975(df) == pytest.approx(t, abs=6e-4)
     with pytest.raises(ValueError):
         t_quantile_975(0)
+
+
+def test_the_retraining_text_names_the_variants_that_were_not_trained_again():
+    from types import SimpleNamespace
+
+    from pipelines.experiments.variants import retraining_text
+
+    run = {"train_steps": 50_000, "champion_steps": 50_000,
+           "variants": {"full": {"model_version": "crr-v1", "reused": True},
+                        "spat_minus": {"model_version": "crr-v3", "reused": False}}}
+    text = retraining_text(SimpleNamespace(run=run))
+    assert "retrained for 50,000 gradient steps" in text and "the champion itself" not in text
+    assert "not trained again: full is `crr-v1`." in text and "spat_minus" not in text
+    assert "not trained again" not in retraining_text(SimpleNamespace(run={**run, "variants": {}}))

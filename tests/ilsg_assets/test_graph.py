@@ -61,6 +61,12 @@ def test_the_main_job_materializes_the_whole_graph_and_prints_the_e1_table(graph
     champion = reg.card("champion")
     assert champion["algorithm"] == "crr" and champion["optuna"]["study"].startswith("crr-")
     assert champion["evaluation_curve"], "the training curve in SUMO is kept with the version"
+    # The variants trained as long as the champion: the one with its own MDP is the champion, not retrained.
+    e3 = json.loads((experiment_dir(root, "e3_ablations") / "run.json").read_text())["variants"]
+    e4 = json.loads((experiment_dir(root, "e4_reward_weights") / "run.json").read_text())["variants"]
+    assert e3["full"]["model_version"] == champion["version"] and e3["full"]["reused"]
+    assert not any(v["reused"] for n, v in e3.items() if n != "full")
+    assert [v["model_version"] for v in e4.values()] == [champion["version"]] and all(v["reused"] for v in e4.values())
     report = root.reports / "report.md"
     assert report.exists()
     pngs = list(root.reports.rglob("*.png"))

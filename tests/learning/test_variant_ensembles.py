@@ -164,3 +164,40 @@ def _running(pid: int) -> bool:
     except (FileNotFoundError, ProcessLookupError):
         return False
     return state != "Z"
+
+
+def test_a_variant_already_trained_to_its_spec_is_that_version_and_is_not_trained_again(variant_datasets, tmp_path):
+    """E3's full model trained as the champion is (the paper profile, where the steps agree), E4's
+    weight cell (1, 1) as E3's full model: the registry's version of that spec is taken, and only
+    the others train."""
+    root, profile = DataRoot(tmp_path / "home"), get_profile("smoke")
+    full = variant_datasets["full"]
+    _, champion = offline_version(root, profile, full, "crr", params=PARAMS, steps=20, epochs=1, eval_episodes=0,
+                                  seeds=(0, 1), workers=1)
+    assert champion["training_code"]
+    lines, ends = [], []
+    some = {n: variant_datasets[n] for n in ("full", "spat_minus", "efficiency_x2")}
+    cards = offline_variants(root, profile, some, params=PARAMS, steps=20, seeds=(0, 1), log=lines.append,
+                             progress=lambda k, n, rows: ends.append((k, n)))
+    assert cards["full"]["version"] == champion["version"] and cards["full"]["reused"]
+    assert not cards["spat_minus"].get("reused") and not cards["efficiency_x2"].get("reused")
+    assert [w["variants"] for w in cards["spat_minus"]["training"]["ensembles"]] == [["spat_minus", "efficiency_x2"]]
+    assert any(f"as {champion['version']}" in line and "not trained again" in line for line in lines)
+    assert any("training 2 variant(s), 4 members" in line for line in lines)
+    # The same call again trains nothing: every version is already there.
+    ends.clear()
+    again = offline_variants(root, profile, some, params=PARAMS, steps=20, seeds=(0, 1),
+                             progress=lambda k, n, rows: ends.append((k, n)))
+    assert ends == [] and all(again[n]["reused"] for n in some)
+    assert {n: c["version"] for n, c in again.items()} == {n: c["version"] for n, c in cards.items()}
+    # Another spec (steps, seeds, hyperparameters, code) is trained.
+    longer = offline_variants(root, profile, {"full": full}, params=PARAMS, steps=21, seeds=(0, 1))
+    assert not longer["full"].get("reused") and longer["full"]["version"] != champion["version"]
+    other_seeds = offline_variants(root, profile, {"full": full}, params=PARAMS, steps=20, seeds=(0, 2))
+    assert not other_seeds["full"].get("reused")
+    registry = Registry(root)
+    spec = dict(dataset_id=full.dataset_id, hyperparameters=champion["hyperparameters"], steps=20,
+                precision=champion["precision"])
+    assert registry.find_trained("crr", **spec, training_code=champion["training_code"])["version"] == champion["version"]
+    assert registry.find_trained("crr", **spec, training_code="0" * 16) is None
+    assert registry.find_trained("crr", **{**spec, "precision": "fp64"}, training_code=champion["training_code"]) is None
