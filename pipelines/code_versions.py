@@ -39,10 +39,22 @@ def imports_of(path: Path) -> frozenset[str]:
     for node in _statements(ast.parse(path.read_text(), str(path)).body):
         if isinstance(node, ast.Import):
             out |= {a.name for a in node.names}
-        elif isinstance(node, ast.ImportFrom) and node.module:
-            out.add(node.module)
-            out |= {f"{node.module}.{a.name}" for a in node.names}
+        elif isinstance(node, ast.ImportFrom):
+            module = _absolute(path, node.level, node.module) if node.level else node.module
+            if module:
+                out.add(module)
+                out |= {f"{module}.{a.name}" for a in node.names}
     return frozenset(out)
+
+
+def _absolute(path: Path, level: int, module: str | None) -> str | None:
+    """The module a relative import (`from ..x import y` in `path`) names; None outside the checkout."""
+    try:
+        package = list(path.resolve().relative_to(REPO_ROOT.resolve()).parts[:-1])
+    except ValueError:
+        return None
+    base = package[:len(package) - (level - 1)] if level > 1 else package
+    return ".".join(base + ([module] if module else [])) or None
 
 
 @cache

@@ -19,6 +19,7 @@ def tree(tmp_path, monkeypatch):
         "pipelines/a.py": "import os\n\ndef f():\n    from pipelines import b\n    return b.X\n",
         "pipelines/b.py": "X = 1\n",
         "pipelines/c.py": "Y = 2\n",
+        "pipelines/rel.py": "from .c import Y\nfrom . import b\n",
         "pipelines/queries/q.sql": "SELECT 1\n",
         "pipelines/uses_sub.py": "from pipelines.sub import pick\n",
         "pipelines/sub/__init__.py": "import importlib\n\ndef pick(n):\n    return importlib.import_module(n)\n",
@@ -60,6 +61,15 @@ def test_a_package_that_picks_modules_by_name_reaches_all_of_them_and_their_data
     before = version("pipelines.uses_sub")
     (root / "pipelines/sub/data/site.xml").write_text("<net version='2'/>\n")
     assert version("pipelines.uses_sub") != before
+
+
+def test_relative_imports_are_read_as_the_modules_they_name(tree):
+    root, version = tree
+    reached = {p.relative_to(root).as_posix() for p in cv.reached_files("pipelines.rel")}
+    assert {"pipelines/b.py", "pipelines/c.py", "pipelines/rel.py"} <= reached
+    before = version("pipelines.rel")
+    (root / "pipelines/c.py").write_text("Y = 4\n")
+    assert version("pipelines.rel") != before
 
 
 def test_a_name_outside_the_project_has_no_version(tree):

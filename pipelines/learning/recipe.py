@@ -225,13 +225,18 @@ def variant_groups(names: list[str], seeds: tuple[int, ...], max_members: int = 
                    workers: int = 1) -> list[list[tuple[str, tuple[int, ...]]]]:
     """The variants' members (each variant's seeds, variant after variant) cut into ensembles: as few
     as keep each at `max_members` members or fewer, but at least one per worker (while there are
-    members), of near-equal size; each as [(variant, its seeds there)]. E4's 16 cells × 5 seeds are
-    four ensembles of four whole cells; E3's 5 × 5 on two workers are 13 + 12, the third ablation's
-    seeds 3 + 2 in the two (whole variants would be 15 + 10, one worker idle a third of the time).
-    A member trains the same whatever ensemble it is in, so a variant split over two is joined
-    from both (`Algorithm.join_members`)."""
+    members) and, past that, a multiple of the workers, so that each worker trains as many; of
+    near-equal size; each as [(variant, its seeds there)]. E4's 16 cells × 5 seeds are four
+    ensembles of four whole cells, its 15 trained cells (the cell (1, 1) reused) four of 19 + 19 +
+    19 + 18 (three of 25 would leave one worker idle a third of the time); E3's 5 × 5 on two workers
+    are 13 + 12, the third ablation's seeds 3 + 2 in the two (whole variants would be 15 + 10). A
+    member trains the same whatever ensemble it is in, so a variant split over two is joined from
+    both (`Algorithm.join_members`)."""
     members = [(n, s) for n in names for s in seeds]
-    runs = _runs(members, max(1, -(-len(members) // max_members), min(workers, len(members))))
+    n = max(1, -(-len(members) // max_members), min(workers, len(members)))
+    if workers > 1 and n > workers:
+        n = min(len(members), -(-n // workers) * workers)
+    runs = _runs(members, n)
     return [[(n, tuple(s for m, s in run if m == n)) for n in dict.fromkeys(m for m, _ in run)] for run in runs]
 
 

@@ -103,6 +103,10 @@ def test_variant_groups_are_near_equal_runs_of_members_at_least_one_per_worker()
     assert e3 == [[("v0", seeds), ("v1", seeds), ("v2", (0, 1, 2))], [("v2", (3, 4)), ("v3", seeds), ("v4", seeds)]]
     assert variant_groups(names[:5], seeds, workers=1) == [[(n, seeds) for n in names[:5]]]
     assert variant_groups(names[:1], seeds, workers=2) == [[("v0", (0, 1, 2))], [("v0", (3, 4))]]
+    # 15 cells x 5 seeds on two workers: four ensembles (two each), not three of 25 (two on one worker).
+    e4_reused = variant_groups(names[:15], seeds, workers=2)
+    assert [sum(len(own) for _, own in g) for g in e4_reused] == [19, 19, 19, 18]
+    assert [sum(len(own) for _, own in g) for g in variant_groups(names, seeds, workers=2)] == [20, 20, 20, 20]
     members = [(n, s) for g in variant_groups(names, (0, 1, 2), 10, 2) for n, own in g for s in own]
     assert members == [(n, s) for n in names for s in (0, 1, 2)]  # every member once, in order
 
