@@ -18,6 +18,7 @@ from models.crr import CRR, CRRConfig
 from models.data import training_split
 from models.registry import Registry
 from models.tuning import search_space
+from pipelines.learning.recipe import training_code
 from pipelines.learning.studies import journal
 from pipelines.atomic import write_atomic, write_text_atomic
 from pipelines.simulation.controllers import make_controller
@@ -105,7 +106,7 @@ def wh_root(tmp_path_factory, small_drop) -> dict:
                       "value": study.best_value, "params": study.best_params}
     curve = [{"epoch": 0, "step": 4, "member": 0, "seed": 0, "return": -12.5, "ttc_mean": 9.0, "jerk_mean": 0.7}]
     crr_card = reg.register(crr, dataset_manifest=ds.manifest, history=crr_history, profile="smoke",
-                            optuna=optuna_lineage, evaluation_curve=curve)
+                            optuna=optuna_lineage, evaluation_curve=curve, training_code=training_code())
     bc = BC(BCConfig(seeds=(0,), hidden=(16,), batch_size=32), data.inputs)
     bc_card = reg.register(bc, dataset_manifest=ds.manifest, history=bc.fit(data, 3, log_every=1), profile="smoke")
     gate_row = {"method": crr_card["version"], "is_cav": True, "near_miss_2s": 0.0, "near_miss_05s": 0.0,

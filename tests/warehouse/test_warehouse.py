@@ -16,6 +16,7 @@ from click.testing import CliRunner
 from ilsg_assets.defs.resources import IlsgResource
 from ilsg_assets.defs.warehouse.assets import UPSTREAM, warehouse
 from ilsg_cli.main import cli
+from pipelines.learning.recipe import training_code
 from pipelines.paths import DataRoot
 from warehouse.load import load_warehouse, schema_objects
 from warehouse.query import WarehouseError, canned, canned_queries, execute, run_query
@@ -182,6 +183,10 @@ def test_ilsg_sql_formats_and_errors(loaded, tmp_path):
     res = run(cli, ["--home", home, "sql", "SELECT version, seeds FROM model_versions ORDER BY version",
                     "--format", "json"])
     assert json.loads(res.output) == [{"version": "bc-v1", "seeds": [0]}, {"version": "crr-v1", "seeds": [0]}]
+    res = run(cli, ["--home", home, "sql", "SELECT version, precision, training_code FROM model_versions ORDER BY version",
+                    "--format", "json"])
+    assert json.loads(res.output) == [{"version": "bc-v1", "precision": "fp32", "training_code": None},
+                                      {"version": "crr-v1", "precision": "fp32", "training_code": training_code()}]
     res = run(cli, ["--home", home, "sql", "--query", "lineage", "--format", "csv"])
     table = list(csv.DictReader(io.StringIO(res.output)))
     assert res.exit_code == 0 and loaded["sha256"]["trajectories.csv"] in {r["drop_sha256"] for r in table}

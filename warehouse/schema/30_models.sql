@@ -11,6 +11,8 @@ CREATE OR REPLACE TABLE model_versions (
     mdp_config_hash VARCHAR,
     profile VARCHAR,
     code_version VARCHAR,
+    training_code VARCHAR,               -- sha256 of the code that trained it (pipelines/code_versions.py); null before 2026-12-20
+    precision VARCHAR,                   -- bf16 or fp32
     steps BIGINT,
     seeds JSON,
     hyperparameters JSON,
