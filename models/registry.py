@@ -48,6 +48,11 @@ ALIASES = ("champion", "challenger")
 _VERSION = re.compile(r"^(?P<algo>[a-z0-9]+)-v(?P<n>\d+)$")
 
 
+#: What of `models.hardware.machine()` decides a training's numbers: the CPU, its bf16 unit and
+#: vector width (which kernels run), torch's threads and version. `Registry.find_trained` reuses a
+#: version only from a machine that agrees on all of them.
+DETERMINISM_KEYS = ("cpu", "bf16_unit", "cpu_capability", "threads", "torch")
+
 class RegistryError(ValueError):
     pass
 
@@ -123,19 +128,27 @@ class Registry:
             return self._write_card(f"{model.name}-v{n}", model, digest, dataset_manifest, history, profile,
                                     evaluation, optuna, evaluation_curve, training, training_code)
 
-    def find_trained(self, algorithm: str, *, dataset_id: str, hyperparameters: dict, steps: int, precision: str,
-                     training_code: str) -> dict | None:
-        """The oldest version trained to exactly this spec — algorithm, dataset, hyperparameters (the
-        seeds among them), gradient steps, precision and the code that trained it — whose checkpoint
-        is here; None if there is none. Training is deterministic per seed on a machine, so training
-        the spec again would give these weights (which `register` would return as this version), only
-        hours later. A card without `training_code` (registered before it was recorded) never matches."""
+    def find_trained(self, algorithm: str, *, dataset_id: str, dataset_content: str | None, hyperparameters: dict,
+                     steps: int, precision: str, training_code: str) -> dict | None:
+        """The oldest version trained to exactly this spec — algorithm, dataset (what it was built from
+        and the rows it holds), hyperparameters (the seeds among them), gradient steps, precision, the
+        code that trained it and a machine whose kernels give the same numbers (`DETERMINISM_KEYS`
+        of `models.hardware.machine`) — whose checkpoint is here and intact; None if there is none.
+        Training is deterministic per seed on such a machine, so training the spec again would give
+        these weights (which `register` would return as this version), only hours later. A card
+        without `training_code` or the dataset's content hash (older) never matches."""
+        from models.hardware import machine
+
         wanted = json.loads(json.dumps(hyperparameters))  # as a card holds them
+        here = {k: machine()[k] for k in DETERMINISM_KEYS}
         for c in self.list():
-            if (c["algorithm"] == algorithm and c.get("dataset_id") == dataset_id and c["hyperparameters"] == wanted
+            if (c["algorithm"] == algorithm and c.get("dataset_id") == dataset_id and dataset_content is not None
+                    and c.get("dataset_content") == dataset_content and c["hyperparameters"] == wanted
                     and c.get("steps") == steps and c.get("precision") == precision
                     and c.get("training_code") is not None and c.get("training_code") == training_code
-                    and (self.base / c["checkpoint"]).is_file()):
+                    and {k: (c.get("machine") or {}).get(k) for k in DETERMINISM_KEYS} == here
+                    and (self.base / c["checkpoint"]).is_file()
+                    and file_sha256(self.base / c["checkpoint"]) == c["sha256"]):
                 c.pop("aliases", None)
                 return c
         return None
@@ -167,7 +180,8 @@ class Registry:
             "normalisation": {"columns": list(model.inputs.columns), "mean": list(model.inputs.mean),
                               "std": list(model.inputs.std)},
             "reward": dataset_manifest.get("mdp_config", {}).get("reward", {}),
-            "dataset_id": dataset_manifest.get("dataset_id"), "drops": dataset_manifest.get("drops", {}),
+            "dataset_id": dataset_manifest.get("dataset_id"), "dataset_content": dataset_manifest.get("content_hash"),
+            "drops": dataset_manifest.get("drops", {}),
             "mdp_config_hash": dataset_manifest.get("mdp_config_hash"), "profile": profile,
             "optuna": optuna, "code_version": code_version(), "steps": model.steps,
             "training_curve": history, "evaluation_curve": evaluation_curve, "evaluation": evaluation,

@@ -71,6 +71,7 @@ def build_dataset(parts: dict[str, pl.DataFrame], drop_hashes: dict[str, dict[st
     support = feature_support(stats)
     manifest = {
         "dataset_id": dataset_id,
+        "content_hash": content_hash(df),
         "drops": {d: drop_hashes.get(d, {}) for d in drops},
         "mdp_config": cfg.as_dict(),
         "mdp_config_hash": cfg.config_hash(),
@@ -84,6 +85,15 @@ def build_dataset(parts: dict[str, pl.DataFrame], drop_hashes: dict[str, dict[st
         "control_zone": control_zone(get_site(site), support),
     }
     return Dataset(df, stats, manifest)
+
+
+def content_hash(df: pl.DataFrame) -> str:
+    """A hash of every row (and column) of the transitions, split included: what a dataset holds,
+    where `dataset_id` names what it was built from (the drops' files and the MDP config, not the
+    code that built the transitions, nor whether the lake's transitions were rebuilt since). Polars'
+    row hash with fixed seeds: the same rows give the same hash on one polars version."""
+    rows = df.hash_rows(seed=0).to_numpy()
+    return hashlib.sha256(",".join(df.columns).encode() + rows.tobytes()).hexdigest()[:16]
 
 
 def dataset_over_drops(root: DataRoot, drops: list[str], cfg: MdpConfig, profile: str) -> Dataset:

@@ -265,17 +265,19 @@ def offline_variants(root: DataRoot, profile: Profile, datasets: dict[str, Datas
     registry, code = Registry(root), training_code()
     spec = CRRConfig(seeds=seeds, **(params or {})).as_dict()
     reused = {n: card for n, ds in datasets.items()
-              if (card := registry.find_trained("crr", dataset_id=ds.dataset_id, hyperparameters=spec, steps=steps,
-                                                precision=precision, training_code=code)) is not None}
+              if (card := registry.find_trained("crr", dataset_id=ds.dataset_id,
+                                                dataset_content=ds.manifest.get("content_hash"), hyperparameters=spec,
+                                                steps=steps, precision=precision, training_code=code)) is not None}
     say = log or (lambda message: None)
     for n, card in reused.items():
         say(f"variant {n}: already trained to this spec as {card['version']} (same dataset, hyperparameters, "
-            f"seeds, {steps:,} steps, {precision}, training code {code}): not trained again")
+            f"seeds, {steps:,} steps, {precision}, training code {code}, this kind of machine): not trained again")
     if len(reused) == len(datasets):
         return {n: {**reused[n], "reused": True} for n in datasets}
     names = [n for n in datasets if n not in reused]
-    widest = max(names, key=lambda n: len(datasets[n].manifest["state_features"]))
-    train = {n: datasets[n].transitions.filter(pl.col("split") == "train") for n in names}
+    # The widest of all (a reused full model's dataset holds the features of every ablation).
+    widest = max(datasets, key=lambda n: len(datasets[n].manifest["state_features"]))
+    train = {n: datasets[n].transitions.filter(pl.col("split") == "train") for n in {*names, widest}}
     key = train[widest].select("episode_id", "step", "a", "terminal")
     for n in names:
         features = datasets[n].manifest["state_features"]

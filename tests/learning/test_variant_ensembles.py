@@ -4,6 +4,7 @@ registered version acts as the lone run on its own dataset does, and carries its
 from __future__ import annotations
 
 import dataclasses
+import json
 import os
 from pathlib import Path
 
@@ -200,8 +201,37 @@ def test_a_variant_already_trained_to_its_spec_is_that_version_and_is_not_traine
     other_seeds = offline_variants(root, profile, {"full": full}, params=PARAMS, steps=20, seeds=(0, 2))
     assert not other_seeds["full"].get("reused")
     registry = Registry(root)
-    spec = dict(dataset_id=full.dataset_id, hyperparameters=champion["hyperparameters"], steps=20,
-                precision=champion["precision"])
-    assert registry.find_trained("crr", **spec, training_code=champion["training_code"])["version"] == champion["version"]
-    assert registry.find_trained("crr", **spec, training_code="0" * 16) is None
-    assert registry.find_trained("crr", **{**spec, "precision": "fp64"}, training_code=champion["training_code"]) is None
+    spec = dict(dataset_id=full.dataset_id, dataset_content=full.manifest["content_hash"],
+                hyperparameters=champion["hyperparameters"], steps=20, precision=champion["precision"],
+                training_code=champion["training_code"])
+    assert registry.find_trained("crr", **spec)["version"] == champion["version"]
+    assert registry.find_trained("crr", **{**spec, "training_code": "0" * 16}) is None
+    assert registry.find_trained("crr", **{**spec, "precision": "fp64"}) is None
+    # The same id, other rows (transitions rebuilt by other code from the same files): trained anew.
+    assert registry.find_trained("crr", **{**spec, "dataset_content": "0" * 16}) is None
+    assert registry.find_trained("crr", **{**spec, "dataset_content": None}) is None
+    # Another kind of machine (another torch, another kernel width) would not give these weights.
+    card_path = root.home / "registry" / "cards" / f"{champion['version']}.json"
+    card = json.loads(card_path.read_text())
+    card_path.write_text(json.dumps({**card, "machine": {**card["machine"], "torch": "0.0.0"}}))
+    assert registry.find_trained("crr", **spec) is None
+    card_path.write_text(json.dumps(card))
+    # A checkpoint whose bytes are not the card's is not reused (it would be refused at loading).
+    checkpoint = root.home / "registry" / card["checkpoint"]
+    good = checkpoint.read_bytes()
+    checkpoint.write_bytes(good[:-1] + bytes([good[-1] ^ 1]))
+    assert registry.find_trained("crr", **spec) is None
+    checkpoint.write_bytes(good)
+    assert registry.find_trained("crr", **spec)["version"] == champion["version"]
+
+
+def test_a_reused_full_model_still_gives_the_ablations_their_widest_tensors(variant_datasets, tmp_path):
+    """With the full model reused, the ablations left to train hold none of each other's features:
+    they are cut from the full dataset's tensors all the same."""
+    root, profile = DataRoot(tmp_path / "home"), get_profile("smoke")
+    some = {n: variant_datasets[n] for n in ("full", "relvel_minus", "spat_minus")}
+    offline_version(root, profile, some["full"], "crr", params=PARAMS, steps=10, epochs=1, eval_episodes=0,
+                    seeds=(0,), workers=1)
+    cards = offline_variants(root, profile, some, params=PARAMS, steps=10, seeds=(0,))
+    assert cards["full"]["reused"] and not cards["relvel_minus"].get("reused")
+    assert cards["relvel_minus"]["state_features"] == some["relvel_minus"].manifest["state_features"]

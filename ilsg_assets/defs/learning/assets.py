@@ -171,6 +171,7 @@ def champion(context: dg.AssetExecutionContext, ilsg: IlsgResource, crr_policy: 
     not worse than the current champion on E1's safety metrics in the same SUMO runs; the experiments
     evaluate whoever holds the alias after it. Fails — blocking everything downstream — when no CRR
     holds it at all (the first one collided or did not drive)."""
+    from models.registry import Registry
     from pipelines.evaluation.promotion import run_gate
 
     gate = run_gate(ilsg.root(), ilsg.get_profile(), crr_policy["version"], "champion")
@@ -180,6 +181,8 @@ def champion(context: dg.AssetExecutionContext, ilsg: IlsgResource, crr_policy: 
         raise dg.Failure(f"no champion: {gate.reason}", metadata={"comparison": dg.MetadataValue.md(gate.table())})
     value = {"version": holder, "candidate": gate.candidate, "promoted": gate.promoted, "reason": gate.reason,
              "previous": gate.incumbent}
-    return versioned_output(value, data_version=content_version(holder), metadata={
+    # The name and the weights: a version name is given again after the registry is wiped.
+    version = content_version(holder, Registry(ilsg.root()).card(holder)["sha256"])
+    return versioned_output(value, data_version=version, metadata={
         "champion": holder, "candidate": gate.candidate, "promoted": gate.promoted, "reason": gate.reason,
         "comparison": dg.MetadataValue.md(gate.table())})

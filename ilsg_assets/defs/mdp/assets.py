@@ -128,5 +128,5 @@ def mdp_dataset(context: dg.AssetExecutionContext, ilsg: IlsgResource, mdp: MdpR
         raise dg.Failure(str(e)) from e
     context.log.info(f"dataset {ds.dataset_id}: {len(drops)} drops, {ds.transitions.height:,} transitions, "
                      f"episodes {ds.manifest['episodes']}, control zone {ds.manifest['control_zone']['start_m']:.1f} m")
-    return versioned_output(ds, data_version=content_version(CODE_VERSION, ds.dataset_id),
+    return versioned_output(ds, data_version=content_version(ds.dataset_id, ds.manifest["content_hash"]),
                             metadata=_dataset_metadata(ds, drops, missing))
