@@ -240,7 +240,8 @@ def experiments(root: DataRoot, notes: list[str] | None = None) -> dict[str, Row
         tables = {stem: exp_dir / f"{stem}.parquet" for stem in EXPERIMENT_TABLES if (exp_dir / f"{stem}.parquet").exists()}
         out["evaluation_runs"].append({
             "experiment": name, "profile": run.get("profile"), "code_version": run.get("code_version"),
-            "created_utc": utc(run.get("created_utc")), "seeds": run.get("seeds"),
+            "code_fingerprint": run.get("code_fingerprint"), "created_utc": utc(run.get("created_utc")),
+            "seeds": run.get("seeds"),
             "scenario": to_json(run.get("scenario")), "run": to_json(run), "path": str(exp_dir),
             "tables": to_json(sorted(p.name for p in tables.values())),
         })

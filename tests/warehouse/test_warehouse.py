@@ -17,7 +17,7 @@ from ilsg_assets.defs.resources import IlsgResource
 from ilsg_assets.defs.warehouse.assets import UPSTREAM, warehouse
 from ilsg_cli.main import cli
 from pipelines.learning.recipe import training_code
-from pipelines.paths import DataRoot
+from pipelines.paths import DataRoot, code_fingerprint
 from warehouse.load import load_warehouse, schema_objects
 from warehouse.query import WarehouseError, canned, canned_queries, execute, run_query
 
@@ -45,6 +45,8 @@ def test_loading_twice_gives_the_same_rows(loaded):
     # The incomplete experiment (no run.json) is left out, and said so.
     runs = run_query("SELECT experiment FROM evaluation_runs ORDER BY 1", root)["experiment"].to_list()
     assert runs == ["e1_methods", "e2_mixed_traffic", "e3_ablations", "e5_robustness", "e6_decision_time"]
+    fingerprints = run_query("SELECT DISTINCT code_fingerprint FROM evaluation_runs", root)["code_fingerprint"]
+    assert fingerprints.to_list() == [code_fingerprint()]  # the experiments' run.json, written by finish()
     assert any("e4_reward_weights" in n for n in loaded["notes"])
     # Every summary row of every experiment once: the lake's rows, not a multiple of them.
     lake = sum(pl.read_parquet(root.lake / "experiments" / e / "summary.parquet").height for e in runs

@@ -5,6 +5,7 @@ CREATE OR REPLACE TABLE evaluation_runs (
     experiment VARCHAR PRIMARY KEY,      -- e1_methods, e2_mixed_traffic, ...
     profile VARCHAR,
     code_version VARCHAR,
+    code_fingerprint VARCHAR,            -- sha256 of the code and SQL that computed it (null before 2026-12-19)
     created_utc TIMESTAMP,
     seeds INTEGER,
     scenario JSON,
