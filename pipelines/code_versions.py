@@ -1,11 +1,11 @@
-"""Each asset's code version: a sha256 of the project code its module reaches, so that Dagster's UI
-marks an asset "unsynced (code version changed)" exactly when code it runs has changed.
+"""What code computed a result: a sha256 of all of it (`code_fingerprint`, for "were these results
+computed by this checkout"), and each asset's code version, a sha256 of the project code its module
+reaches (`module_code_version`), so that Dagster's UI marks an asset "unsynced (code version
+changed)" exactly when code it runs has changed — not a drop's ingest after a change to TD3.
 
-`code_fingerprint` (`pipelines.paths`) hashes all the code, which is right for "were these results
-computed by this checkout" but would mark a drop's ingest stale after a change to TD3. Here an
-asset's version covers the modules its defining module imports, transitively (imports at the top
-or inside functions, as `imports_of` reads them), plus what those packages read that is not Python:
-the SQL and SUMO XML files beside them. A package that picks its modules by name at run time
+An asset's version covers the modules its defining module imports, transitively (imports at the
+top or inside functions, as `imports_of` reads them), plus what those packages read that is not
+Python: the SQL and SUMO XML files beside them. A package that picks its modules by name at run time
 (`importlib`, as `pipelines.sites` picks a site) counts all of its modules as imported. This can
 only over-count (a module imported but not run), never miss code an asset calls.
 """
@@ -14,15 +14,38 @@ from __future__ import annotations
 
 import ast
 import hashlib
+from collections.abc import Iterable
 from functools import cache
 from pathlib import Path
 
-from pipelines.paths import CODE_DIRS, CODE_SUFFIXES, REPO_ROOT
+from pipelines.paths import REPO_ROOT
+
+#: What results depend on: the packages' code, SQL and the sites' SUMO sources (not the README).
+CODE_DIRS = ("pipelines", "models", "warehouse", "ilsg_assets", "ilsg_cli")
+CODE_SUFFIXES = (".py", ".sql", ".xml")
+
+
+def _sha256_of(files: Iterable[Path]) -> str:
+    """16 hex digits of a sha256 over the files, each by its path (from the checkout) and bytes."""
+    h = hashlib.sha256()
+    for path in files:
+        h.update(path.relative_to(REPO_ROOT).as_posix().encode() + b"\0" + path.read_bytes() + b"\0")
+    return h.hexdigest()[:16]
+
+
+def code_fingerprint() -> str:
+    """A sha256 of the code under `CODE_DIRS`: unlike the commit, a change to the docs alone
+    leaves it, and uncommitted changes move it."""
+    return _sha256_of(path for folder in CODE_DIRS for path in sorted((REPO_ROOT / folder).rglob("*"))
+                      if path.suffix in CODE_SUFFIXES and "__pycache__" not in path.parts and path.is_file())
 
 
 def _statements(body: list[ast.stmt]):
     """The statements of a body and of every block in it (imports are statements: no need to
-    visit the expressions, which are most of a module's nodes)."""
+    visit the expressions, which are most of a module's nodes). Parsing the ~100 modules an asset
+    reaches is most of the 0.2-0.3 s this module adds to loading the definitions (about 6 s): a
+    scan of the lines that start like an import would be faster but reads code examples in
+    docstrings as imports, which the layering test (`tests/test_architecture.py`) must not."""
     for node in body:
         yield node
         for block in ("body", "orelse", "finalbody", "handlers", "cases"):
@@ -113,12 +136,9 @@ def reached_files(module: str) -> tuple[Path, ...]:
 
 
 @cache
-def module_code_version(*modules: str) -> str:
-    """A sha256 (16 hex digits) of the files the modules reach, each by its path and bytes."""
-    files = sorted({f for m in modules for f in reached_files(m)})
+def module_code_version(module: str) -> str:
+    """A sha256 (16 hex digits) of the files `module` reaches, each by its path and bytes."""
+    files = reached_files(module)
     if not files:
-        raise ValueError(f"{', '.join(map(repr, modules))} is not a module of this project ({', '.join(CODE_DIRS)})")
-    h = hashlib.sha256()
-    for path in files:
-        h.update(path.relative_to(REPO_ROOT).as_posix().encode() + b"\0" + path.read_bytes() + b"\0")
-    return h.hexdigest()[:16]
+        raise ValueError(f"{module!r} is not a module of this project ({', '.join(CODE_DIRS)})")
+    return _sha256_of(files)

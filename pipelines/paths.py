@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import hashlib
 import os
 import subprocess
 from dataclasses import dataclass
@@ -67,22 +66,6 @@ class DataRoot:
 
     def lake_table(self, table: str) -> Path:
         return self.lake / table
-
-
-#: What results depend on: the packages' code, SQL and the sites' SUMO sources (not the README).
-CODE_DIRS = ("pipelines", "models", "warehouse", "ilsg_assets", "ilsg_cli")
-CODE_SUFFIXES = (".py", ".sql", ".xml")
-
-
-def code_fingerprint() -> str:
-    """A sha256 of the code under `CODE_DIRS` (each file's path and bytes): unlike the commit, a
-    change to the docs alone leaves it, and uncommitted changes move it."""
-    h = hashlib.sha256()
-    for folder in CODE_DIRS:
-        for path in sorted((REPO_ROOT / folder).rglob("*")):
-            if path.suffix in CODE_SUFFIXES and "__pycache__" not in path.parts and path.is_file():
-                h.update(path.relative_to(REPO_ROOT).as_posix().encode() + b"\0" + path.read_bytes() + b"\0")
-    return h.hexdigest()[:16]
 
 
 def code_version() -> str:

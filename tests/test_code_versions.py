@@ -20,6 +20,8 @@ def tree(tmp_path, monkeypatch):
         "pipelines/b.py": "X = 1\n",
         "pipelines/c.py": "Y = 2\n",
         "pipelines/rel.py": "from .c import Y\nfrom . import b\n",
+        "pipelines/wrapped.py": '"""Read\nfrom the data, import nothing."""\nfrom pipelines.b import (\n    X,\n)\n'
+                                "import pipelines.c, \\\n    os\n",
         "pipelines/queries/q.sql": "SELECT 1\n",
         "pipelines/uses_sub.py": "from pipelines.sub import pick\n",
         "pipelines/sub/__init__.py": "import importlib\n\ndef pick(n):\n    return importlib.import_module(n)\n",
@@ -70,6 +72,10 @@ def test_relative_imports_are_read_as_the_modules_they_name(tree):
     before = version("pipelines.rel")
     (root / "pipelines/c.py").write_text("Y = 4\n")
     assert version("pipelines.rel") != before
+
+
+def test_wrapped_imports_are_read_and_prose_that_starts_like_one_is_not(tree):
+    assert cv.imports_of(tree[0] / "pipelines/wrapped.py") == {"pipelines.b", "pipelines.b.X", "pipelines.c", "os"}
 
 
 def test_a_name_outside_the_project_has_no_version(tree):

@@ -16,7 +16,8 @@ that hands it its inputs.
 from pipelines.experiments import (e1_methods, e2_mixed_traffic, e3_ablations, e4_reward_weights, e5_robustness,
                                    e6_decision_time)
 from pipelines.experiments.common import Experiment, Inputs, Outcome, experiment_dir, read_run
-from pipelines.paths import DataRoot, code_fingerprint, code_version
+from pipelines.code_versions import code_fingerprint
+from pipelines.paths import DataRoot, code_version
 
 #: In the paper's order; the report shows them so.
 EXPERIMENTS: tuple[Experiment, ...] = (e1_methods.EXPERIMENT, e2_mixed_traffic.EXPERIMENT, e3_ablations.EXPERIMENT,
@@ -27,7 +28,7 @@ BY_NAME = {e.name: e for e in EXPERIMENTS}
 
 def computed_by_other_code(root: DataRoot, fingerprint: str | None = None) -> dict[str, str]:
     """Experiment -> the code version its results were computed by, for those whose code
-    (`paths.code_fingerprint`, recorded in run.json) is not `fingerprint` (this checkout's): after a
+    (`code_versions.code_fingerprint`, recorded in run.json) is not `fingerprint` (this checkout's): after a
     pull, results of the previous metric and evaluation code would otherwise read as this code's.
     A commit that changed only the docs keeps the fingerprint. Experiments that never ran are left
     out; one recorded before fingerprints were is compared by its commit."""

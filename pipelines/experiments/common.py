@@ -22,7 +22,8 @@ from pipelines.atomic import write_atomic, write_text_atomic
 from pipelines.drops.dataset import Dataset
 from pipelines.drops.mdp import MdpConfig
 from pipelines.evaluation.runs import EpisodeSpec, EvaluationResult, base_scenario, evaluate, write_evaluation
-from pipelines.paths import DataRoot, code_fingerprint, code_version
+from pipelines.code_versions import code_fingerprint
+from pipelines.paths import DataRoot, code_version
 from pipelines.profiles import Profile
 from pipelines.reports.document import Section
 

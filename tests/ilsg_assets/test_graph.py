@@ -19,7 +19,8 @@ from ilsg_cli.main import cli
 from models.registry import Registry
 from pipelines.experiments import EXPERIMENTS, computed_by_other_code, experiment_dir
 from pipelines.methods import METHODS
-from pipelines.paths import DataRoot, code_fingerprint
+from pipelines.code_versions import code_fingerprint
+from pipelines.paths import DataRoot
 from tests.conftest import copy_drop
 
 PNG = b"\x89PNG\r\n\x1a\n"

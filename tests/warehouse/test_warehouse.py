@@ -17,7 +17,8 @@ from ilsg_assets.defs.resources import IlsgResource
 from ilsg_assets.defs.warehouse.assets import UPSTREAM, warehouse
 from ilsg_cli.main import cli
 from pipelines.learning.recipe import training_code
-from pipelines.paths import DataRoot, code_fingerprint
+from pipelines.code_versions import code_fingerprint
+from pipelines.paths import DataRoot
 from warehouse.load import load_warehouse, schema_objects
 from warehouse.query import WarehouseError, canned, canned_queries, execute, run_query
 
