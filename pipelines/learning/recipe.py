@@ -264,7 +264,7 @@ def offline_variants(root: DataRoot, profile: Profile, datasets: dict[str, Datas
     precision = precision_for(CRR, precision)
     registry, code = Registry(root), training_code()
     spec = CRRConfig(seeds=seeds, **(params or {})).as_dict()
-    reused = {n: card for n, ds in datasets.items()
+    reused = {n: {**card, "reused": True} for n, ds in datasets.items()
               if (card := registry.find_trained("crr", dataset_id=ds.dataset_id,
                                                 dataset_content=ds.manifest.get("content_hash"), hyperparameters=spec,
                                                 steps=steps, precision=precision, training_code=code)) is not None}
@@ -273,7 +273,7 @@ def offline_variants(root: DataRoot, profile: Profile, datasets: dict[str, Datas
         say(f"variant {n}: already trained to this spec as {card['version']} (same dataset, hyperparameters, "
             f"seeds, {steps:,} steps, {precision}, training code {code}, this kind of machine): not trained again")
     if len(reused) == len(datasets):
-        return {n: {**reused[n], "reused": True} for n in datasets}
+        return reused
     names = [n for n in datasets if n not in reused]
     # The widest of all (a reused full model's dataset holds the features of every ablation).
     widest = max(datasets, key=lambda n: len(datasets[n].manifest["state_features"]))
@@ -326,4 +326,4 @@ def offline_variants(root: DataRoot, profile: Profile, datasets: dict[str, Datas
                   "seeds": list(dict(groups[i])[n]), **trained[i].timing()} for i, _ in pieces[n]]
         cards[n] = _register(root, profile, datasets[n], run, optuna,
                              training={"ensembles": where, "groups": len(groups), "workers": workers})
-    return {n: {**reused[n], "reused": True} if n in reused else cards[n] for n in datasets}
+    return {n: reused.get(n) or cards[n] for n in datasets}

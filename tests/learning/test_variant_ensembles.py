@@ -24,14 +24,17 @@ PARAMS = {"hidden": (32, 32), "batch_size": 64, "actor_lr": 1e-3, "critic_lr": 1
 
 
 @pytest.fixture(scope="module")
-def variant_datasets(small_drop):
+def variant_datasets(small_drop, small_dataset):
+    """The full MDP (`small_dataset`) and four variants of it, built from the same drop."""
     drop = read_drop(small_drop)
     base = MdpConfig()
-    configs = {"full": base, "relvel_minus": base.variant("relvel_minus"), "spat_minus": base.variant("spat_minus"),
+    configs = {"relvel_minus": base.variant("relvel_minus"), "spat_minus": base.variant("spat_minus"),
                "jerk_minus": base.variant("jerk_minus"),
                "efficiency_x2": dataclasses.replace(base, reward=dataclasses.replace(base.reward, w1=2.0))}
-    return {n: build_dataset({"small": build_transitions(drop.trajectories, drop.signal_timing, drop.meta, c).transitions},
-                             {"small": drop.sha256}, c, "smoke") for n, c in configs.items()}
+    return {"full": small_dataset,
+            **{n: build_dataset({"small": build_transitions(drop.trajectories, drop.signal_timing, drop.meta,
+                                                              c).transitions}, {"small": drop.sha256}, c, "smoke")
+               for n, c in configs.items()}}
 
 
 def test_each_variant_of_the_ensemble_is_its_lone_run_and_its_own_version(variant_datasets, tmp_path):
