@@ -73,6 +73,13 @@ NEAR_MISS_S = {"2s": 2.0, "05s": 0.5}
 #: A vehicle whose last step on the approach was this close to the stop line reached it
 #: (at 14 m/s a vehicle covers 7 m per 0.5 s step).
 REACHED_D_M = 7.5
+#: The per-episode metrics that are shares (of steps, decisions or vehicles), in [0, 1]. Every
+#: metric's t-interval over seeds is clipped at 0 below, and these ones' at 1 above too (the
+#: report's tables, and the warehouse's `evaluation_intervals` through its `metric_range` table):
+#: with two seeds' t(0.975, 1) = 12.7 it would otherwise read "108 % of the CAVs reached the line".
+SHARES = ("reached_line_share", "stopped_share", "travel_time_censored_share", "ood_share", "shield_share",
+          *[f"near_miss_{k}{s}" for k in NEAR_MISS_S for s in ("", "_all_steps")],
+          "ttc_cap_share", "time_headway_cap_share")
 KEYS = ["eval_id", "method", "mpr", "volume", "seed", "variant", "fault"]
 #: What each episode's row in `episodes` must hold for the driving metrics.
 EPISODE_COLUMNS = ["eval_id", "warmup_s", "duration_s", "step_s", "zone_start_m", "approach_length_m",

@@ -12,7 +12,9 @@ For each learned method (CRR, BC, BCQ, TD3), beside plain IDM in the same runs:
 - an offline policy stays in its data: `ood_share` ≤ `OOD_MAX`;
 and CRR, the paper's method, is no worse than IDM on mean jerk and on the near-miss rate (TTC < 2 s).
 A policy that stalls fails here whatever its TTC. This is a check of results, not a timed test:
-`ilsg drive-check` runs it on the warehouse and exits 1 when a criterion fails.
+`ilsg drive-check` runs it on the warehouse and exits 1 when a criterion fails. `drives` holds any
+table row to the first three criteria against any reference: E3–E5's reports mark their rows that
+do not drive with it (`pipelines.experiments.driving`).
 """
 
 from __future__ import annotations
@@ -36,6 +38,29 @@ def _check(name: str, value, limit, passed: bool) -> dict:
     return {"criterion": name, "value": value, "limit": limit, "passed": bool(passed)}
 
 
+def _reached_enough(reached) -> bool:
+    return reached is not None and reached >= REACHED_MIN
+
+
+def _reached_as_many(reached, ref_reached) -> bool:
+    return reached is not None and ref_reached is not None and reached >= ref_reached - REACHED_MARGIN - 1e-12
+
+
+def _fast_enough(travel_time, ref_travel_time) -> bool:
+    return travel_time is not None and ref_travel_time is not None \
+        and travel_time <= TRAVEL_TIME_RATIO * ref_travel_time + 1e-9
+
+
+def drives(row: dict, reference: dict) -> bool:
+    """Whether the CAVs of `row` (a table row with `reached_line_share` and `travel_time_mean`)
+    drive, against `reference` on the same demand (IDM in E1; the same policy without fault in
+    E5; the reference variant in E3 and E4): the same criteria as `drive_checks`. Where this is
+    false the row's safety metrics are those of vehicles that stall or creep, not a result."""
+    reached = row.get("reached_line_share")
+    return _reached_enough(reached) and _reached_as_many(reached, reference.get("reached_line_share")) \
+        and _fast_enough(row.get("travel_time_mean"), reference.get("travel_time_mean"))
+
+
 def drive_checks(e1: pl.DataFrame) -> dict[str, list[dict]]:
     """Method → its criteria ({criterion, value, limit, passed}); a missing value fails."""
     rows = {r["method"]: r for r in e1.iter_rows(named=True)}
@@ -49,16 +74,13 @@ def drive_checks(e1: pl.DataFrame) -> dict[str, list[dict]]:
             out[m] = [_check("evaluated in E1", None, "a row", False)]
             continue
         reached, tt = r.get("reached_line_share"), r.get("travel_time_mean")
+        ref_reached, ref_tt = idm["reached_line_share"], idm["travel_time_mean"]
         checks = [
-            _check("reached_line_share", reached, REACHED_MIN, reached is not None and reached >= REACHED_MIN),
-            _check("reached_line_share vs IDM", reached, None if idm["reached_line_share"] is None
-                   else idm["reached_line_share"] - REACHED_MARGIN,
-                   reached is not None and idm["reached_line_share"] is not None
-                   and reached >= idm["reached_line_share"] - REACHED_MARGIN - 1e-12),
-            _check("zone travel time vs IDM", tt, None if idm["travel_time_mean"] is None
-                   else TRAVEL_TIME_RATIO * idm["travel_time_mean"],
-                   tt is not None and idm["travel_time_mean"] is not None
-                   and tt <= TRAVEL_TIME_RATIO * idm["travel_time_mean"] + 1e-9),
+            _check("reached_line_share", reached, REACHED_MIN, _reached_enough(reached)),
+            _check("reached_line_share vs IDM", reached, None if ref_reached is None else ref_reached - REACHED_MARGIN,
+                   _reached_as_many(reached, ref_reached)),
+            _check("zone travel time vs IDM", tt, None if ref_tt is None else TRAVEL_TIME_RATIO * ref_tt,
+                   _fast_enough(tt, ref_tt)),
             _check("collisions", r.get("collisions"), 0, r.get("collisions") == 0),
         ]
         shield = r.get("shield_share")

@@ -144,8 +144,8 @@ def _table4_notes() -> str:
     return (
         "How to read Table 4: each seed's value is the mean over that seed's episodes of the per-episode "
         "metric (E1 runs one episode per seed); the table shows the mean over seeds and mean ± t(0.975, n−1)·s/√n "
-        "over the n seeds (bounds empty with one seed; lower bounds clipped at 0). Standard deviations and "
-        "CVs are within an episode, then averaged over seeds. Every metric is taken in the control zone. "
+        "over the n seeds (bounds empty with one seed; lower bounds clipped at 0, a share's upper bound at "
+        "100 %). Standard deviations and CVs are within an episode, then averaged over seeds. Every metric is taken in the control zone. "
         "*Reached line*: of the CAVs that entered the zone after the warm-up early enough to cross it at free "
         "speed and wait out one signal cycle, the share that reached the stop line; *zone travel time*: the "
         "time in the zone of every CAV that entered it after the warm-up, a CAV still there at the end "

@@ -11,6 +11,7 @@ import polars as pl
 import numpy as np
 
 from pipelines.experiments.common import Experiment, Inputs, Outcome
+from pipelines.experiments.driving import MARK, not_driving, not_driving_text
 from pipelines.experiments.variants import retraining_text, run_variants, variants_info
 from pipelines.profiles import Profile
 from pipelines.reports import parts, plots
@@ -56,6 +57,9 @@ def report(exp_dir: Path, out_dir: Path, report_dir: Path | None = None) -> Sect
                            schema={"variant": pl.String, "weight1": pl.Float64, "weight2": pl.Float64,
                                    "w1": pl.Float64, "w2": pl.Float64, "w3": pl.Float64, "model_version": pl.String})
     table = table.join(weights, on="variant", how="left").sort("weight1", "weight2", nulls_last=True)
+    # The cell (1, 1) is the reference: the champion's own reward.
+    reference = table.filter((pl.col("weight1") == 1.0) & (pl.col("weight2") == 1.0))["variant"].to_list()
+    stalled = {v for (v,) in not_driving(table, "variant", reference[0])} if reference else set()
     unplaced = table.filter(pl.col("weight1").is_null() | pl.col("weight2").is_null())["variant"].to_list()
     if unplaced:
         b.gap(f"variants without weight1/weight2 in run.json, left out of the heat maps: {', '.join(unplaced)}")
@@ -70,6 +74,8 @@ def report(exp_dir: Path, out_dir: Path, report_dir: Path | None = None) -> Sect
         for r in cells.iter_rows(named=True):
             for m in grid:
                 grid[m][w1s.index(r["weight1"]), w2s.index(r["weight2"])] = np.nan if r[m] is None else r[m]
+        stalled_cells = {(w1s.index(r["weight1"]), w2s.index(r["weight2"]))
+                         for r in placed.iter_rows(named=True) if r["variant"] in stalled}
         missing = int(np.isnan(grid["ttc_mean"]).sum())
         if missing:
             b.gap(f"{missing} of {grid['ttc_mean'].size} (weight1, weight2) cells have no result (grey, 'n/a')")
@@ -78,10 +84,16 @@ def report(exp_dir: Path, out_dir: Path, report_dir: Path | None = None) -> Sect
         b.figure("reward_weights", plots.heatmaps(
             [("mean TTC [s]", w1s, w2s, grid["ttc_mean"], "viridis"),
              ("mean |jerk| [m/s³]", w1s, w2s, grid["jerk_mean"], "viridis_r")],
-            "weight2 (distance travelled)", "weight1 (TTC and jerk)", "Reward weights: CAV TTC and jerk"),
+            "weight2 (distance travelled)", "weight1 (TTC and jerk)", "Reward weights: CAV TTC and jerk",
+            stalled_cells),
             "Fig. 11 — mean TTC (left) and mean |jerk| (right) of the CAVs per reward-weight pair, means over "
-            "seeds; brighter is better in both.", "reward-weight heat maps")
-    rows = [[r["variant"], fmt(r["weight1"], 2), fmt(r["weight2"], 2), fmt(r["w1"], 2), fmt(r["w2"], 2), fmt(r["w3"], 2),
+            "seeds; brighter is better in both" + ("; a hatched cell marked 'does not drive' stalls or creeps "
+                                                  "against the cell (1, 1), so its brightness is not a result."
+                                                  if stalled_cells else "."), "reward-weight heat maps")
+    if stalled:
+        b.text(not_driving_text(table, "variant", reference[0], {(v,) for v in stalled}, reference_label="cell (1, 1)",
+                                against="the cell (1, 1), the champion's reward"))
+    rows = [[f"{r['variant']} ({MARK})" if r["variant"] in stalled else r["variant"], fmt(r["weight1"], 2), fmt(r["weight2"], 2), fmt(r["w1"], 2), fmt(r["w2"], 2), fmt(r["w3"], 2),
              f"`{r['model_version'] or '–'}`",
              r["seeds"], *parts.driving_cells(r), fmt_ci(r, "ttc_mean"), fmt_ci(r, "jerk_mean"), fmt_ci(r, "time_headway_mean")]
             for r in table.iter_rows(named=True)]

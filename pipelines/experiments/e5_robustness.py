@@ -12,6 +12,7 @@ from dataclasses import replace
 
 from pipelines.evaluation.runs import EpisodeSpec
 from pipelines.experiments.common import Experiment, Inputs, Outcome, finish, method_run, run_episodes
+from pipelines.experiments.driving import MARK, not_driving, not_driving_text, reach_note
 from pipelines.profiles import Profile
 from pipelines.reports import parts, plots
 from pipelines.reports.document import Builder, Experiment as Results, Section
@@ -55,6 +56,7 @@ def report(exp_dir: Path, out_dir: Path, report_dir: Path | None = None) -> Sect
     if episodes is None:
         return b.section()
     table = robustness_table(episodes)
+    stalled = not_driving(table, "fault", "none", by=["method"])
     has_baseline = table.filter(pl.col("fault") == "none").height > 0
     if not has_baseline:
         b.gap("no fault-free (`none`) episodes: no relative change can be computed, so no figure")
@@ -65,16 +67,24 @@ def report(exp_dir: Path, out_dir: Path, report_dir: Path | None = None) -> Sect
         ours = {(lab, m): (r[f"{m}_change"], r[f"{m}_change_lo"], r[f"{m}_change_hi"])
                 for lab, r in zip(labels, degraded.iter_rows(named=True)) for m in _T5}
         paper = {(lab, m): r.get(f"paper_{m}_change") for lab, r in zip(labels, degraded.iter_rows(named=True)) for m in _T5}
+        marks = {lab: reach_note(r) for lab, r in zip(labels, degraded.iter_rows(named=True))
+                 if (r["method"], r["fault"]) in stalled}
         b.figure("robustness", plots.change_bars(labels, _T5, ours, paper,
-                                                 "Change of the CAV metrics under faults against no fault"),
+                                                 "Change of the CAV metrics under faults against no fault", marks),
                  "Relative change of mean TTC, |jerk| and time headway under each fault, against the same policy "
                  "without fault on the same seeds (mean of the per-seed changes, 95 % t-interval); diamonds: the "
-                 "paper's Table 5 (V2I loss = 'CRR without SPaT', V2V loss = 'CRR without V2V').", "change under faults")
+                 "paper's Table 5 (V2I loss = 'CRR without SPaT', V2V loss = 'CRR without V2V'). Pale, hatched bars "
+                 "under a red label: the policy does not drive under that fault (its CAVs do not reach the line, or "
+                 "creep), so its changes are those of vehicles standing still, not a gain.", "change under faults")
     elif not degraded.height:
         b.gap("no episode with a fault: nothing to compare")
+    if stalled:
+        b.text(not_driving_text(table, "fault", "none", stalled, by=["method"], what="under ",
+                                reference_label="without fault", against="the same policy without fault"))
     rows = []
     for r in table.iter_rows(named=True):
-        rows.append([r["method"], r["fault"], "ours", r["seeds"], *parts.driving_cells(r),
+        fault = f"{r['fault']} ({MARK})" if (r["method"], r["fault"]) in stalled else r["fault"]
+        rows.append([r["method"], fault, "ours", r["seeds"], *parts.driving_cells(r),
                      *[f"{fmt_ci(r, m)} ({parts.signed_pct(r.get(f'{m}_change'))})" for m in _T5],
                      fmt_ci(r, "near_miss_2s", 3, True), fmt_ci(r, "collisions", 2)])
         if r.get("paper_ttc_mean") is not None:

@@ -6,7 +6,7 @@ small tables; reading the experiments is their sections' job (`pipelines/experim
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Collection, Sequence
 
 import base64
 import io
@@ -40,6 +40,8 @@ def markdown_image(png: bytes, alt: str) -> str:
 #: Signal states as the time–distance diagrams colour them (steps' `phase` column).
 SIGNAL_COLOURS = {"G": "#2ca02c", "Y": "#f2b701", "R": "#d62728"}
 SIGNAL_NAMES = {"G": "green", "Y": "yellow", "R": "red"}
+#: Marks a run whose vehicles do not drive (`pipelines.experiments.driving`).
+STALLED_COLOUR = "#b2182b"
 #: Axis labels with units for the metrics the figures show.
 AXIS_LABELS = {
     "ttc": "TTC [s]", "jerk": "|jerk| [m/s³]", "time_headway": "time headway [s]",
@@ -226,9 +228,11 @@ def line_panels(data: pl.DataFrame, x: str, series: str, metrics: Sequence[str],
 
 
 def box_panels(samples: dict[str, dict[str, np.ndarray]], metrics: Sequence[str], title: str,
-               labels: dict[str, str] | None = None) -> bytes:
+               labels: dict[str, str] | None = None, not_driving: Collection[str] = ()) -> bytes:
     """Box plots (paper Fig. 10): one panel per metric, one box per group (median, quartiles,
-    whiskers at 1.5 IQR; outliers not drawn, they would hide the boxes at this many points)."""
+    whiskers at 1.5 IQR; outliers not drawn, they would hide the boxes at this many points).
+    `not_driving`: the groups whose vehicles do not drive, drawn pale and hatched under a red
+    '(does not drive)' label, as `change_bars` draws them."""
     labels = labels or {}
     fig, axes = _axes_grid(len(metrics), 3, width=4.6)
     names = list(samples)
@@ -236,16 +240,23 @@ def box_panels(samples: dict[str, dict[str, np.ndarray]], metrics: Sequence[str]
         data, pos, ticks = [], [], []
         for i, n in enumerate(names):
             v = samples[n].get(m)
-            ticks.append(labels.get(n, n) + ("" if v is not None and v.size else "\n(no values)"))
+            ticks.append(labels.get(n, n) + ("\n(does not drive)" if n in not_driving else "")
+                         + ("" if v is not None and v.size else "\n(no values)"))
             if v is not None and v.size:
                 data.append(v)
                 pos.append(i)
         if data:
-            ax.boxplot(data, positions=pos, widths=0.6, showfliers=False, patch_artist=True,
-                       boxprops={"facecolor": "#c6dbef"}, medianprops={"color": "#08306b"})
+            boxes = ax.boxplot(data, positions=pos, widths=0.6, showfliers=False, patch_artist=True,
+                               boxprops={"facecolor": "#c6dbef"}, medianprops={"color": "#08306b"})
+            for box, i in zip(boxes["boxes"], pos):
+                if names[i] in not_driving:
+                    box.set(alpha=0.35, hatch="//", edgecolor=STALLED_COLOUR)
         else:
             _no_data(ax)
         ax.set_xticks(range(len(names)), ticks, rotation=30, ha="right", fontsize=8)
+        for tick, n in zip(ax.get_xticklabels(), names):
+            if n in not_driving:
+                tick.set_color(STALLED_COLOUR)
         ax.set_xlim(-0.6, len(names) - 0.4)
         ax.set_ylabel(AXIS_LABELS.get(m, m))
         ax.grid(alpha=0.3, axis="y")
@@ -254,9 +265,11 @@ def box_panels(samples: dict[str, dict[str, np.ndarray]], metrics: Sequence[str]
     return png_bytes(fig)
 
 
-def heatmaps(grids: Sequence[tuple[str, list, list, np.ndarray, str]], xlabel: str, ylabel: str, title: str) -> bytes:
+def heatmaps(grids: Sequence[tuple[str, list, list, np.ndarray, str]], xlabel: str, ylabel: str, title: str,
+             not_driving: Collection[tuple[int, int]] = ()) -> bytes:
     """Heat maps (paper Fig. 11): one per (title, row values, column values, matrix, colormap);
-    every cell annotated, cells without a result drawn grey and marked 'n/a'."""
+    every cell annotated, cells without a result drawn grey and marked 'n/a'; the cells (row,
+    column) in `not_driving` hatched in red and marked 'does not drive'."""
     plt = _pyplot()
     fig, axes = _axes_grid(len(grids), 2, width=5.0, height=4.2)
     for ax, (name, rows, cols, mat, cmap) in zip(axes, grids):
@@ -272,7 +285,13 @@ def heatmaps(grids: Sequence[tuple[str, list, list, np.ndarray, str]], xlabel: s
                 v = mat[i][j]
                 text = "n/a" if not np.isfinite(v) else f"{v:.2f}"
                 dark = np.isfinite(v) and (v < mid) == (not cmap.endswith("_r"))
-                ax.text(j, i, text, ha="center", va="center", fontsize=8, color="white" if dark else "black")
+                if (i, j) in not_driving:
+                    ax.add_patch(plt.Rectangle((j - 0.5, i - 0.5), 1, 1, fill=False, hatch="//", lw=1.5,
+                                               edgecolor=STALLED_COLOUR))
+                    text += "\ndoes not drive"
+                ax.text(j, i, text, ha="center", va="center", fontsize=8,
+                        color="white" if dark and (i, j) not in not_driving else "black", bbox={"boxstyle": "round,pad=0.2", "fc": "white", "ec": "none", "alpha": 0.8}
+                        if (i, j) in not_driving else None)
         ax.set_xlabel(xlabel)
         ax.set_ylabel(ylabel)
         ax.set_title(name)
@@ -283,11 +302,16 @@ def heatmaps(grids: Sequence[tuple[str, list, list, np.ndarray, str]], xlabel: s
 
 
 def change_bars(faults: Sequence[str], metrics: Sequence[str], ours: dict[tuple[str, str], tuple],
-                paper: dict[tuple[str, str], float], title: str) -> bytes:
+                paper: dict[tuple[str, str], float], title: str,
+                not_driving: dict[str, str] | None = None) -> bytes:
     """Relative change of each metric under each fault against no fault, in %, ours as bars
-    with 95 % intervals, the paper's (Table 5) as black diamonds where it has the fault."""
+    with 95 % intervals, the paper's (Table 5) as black diamonds where it has the fault.
+    `not_driving`: fault → a note, for the faults under which the policy does not drive; their
+    bars are drawn pale and hatched, the tick and the note in red, so that a stalled vehicle's
+    better TTC and jerk do not read as a gain."""
     plt = _pyplot()
-    fig, ax = plt.subplots(figsize=(max(5.0, 1.4 * len(faults) + 2.0), 3.8))
+    stalled = not_driving or {}
+    fig, ax = plt.subplots(figsize=(max(5.0, 1.4 * len(faults) + 2.0), 3.8 + (0.4 if stalled else 0.0)))
     width = 0.8 / max(len(metrics), 1)
     col = dict(zip(metrics, ["#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd", "#8c564b"]))
     for k, m in enumerate(metrics):
@@ -296,13 +320,23 @@ def change_bars(faults: Sequence[str], metrics: Sequence[str], ours: dict[tuple[
         lo = np.array([_pct(ours.get((f, m), (None, None, None))[1]) for f in faults])
         hi = np.array([_pct(ours.get((f, m), (None, None, None))[2]) for f in faults])
         err = np.vstack([np.where(np.isfinite(lo), vals - lo, 0), np.where(np.isfinite(hi), hi - vals, 0)])
-        ax.bar(xs, np.nan_to_num(vals), width, color=col[m], label=AXIS_LABELS.get(m, m), yerr=err, capsize=3)
+        bars = ax.bar(xs, np.nan_to_num(vals), width, color=col[m], label=AXIS_LABELS.get(m, m), yerr=err, capsize=3)
+        for bar, f in zip(bars, faults):
+            if f in stalled:
+                bar.set_alpha(0.3)
+                bar.set_hatch("//")
         pv = np.array([_pct(paper.get((f, m))) for f in faults])
         if np.isfinite(pv).any():
             ax.scatter(xs, pv, marker="D", color="black", s=22, zorder=3,
                        label="paper (Table 5)" if k == 0 else None)
     ax.axhline(0.0, color="black", lw=0.8)
     ax.set_xticks(range(len(faults)), faults)
+    for i, (tick, f) in enumerate(zip(ax.get_xticklabels(), faults)):
+        if f in stalled:
+            tick.set_color(STALLED_COLOUR)
+            ax.annotate(stalled[f], xy=(i, 1.0), xycoords=("data", "axes fraction"), xytext=(0, -4),
+                        textcoords="offset points", ha="center", va="top", fontsize=7, color=STALLED_COLOUR, zorder=5,
+                        bbox={"boxstyle": "round,pad=0.2", "fc": "white", "ec": STALLED_COLOUR, "lw": 0.6})
     ax.set_xlabel("fault at inference")
     ax.set_ylabel("change against no fault [%]")
     ax.grid(alpha=0.3, axis="y")

@@ -15,6 +15,7 @@ from collections.abc import Sequence
 import polars as pl
 
 from pipelines.methods import METHODS
+from pipelines.metrics import SHARES
 from pipelines.reports.paper import PAPER_TABLE4, PAPER_TABLE5
 from pipelines.stats import t_quantile_975
 
@@ -54,7 +55,8 @@ def ci_over_seeds(seeds: pl.DataFrame, by: Sequence[str], metrics: Sequence[str]
     """Per group: `seeds` (how many), and for each metric its mean over seeds, `_lo` and `_hi`.
 
     `non_negative`: the metrics cannot be below 0 (all of Table 4's), so a lower bound is
-    clipped there; a relative change can, so `robustness_table` passes False.
+    clipped there, and a share's upper bound at 1 (`metrics.SHARES`); a relative change can be
+    anything, so `robustness_table` passes False.
     """
     if seeds.height == 0:
         return pl.DataFrame(schema={**{b: seeds.schema[b] for b in by}, "seeds": pl.UInt32,
@@ -70,7 +72,10 @@ def ci_over_seeds(seeds: pl.DataFrame, by: Sequence[str], metrics: Sequence[str]
         n, sd = pl.col(f"_{m}_n"), pl.col(f"_{m}_sd")
         half = pl.when(n >= 2).then(n.replace_strict(tq, default=None, return_dtype=pl.Float64) * sd / n.sqrt())
         lo = pl.col(m) - half
-        out += [(lo.clip(lower_bound=0.0) if non_negative else lo).alias(f"{m}_lo"), (pl.col(m) + half).alias(f"{m}_hi")]
+        hi = pl.col(m) + half
+        if non_negative:
+            lo, hi = lo.clip(lower_bound=0.0), hi.clip(upper_bound=1.0) if m in SHARES else hi
+        out += [lo.alias(f"{m}_lo"), hi.alias(f"{m}_hi")]
     cols = [*by, "seeds", *[f"{m}{s}" for m in metrics for s in ("", "_lo", "_hi")]]
     return agg.with_columns(out).select(cols)
 

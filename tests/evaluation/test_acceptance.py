@@ -54,3 +54,16 @@ def test_a_policy_at_the_shield_limit_passes_and_one_above_it_fails():
 def test_without_an_idm_row_there_is_nothing_to_compare_with():
     with pytest.raises(ValueError, match="no `idm` row"):
         A.drive_checks(_table().filter(pl.col("method") != "idm"))
+
+
+def test_drives_holds_any_row_to_the_reached_and_travel_time_criteria_against_its_reference():
+    ref = {"reached_line_share": 1.0, "travel_time_mean": 40.0}
+    assert A.drives({"reached_line_share": 0.98, "travel_time_mean": 50.0}, ref)  # within 2 points and 1.25x
+    assert not A.drives({"reached_line_share": 0.97, "travel_time_mean": 40.0}, ref)  # 3 points below
+    assert not A.drives({"reached_line_share": 1.0, "travel_time_mean": 50.1}, ref)  # creeps
+    assert not A.drives({"reached_line_share": 0.94, "travel_time_mean": 40.0}, {**ref, "reached_line_share": 0.95})
+    assert not A.drives({"reached_line_share": None, "travel_time_mean": 40.0}, ref)  # no CAV judged: not a pass
+    # The same verdict as drive-check's three driving criteria on the same row.
+    row = {"reached_line_share": 0.97, "travel_time_mean": 45.0}
+    checks = A.drive_checks(_table(crr=row))["crr"][:3]
+    assert A.drives(row, IDM) == all(c["passed"] for c in checks)

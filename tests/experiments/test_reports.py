@@ -292,3 +292,63 @@ def test_the_retraining_text_names_the_variants_that_were_not_trained_again():
     assert "retrained for 50,000 gradient steps" in text and "the champion itself" not in text
     assert "not trained again: full is `crr-v1`." in text and "spat_minus" not in text
     assert "not trained again" not in retraining_text(SimpleNamespace(run={**run, "variants": {}}))
+
+
+def test_a_shares_interval_stays_within_0_and_1_and_other_metrics_only_at_0():
+    from pipelines.reports.tables import ci_over_seeds
+
+    # Two seeds, t(0.975, 1) = 12.7: the raw interval of a share would run far past 100 %.
+    seeds = pl.DataFrame({"method": ["crr", "crr"], "seed": [0, 1], "reached_line_share": [0.1, 1.0],
+                          "travel_time_mean": [40.0, 300.0]})
+    row = ci_over_seeds(seeds, ["method"], ["reached_line_share", "travel_time_mean"]).row(0, named=True)
+    assert (row["reached_line_share_lo"], row["reached_line_share_hi"]) == (0.0, 1.0)
+    half = t_quantile_975(1) * np.std([40.0, 300.0], ddof=1) / np.sqrt(2)
+    assert row["travel_time_mean_lo"] == 0.0 and row["travel_time_mean_hi"] == pytest.approx(170.0 + half)
+    # A relative change is not a share: unclipped either way.
+    change = ci_over_seeds(seeds, ["method"], ["reached_line_share"], non_negative=False).row(0, named=True)
+    assert change["reached_line_share_lo"] < 0 and change["reached_line_share_hi"] > 1
+
+
+@pytest.fixture(scope="module")
+def stalled(session_root, tmp_path_factory) -> dict[str, Path]:
+    """IDM beside a stand-in that brakes at 2 m/s² in the zone (its CAVs stop and never reach the
+    line: real SUMO, one seed), under E3's, E4's and E5's labels."""
+    base = tmp_path_factory.mktemp("stalled")
+    res = evaluate(scenario_grid({"idm": "idm", "stall": "constant:-2"}, [1.0], ["medium"], 1, SCN), session_root)
+    return {
+        "e3": write_experiment(base, "e3_ablations", relabel(res, "variant", {"idm": "full", "stall": "spat_minus"},
+                                                             method="crr"),
+                               seeds=1, variants={"full": {"mdp_variant": "full"}, "spat_minus": {"mdp_variant": "spat_minus"}}),
+        "e4": write_experiment(base, "e4_reward_weights", relabel(res, "variant", {"idm": "w11", "stall": "w21"},
+                                                                  method="crr"),
+                               seeds=1, variants={"w11": {"weight1": 1, "weight2": 1}, "w21": {"weight1": 2, "weight2": 1}}),
+        "e5": write_experiment(base, "e5_robustness", relabel(res, "fault", {"idm": "none", "stall": "v2i_loss"},
+                                                              method="crr"),
+                               seeds=1, faults={"none": {}, "v2i_loss": {"v2i_loss": True}}),
+    }
+
+
+def test_a_row_whose_vehicles_stall_is_marked_as_not_driving_not_read_as_safer(stalled, tmp_path):
+    from pipelines.experiments.driving import MARK, not_driving
+
+    table = robustness_table(pl.read_parquet(stalled["e5"] / "episodes.parquet"))
+    stall = table.filter(pl.col("fault") == "v2i_loss").row(0, named=True)
+    assert stall["reached_line_share"] < 0.5  # the stand-in really stalls its CAVs
+    assert not_driving(table, "fault", "none", by=["method"]) == {("crr", "v2i_loss")}
+    for key, report, name in [("e3", report_e3, "SPaT−"), ("e4", report_e4, "w21"), ("e5", report_e5, "v2i_loss")]:
+        section = report(stalled[key], tmp_path / key)
+        md = section.markdown
+        assert "**Not every row drives.**" in md, key
+        marked = [line for line in md.splitlines() if line.startswith("|") and MARK in line]
+        assert len(marked) == 1 and name in marked[0], (key, marked)
+        assert MARK not in next(line for line in md.splitlines() if line.startswith("|") and
+                                ("| none |" in line or "| Full |" in line or "| w11 |" in line)), key
+        for figure in section.figures.values():
+            assert_png(figure)
+
+
+def test_rows_that_drive_are_not_marked(sections):
+    from pipelines.experiments.driving import MARK
+
+    for key in ("e3", "e4", "e5"):
+        assert "Not every row drives" not in sections[1][key].markdown and MARK not in sections[1][key].markdown, key

@@ -156,9 +156,34 @@ def test_a_fresh_root_gives_empty_tables_and_every_query_runs(tmp_path):
     root = DataRoot(tmp_path / "fresh")
     counts = load_warehouse(root, "smoke")
     assert set(counts) == set(schema_objects()["TABLE"] + schema_objects()["VIEW"])
-    assert all(n == 0 for t, n in counts.items() if t not in ("student_t_975", "warehouse_load"))
+    assert all(n == 0 for t, n in counts.items() if t not in ("student_t_975", "metric_range", "warehouse_load"))
     for name in canned_queries():
         assert run_query(canned(name), root).height == 0
+
+
+def test_the_interval_view_keeps_a_share_within_0_and_1_as_the_report_does(tmp_path):
+    import duckdb
+
+    from pipelines.metrics import SHARES
+    from pipelines.reports.tables import ci_over_seeds
+
+    root = DataRoot(tmp_path / "fresh")
+    load_warehouse(root, "smoke")
+    ranges = run_query("SELECT metric, lower, upper FROM metric_range", root)
+    assert set(ranges.filter(pl.col("upper") == 1.0)["metric"]) == set(SHARES) & set(ranges["metric"])
+    assert (ranges["lower"] == 0.0).all() and {"reached_line_share", "travel_time_mean"} <= set(ranges["metric"])
+    con = duckdb.connect(str(root.warehouse))  # two episodes of one method, as a load would write them
+    con.execute("INSERT INTO evaluation_episodes (experiment, eval_id, method, seed, is_cav, reached_line_share, "
+                "travel_time_mean) VALUES ('e5_robustness', 'a', 'crr', 0, true, 0.1, 40), "
+                "('e5_robustness', 'b', 'crr', 1, true, 1.0, 300)")
+    con.close()
+    got = {r["metric"]: r for r in run_query("SELECT metric, lo, hi FROM evaluation_intervals", root).iter_rows(named=True)}
+    seeds = pl.DataFrame({"method": ["crr", "crr"], "seed": [0, 1], "reached_line_share": [0.1, 1.0],
+                          "travel_time_mean": [40.0, 300.0]})
+    report = ci_over_seeds(seeds, ["method"], ["reached_line_share", "travel_time_mean"]).row(0, named=True)
+    assert (got["reached_line_share"]["lo"], got["reached_line_share"]["hi"]) == (0.0, 1.0)
+    for m in ("reached_line_share", "travel_time_mean"):
+        assert got[m]["lo"] == pytest.approx(report[f"{m}_lo"]) and got[m]["hi"] == pytest.approx(report[f"{m}_hi"])
 
 
 def test_queries_are_read_only_and_fail_naming_the_query(loaded, tmp_path):

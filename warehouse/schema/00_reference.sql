@@ -5,6 +5,11 @@
 -- the load from `pipelines.stats.t_quantile_975` (the report uses the same function).
 CREATE OR REPLACE TABLE student_t_975 (df INTEGER PRIMARY KEY, t DOUBLE NOT NULL);
 
+-- The range of each per-episode metric's values, which its interval over seeds is clipped to:
+-- every metric at 0 below, the shares (`pipelines.metrics.SHARES`) at 1 above, filled by the load
+-- from that one definition (the report clips the same way).
+CREATE OR REPLACE TABLE metric_range (metric VARCHAR PRIMARY KEY, lower DOUBLE NOT NULL, upper DOUBLE);
+
 -- The load that wrote this file: when, by which profile and code, from which data root.
 CREATE OR REPLACE TABLE warehouse_load (
     loaded_utc TIMESTAMP NOT NULL,

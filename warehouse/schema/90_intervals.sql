@@ -27,11 +27,13 @@ WITH long AS (
     FROM long
     GROUP BY ALL
 )
--- Every metric here is non-negative: a lower bound below 0 is clipped to 0, as in the report.
+-- Clipped to the metric's range (`metric_range`), as in the report: every metric here is
+-- non-negative, and a share's upper bound is at most 1.
 SELECT g.*,
-       greatest(g.mean - t.t * g.sd / sqrt(g.n), 0) AS lo,
-       g.mean + t.t * g.sd / sqrt(g.n) AS hi
-FROM g ASOF LEFT JOIN student_t_975 t ON g.n - 1 >= t.df;
+       greatest(g.mean - t.t * g.sd / sqrt(g.n), coalesce(r.lower, 0)) AS lo,
+       least(g.mean + t.t * g.sd / sqrt(g.n), coalesce(r.upper, 'infinity'::DOUBLE)) AS hi
+FROM g ASOF LEFT JOIN student_t_975 t ON g.n - 1 >= t.df
+LEFT JOIN metric_range r USING (metric);
 
 -- The same bounds side by side, one row per summary row: <metric>_lo, <metric>_hi and the number
 -- of seeds, for the canned queries to join on the summary's keys.

@@ -1,0 +1,66 @@
+"""Which rows of an experiment's table do not drive, and how its report says so.
+
+A vehicle that stands still has no conflict and no jerk: where a fault (E5) or a retrained variant
+(E3, E4) stalls its CAVs or makes them creep, its TTC and jerk look better than the reference's.
+The report marks those rows, in the table and in the figure, and says what shows it, with the
+criteria `ilsg drive-check` holds E1's policies to (`pipelines.evaluation.acceptance.drives`),
+measured against the experiment's own reference on the same demand: the same policy without
+fault (E5), the full model (E3), the cell (1, 1) (E4).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+
+import polars as pl
+
+from pipelines.evaluation.acceptance import drives
+from pipelines.reports.tables import fmt
+
+MARK = "**does not drive**"
+
+
+def not_driving(table: pl.DataFrame, key: str, reference: str, by: Sequence[str] = ()) -> set[tuple]:
+    """(*by, key) of the rows that do not drive against the row of the same `by` whose `key` is
+    `reference`; rows without a reference row are not judged."""
+    refs = {tuple(r[b] for b in by): r for r in table.filter(pl.col(key) == reference).iter_rows(named=True)}
+    out = set()
+    for r in table.filter(pl.col(key) != reference).iter_rows(named=True):
+        ref = refs.get(tuple(r[b] for b in by))
+        if ref is not None and not drives(r, ref):
+            out.add((*[r[b] for b in by], r[key]))
+    return out
+
+
+def reach_note(r: dict) -> str:
+    """The short note a figure puts on a row that does not drive."""
+    return f"does not drive:\n{fmt(r.get('reached_line_share'), 1, True)} reach the line"
+
+
+def not_driving_text(table: pl.DataFrame, key: str, reference: str, stalled: set[tuple], by: Sequence[str] = (),
+                     what: str = "", reference_label: str | None = None, against: str | None = None,
+                     labels: Mapping[str, str] | None = None) -> str:
+    """One paragraph naming each row that does not drive (`what` before its name, `labels` its
+    name as the table shows it), with its reached share, zone travel time and out-of-support share
+    beside its reference's (`reference_label` after those; `against` names the reference in the
+    closing sentence); empty when every row drives."""
+    if not stalled:
+        return ""
+    refs = {tuple(r[b] for b in by): r for r in table.filter(pl.col(key) == reference).iter_rows(named=True)}
+    rows = [r for r in table.iter_rows(named=True) if (*[r[b] for b in by], r[key]) in stalled]
+    ref_label = reference_label or f"`{reference}`"
+    said = []
+    for r in rows:
+        ref = refs[tuple(r[b] for b in by)]
+        who = "".join(f" ({r[b]})" for b in by if table[b].n_unique() > 1)
+        said.append(f"{what}{(labels or {}).get(r[key], f'`{r[key]}`')}{who}: "
+                    f"{fmt(r.get('reached_line_share'), 3, True)} of the CAVs reach the line "
+                    f"({ref_label}: {fmt(ref.get('reached_line_share'), 3, True)}), they spend "
+                    f"{fmt(r.get('travel_time_mean'), 1)} s in the zone ({ref_label}: {fmt(ref.get('travel_time_mean'), 1)} s), "
+                    f"and {fmt(r.get('ood_share'), 3, True)} of the decisions are outside the training data's "
+                    f"support ({ref_label}: {fmt(ref.get('ood_share'), 3, True)})")
+    text = "; ".join(said)
+    return ("**Not every row drives.** " + text[:1].upper() + text[1:] + ". Their TTC, jerk and headway are those of vehicles "
+            "that stand still or creep — a vehicle that does not move has no conflict and no jerk — so they are a "
+            f"failure, not an improvement: the table marks them {MARK}. The criteria are `ilsg drive-check`'s "
+            f"(`pipelines.evaluation.acceptance.drives`), against {against or ref_label} on the same demand.")
