@@ -73,9 +73,10 @@ def report(exp_dir: Path, out_dir: Path, report_dir: Path | None = None) -> Sect
                                                  "Change of the CAV metrics under faults against no fault", marks),
                  "Relative change of mean TTC, |jerk| and time headway under each fault, against the same policy "
                  "without fault on the same seeds (mean of the per-seed changes, 95 % t-interval); diamonds: the "
-                 "paper's Table 5 (V2I loss = 'CRR without SPaT', V2V loss = 'CRR without V2V'). Pale, hatched bars "
-                 "under a red label: the policy does not drive under that fault (its CAVs do not reach the line, or "
-                 "creep), so its changes are those of vehicles standing still, not a gain.", "change under faults")
+                 "paper's Table 5 (V2I loss = 'CRR without SPaT', V2V loss = 'CRR without V2V')."
+                 + (" Pale, hatched bars under a red label: the policy does not drive under that fault (its CAVs do "
+                    "not reach the line, or creep), so its changes are those of vehicles standing still, not a gain."
+                    if marks else ""), "change under faults")
     elif not degraded.height:
         b.gap("no episode with a fault: nothing to compare")
     if stalled:
