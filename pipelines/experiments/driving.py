@@ -1,11 +1,12 @@
 """Which rows of an experiment's table do not drive, and how its report says so.
 
 A vehicle that stands still has no conflict and no jerk: where a fault (E5) or a retrained variant
-(E3, E4) stalls its CAVs or makes them creep, its TTC and jerk look better than the reference's.
-The report marks those rows, in the table and in the figure, and says what shows it, with the
-criteria `ilsg drive-check` holds E1's policies to (`pipelines.evaluation.acceptance.drives`),
-measured against the experiment's own reference on the same demand: the same policy without
-fault (E5), the full model (E3), the cell (1, 1) (E4).
+(E3, E4) stalls its CAVs or makes them creep, or a market penetration rate (E2) stalls the traffic,
+its TTC and jerk look better than the reference's. The report marks those rows, in the table (and
+in the figure, E3–E5), and says what shows it, with the criteria `ilsg drive-check` holds E1's
+policies to (`pipelines.evaluation.acceptance.drives`), measured against the experiment's own
+reference on the same demand: MPR 0 of the same volume (E2), the full model (E3), the cell (1, 1)
+(E4), the same policy without fault (E5).
 """
 
 from __future__ import annotations
@@ -39,11 +40,11 @@ def reach_note(r: dict) -> str:
 
 def not_driving_text(table: pl.DataFrame, key: str, reference: str, stalled: set[tuple], by: Sequence[str] = (),
                      what: str = "", reference_label: str | None = None, against: str | None = None,
-                     labels: Mapping[str, str] | None = None) -> str:
+                     labels: Mapping[object, str] | None = None, vehicles: str = "CAVs") -> str:
     """One paragraph naming each row that does not drive (`what` before its name, `labels` its
     name as the table shows it), with its reached share, zone travel time and out-of-support share
     beside its reference's (`reference_label` after those; `against` names the reference in the
-    closing sentence); empty when every row drives."""
+    closing sentence); `vehicles`: whose shares they are. Empty when every row drives."""
     if not stalled:
         return ""
     refs = {tuple(r[b] for b in by): r for r in table.filter(pl.col(key) == reference).iter_rows(named=True)}
@@ -53,12 +54,14 @@ def not_driving_text(table: pl.DataFrame, key: str, reference: str, stalled: set
     for r in rows:
         ref = refs[tuple(r[b] for b in by)]
         who = "".join(f" ({r[b]})" for b in by if table[b].n_unique() > 1)
+        support = "" if r.get("ood_share") is None else (
+            f", and {fmt(r['ood_share'], 3, True)} of the decisions are outside the training data's support "
+            f"({ref_label}: {fmt(ref.get('ood_share'), 3, True)})")
         said.append(f"{what}{(labels or {}).get(r[key], f'`{r[key]}`')}{who}: "
-                    f"{fmt(r.get('reached_line_share'), 3, True)} of the CAVs reach the line "
+                    f"{fmt(r.get('reached_line_share'), 3, True)} of the {vehicles} reach the line "
                     f"({ref_label}: {fmt(ref.get('reached_line_share'), 3, True)}), they spend "
-                    f"{fmt(r.get('travel_time_mean'), 1)} s in the zone ({ref_label}: {fmt(ref.get('travel_time_mean'), 1)} s), "
-                    f"and {fmt(r.get('ood_share'), 3, True)} of the decisions are outside the training data's "
-                    f"support ({ref_label}: {fmt(ref.get('ood_share'), 3, True)})")
+                    f"{fmt(r.get('travel_time_mean'), 1)} s in the zone ({ref_label}: {fmt(ref.get('travel_time_mean'), 1)} s)"
+                    + support)
     text = "; ".join(said)
     return ("**Not every row drives.** " + text[:1].upper() + text[1:] + ". Their TTC, jerk and headway are those of vehicles "
             "that stand still or creep — a vehicle that does not move has no conflict and no jerk — so they are a "

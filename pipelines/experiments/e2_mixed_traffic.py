@@ -11,6 +11,7 @@ import polars as pl
 from pipelines import metrics
 from pipelines.evaluation.runs import scenario_grid
 from pipelines.experiments.common import Experiment, Inputs, Outcome, finish, method_run, run_episodes
+from pipelines.experiments.driving import MARK, not_driving, not_driving_text
 from pipelines.reports import parts, plots
 from pipelines.reports.document import Builder, Experiment as Results, Section
 from pipelines.reports.tables import ci_over_seeds, fmt_ci, markdown_table
@@ -81,9 +82,16 @@ def report(exp_dir: Path, out_dir: Path, report_dir: Path | None = None) -> Sect
              "; at MPR 0 there is no CAV, and at MPR 1 the HDVs are the turning vehicles of the approach.", "CAV vs HDV over MPR")
     if not fig9.filter(pl.col("is_cav")).height:
         b.gap("no CAV in any episode: Fig. 9 shows HDVs only")
+    # MPR 0 (every vehicle driven by IDM) is each volume's reference for whether the traffic drives.
+    stalled = not_driving(fig8, "mpr", 0.0, by=["volume"]) if 0.0 in mprs else set()
+    if stalled:
+        b.text(not_driving_text(fig8, "mpr", 0.0, stalled, by=["volume"],
+                                reference_label="MPR 0", against="MPR 0 of the same volume (every vehicle IDM)",
+                                labels={m: f"MPR {m:g}" for m in mprs}, vehicles="vehicles"))
     header = ["MPR", "volume", "seeds", "reached line", "zone travel time [s]", "TTC mean [s]", "jerk mean [m/s³]",
               "TH mean [s]", "near-miss TTC<2 s", "throughput [veh/h]"]
-    rows = [[f"{r['mpr']:g}", r["volume"], r["seeds"], fmt_ci(r, "reached_line_share", 3, True),
+    rows = [[f"{r['mpr']:g} ({MARK})" if (r["volume"], r["mpr"]) in stalled else f"{r['mpr']:g}", r["volume"],
+             r["seeds"], fmt_ci(r, "reached_line_share", 3, True),
              fmt_ci(r, "travel_time_mean", 1), fmt_ci(r, "ttc_mean"), fmt_ci(r, "jerk_mean"),
              fmt_ci(r, "time_headway_mean"), fmt_ci(r, "near_miss_2s", 3, True), fmt_ci(r, "throughput_veh_per_h", 0)]
             for r in fig8.iter_rows(named=True)]

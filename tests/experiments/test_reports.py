@@ -315,7 +315,9 @@ def stalled(session_root, tmp_path_factory) -> dict[str, Path]:
     line: real SUMO, one seed), under E3's, E4's and E5's labels."""
     base = tmp_path_factory.mktemp("stalled")
     res = evaluate(scenario_grid({"idm": "idm", "stall": "constant:-2"}, [1.0], ["medium"], 1, SCN), session_root)
+    mixed = evaluate(scenario_grid({"crr": "constant:-2"}, [0.0, 1.0], ["medium"], 1, SCN), session_root)
     return {
+        "e2": write_experiment(base, "e2_mixed_traffic", mixed, seeds=1, methods={"crr": {"controller": "constant:-2"}}),
         "e3": write_experiment(base, "e3_ablations", relabel(res, "variant", {"idm": "full", "stall": "spat_minus"},
                                                              method="crr"),
                                seeds=1, variants={"full": {"mdp_variant": "full"}, "spat_minus": {"mdp_variant": "spat_minus"}}),
@@ -335,14 +337,15 @@ def test_a_row_whose_vehicles_stall_is_marked_as_not_driving_not_read_as_safer(s
     stall = table.filter(pl.col("fault") == "v2i_loss").row(0, named=True)
     assert stall["reached_line_share"] < 0.5  # the stand-in really stalls its CAVs
     assert not_driving(table, "fault", "none", by=["method"]) == {("crr", "v2i_loss")}
-    for key, report, name in [("e3", report_e3, "SPaT−"), ("e4", report_e4, "w21"), ("e5", report_e5, "v2i_loss")]:
+    for key, report, name in [("e2", report_e2, "| 1 ("), ("e3", report_e3, "SPaT−"), ("e4", report_e4, "w21"),
+                              ("e5", report_e5, "v2i_loss")]:
         section = report(stalled[key], tmp_path / key)
         md = section.markdown
         assert "**Not every row drives.**" in md, key
         marked = [line for line in md.splitlines() if line.startswith("|") and MARK in line]
         assert len(marked) == 1 and name in marked[0], (key, marked)
         assert MARK not in next(line for line in md.splitlines() if line.startswith("|") and
-                                ("| none |" in line or "| Full |" in line or "| w11 |" in line)), key
+                                ("| none |" in line or "| Full |" in line or "| w11 |" in line or "| 0 |" in line)), key
         for figure in section.figures.values():
             assert_png(figure)
 
@@ -350,5 +353,5 @@ def test_a_row_whose_vehicles_stall_is_marked_as_not_driving_not_read_as_safer(s
 def test_rows_that_drive_are_not_marked(sections):
     from pipelines.experiments.driving import MARK
 
-    for key in ("e3", "e4", "e5"):
+    for key in ("e2", "e3", "e4", "e5"):
         assert "Not every row drives" not in sections[1][key].markdown and MARK not in sections[1][key].markdown, key
