@@ -156,7 +156,8 @@ def test_a_fresh_root_gives_empty_tables_and_every_query_runs(tmp_path):
     root = DataRoot(tmp_path / "fresh")
     counts = load_warehouse(root, "smoke")
     assert set(counts) == set(schema_objects()["TABLE"] + schema_objects()["VIEW"])
-    assert all(n == 0 for t, n in counts.items() if t not in ("student_t_975", "metric_range", "warehouse_load"))
+    assert all(n == 0 for t, n in counts.items()
+               if t not in ("student_t_975", "metric_range", "drive_criteria", "warehouse_load"))
     for name in canned_queries():
         assert run_query(canned(name), root).height == 0
 
@@ -184,6 +185,37 @@ def test_the_interval_view_keeps_a_share_within_0_and_1_as_the_report_does(tmp_p
     assert (got["reached_line_share"]["lo"], got["reached_line_share"]["hi"]) == (0.0, 1.0)
     for m in ("reached_line_share", "travel_time_mean"):
         assert got[m]["lo"] == pytest.approx(report[f"{m}_lo"]) and got[m]["hi"] == pytest.approx(report[f"{m}_hi"])
+
+
+def test_the_queries_say_whether_each_row_drives_by_drive_checks_criteria(loaded, tmp_path):
+    import duckdb
+
+    from pipelines.evaluation import acceptance
+
+    criteria = run_query("SELECT * FROM drive_criteria", loaded["root"]).row(0, named=True)
+    assert criteria == {"reached_min": acceptance.REACHED_MIN, "reached_margin": acceptance.REACHED_MARGIN,
+                        "travel_time_ratio": acceptance.TRAVEL_TIME_RATIO}
+    # On the real runs: the same verdict as `acceptance.drives` on the query's own columns.
+    robust = run_query(canned("robustness"), loaded["root"])
+    ref = robust.filter(pl.col("fault") == "none").row(0, named=True)
+    assert robust["drives"].to_list() == [acceptance.drives(r, ref) for r in robust.iter_rows(named=True)]
+    # A fault and a variant whose CAVs stall, against their references.
+    root = DataRoot(tmp_path / "fresh")
+    load_warehouse(root, "smoke")
+    con = duckdb.connect(str(root.warehouse))
+    con.execute("INSERT INTO evaluation_summaries (experiment, method, variant, fault, is_cav, reached_line_share, "
+                "travel_time_mean) VALUES ('e5_robustness', 'crr', NULL, 'none', true, 1.0, 40), "
+                "('e5_robustness', 'crr', NULL, 'v2i_loss', true, 0.08, 300), "
+                "('e5_robustness', 'crr', NULL, 'delay2', true, 0.99, 49), "
+                "('e3_ablations', 'crr', 'full', 'none', true, 1.0, 40), "
+                "('e3_ablations', 'crr', 'spat_minus', 'none', true, 1.0, 51)")
+    con.execute("INSERT INTO evaluation_models (experiment, method, variant, mdp_variant, w1, w2, w3) VALUES "
+                "('e3_ablations', 'crr', 'full', 'full', 1, 1, 1), ('e3_ablations', 'crr', 'spat_minus', 'spat_minus', 1, 1, 1)")
+    con.close()
+    robust = run_query(canned("robustness"), root)
+    assert dict(zip(robust["fault"], robust["drives"])) == {"none": True, "delay2": True, "v2i_loss": False}
+    abl = run_query(canned("ablations"), root)
+    assert dict(zip(abl["variant"], abl["drives"])) == {"full": True, "spat_minus": False}  # creeps: 51 > 1.25 x 40
 
 
 def test_queries_are_read_only_and_fail_naming_the_query(loaded, tmp_path):

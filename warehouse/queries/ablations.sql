@@ -1,7 +1,12 @@
 -- ablations: E3 (ablated MDPs) and E4 (reward weights) — per variant, the retrained CRR's version,
 -- its MDP variant and weights, and the controlled vehicles' metrics in the control zone (driving,
 -- out-of-support share, the share the safety law cut, safety) with 95 % t-intervals over seeds.
+-- `drives`: whether its CAVs drive against the experiment's reference variant, the one with the
+-- full MDP and the champion's reward (E3's full model, E4's cell (1, 1)), by `drive_criteria`.
 SELECT s.experiment, s.variant, s.method, m.model_version, m.mdp_variant, m.w1, m.w2, m.w3, ci.seeds,
+       coalesce(s.reached_line_share >= d.reached_min
+                AND s.reached_line_share >= ref.reached_line_share - d.reached_margin - 1e-12
+                AND s.travel_time_mean <= d.travel_time_ratio * ref.travel_time_mean + 1e-9, false) AS drives,
        s.reached_line_share, ci.reached_line_share_lo, ci.reached_line_share_hi, s.stopped_share,
        s.ood_share, ci.ood_share_lo, ci.ood_share_hi, s.shield_share, ci.shield_share_lo, ci.shield_share_hi,
        s.ttc_mean, ci.ttc_mean_lo, ci.ttc_mean_hi, s.ttc_cv,
@@ -12,5 +17,11 @@ SELECT s.experiment, s.variant, s.method, m.model_version, m.mdp_variant, m.w1, 
 FROM evaluation_summaries s
 LEFT JOIN evaluation_bounds ci USING (experiment, method, mpr, volume, variant, fault, is_cav)
 LEFT JOIN evaluation_models m ON m.experiment = s.experiment AND m.method = s.method AND m.variant = s.variant
+LEFT JOIN (SELECT rs.* FROM evaluation_summaries rs
+           JOIN evaluation_models rm ON rm.experiment = rs.experiment AND rm.method = rs.method
+                                    AND rm.variant = rs.variant
+           WHERE rs.is_cav AND rm.mdp_variant = 'full' AND rm.w1 = 1 AND rm.w2 = 1 AND rm.w3 = 1) ref
+    ON ref.experiment = s.experiment AND ref.method = s.method
+CROSS JOIN drive_criteria d
 WHERE s.experiment IN ('e3_ablations', 'e4_reward_weights') AND s.is_cav
 ORDER BY s.experiment, s.variant, s.method;

@@ -10,6 +10,16 @@ CREATE OR REPLACE TABLE student_t_975 (df INTEGER PRIMARY KEY, t DOUBLE NOT NULL
 -- from that one definition (the report clips the same way).
 CREATE OR REPLACE TABLE metric_range (metric VARCHAR PRIMARY KEY, lower DOUBLE NOT NULL, upper DOUBLE);
 
+-- Whether a row's vehicles drive against a reference row on the same demand: reached share at least
+-- reached_min and at most reached_margin below the reference's, zone travel time at most
+-- travel_time_ratio times the reference's. One row, filled by the load from
+-- `pipelines.evaluation.acceptance` (what `ilsg drive-check` and the report's marks use).
+CREATE OR REPLACE TABLE drive_criteria (
+    reached_min DOUBLE NOT NULL,
+    reached_margin DOUBLE NOT NULL,
+    travel_time_ratio DOUBLE NOT NULL
+);
+
 -- The load that wrote this file: when, by which profile and code, from which data root.
 CREATE OR REPLACE TABLE warehouse_load (
     loaded_utc TIMESTAMP NOT NULL,
