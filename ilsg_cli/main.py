@@ -195,7 +195,7 @@ def eval_cmd(method, mpr, volume, seeds, duration, warmup, workers, v2v_loss, v2
     paths = write_evaluation(out, result)
     cols = ["method", "mpr", "volume", "fault", "is_cav", "vehicles", "reached_line_share", "travel_time_mean",
             "ood_share", "ttc_mean", "jerk_mean", "time_headway_mean", "near_miss_2s", "near_miss_05s", "collisions",
-            "emergency_braking", "stopped_share", "throughput_veh_per_h"]
+            "emergency_braking", "emergency_braking_share", "stopped_share", "throughput_veh_per_h"]
     with pl.Config(tbl_cols=-1, tbl_width_chars=250, float_precision=3, tbl_hide_dataframe_shape=True):
         summary = result.summary()
         click.echo(summary.select([c for c in cols if c in summary.columns]))

@@ -17,7 +17,9 @@ Safety (as the paper's Table 4 defines it):
 - collisions: SUMO's collision events involving a vehicle of the group; emergency braking:
   vehicle-steps braking at the IDM's maximum deceleration b = 4.5 m/s² or harder (within
   `EMERGENCY_TOL`). A CAV's command is bounded at −4.5, so "harder than 4.5" could never count a
-  controller that brakes as hard as it may; at the bound is where it shows.
+  controller that brakes as hard as it may; at the bound is where it shows. `emergency_braking`
+  is their count; `emergency_braking_share` their share of the group's vehicle-steps, the figure
+  to compare across volumes, MPRs and episode lengths (a count grows with the traffic).
 Driving — metrics a stalled or creeping vehicle cannot win:
 - `reached_line_share`: of the vehicles the demand sent onto the study approach after the
   warm-up early enough to cross the whole approach at free speed and wait out one full signal
@@ -79,7 +81,7 @@ REACHED_D_M = 7.5
 #: with two seeds' t(0.975, 1) = 12.7 it would otherwise read "108 % of the CAVs reached the line".
 SHARES = ("reached_line_share", "stopped_share", "travel_time_censored_share", "ood_share", "shield_share",
           *[f"near_miss_{k}{s}" for k in NEAR_MISS_S for s in ("", "_all_steps")],
-          "ttc_cap_share", "time_headway_cap_share")
+          "ttc_cap_share", "time_headway_cap_share", "emergency_braking_share")
 KEYS = ["eval_id", "method", "mpr", "volume", "seed", "variant", "fault"]
 #: What each episode's row in `episodes` must hold for the driving metrics.
 EPISODE_COLUMNS = ["eval_id", "warmup_s", "duration_s", "step_s", "zone_start_m", "approach_length_m",
@@ -157,6 +159,7 @@ def summarize(steps: pl.DataFrame, vehicles: pl.DataFrame, collisions: pl.DataFr
         .alias("time_headway_cap_share"),
         *near,
         (pl.col("a") <= -EMERGENCY_DECEL + EMERGENCY_TOL).sum().alias("emergency_braking"),
+        (pl.col("a") <= -EMERGENCY_DECEL + EMERGENCY_TOL).mean().alias("emergency_braking_share"),
         pl.when(controlled > 0).then((pl.col("ood") & pl.col("controlled")).sum() / controlled)
         .otherwise(0.0).alias("ood_share"),
         pl.when(controlled > 0).then((pl.col("controlled") & (pl.col("shield_cut") > SHIELD_CUT_MPS2)).sum()

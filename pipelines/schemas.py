@@ -267,6 +267,7 @@ class _Metrics(pa.DataFrameModel):
     near_miss_05s: float = pa.Field(nullable=True, ge=0, le=1)
     near_miss_05s_all_steps: float = pa.Field(nullable=True, ge=0, le=1)
     emergency_braking: pl.UInt32 = pa.Field(nullable=True)
+    emergency_braking_share: float = pa.Field(nullable=True, ge=0, le=1)
     ood_share: float = pa.Field(ge=0, le=1)
     shield_share: float = pa.Field(ge=0, le=1)
     throughput_veh_per_h: float = pa.Field(nullable=True, ge=0)

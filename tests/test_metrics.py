@@ -154,4 +154,7 @@ def test_emergency_braking_counts_braking_at_the_bound_of_the_command_or_harder(
     # as does SUMO's own emergency braking beyond it; strong braking short of the bound does not.
     for r, a in zip(steps[:6], [-b, -b + 2e-6, -7.3, -b + 0.5 * metrics.EMERGENCY_TOL, -b + 0.1, -3.0]):
         r["a"] = a
-    assert _summary(steps, vehicles)["emergency_braking"].to_list() == [4]
+    summary = _summary(steps, vehicles)
+    assert summary["emergency_braking"].to_list() == [4]
+    # ... and their share of the vehicle-steps, the figure that compares across traffic volumes.
+    assert summary["emergency_braking_share"].to_list() == [pytest.approx(4 / summary["vehicle_steps"][0])]

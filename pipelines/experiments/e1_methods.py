@@ -137,7 +137,7 @@ def _table4_markdown(table: pl.DataFrame) -> str:
             "has the law's TTC, not its own. Intervals are shown for the means, "
             "rates, collisions and travel time; the CSV holds them for every column, with the near-miss rates "
             "over all steps, the shares the TTC cap touched and the vehicle-steps braking at 4.5 m/s² or harder "
-            "(`emergency_braking`, per episode).\n\n" + markdown_table(header, rows))
+            "(`emergency_braking`, per episode, and `emergency_braking_share`, of the vehicle-steps).\n\n" + markdown_table(header, rows))
 
 
 def _table4_notes() -> str:

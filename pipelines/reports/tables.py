@@ -24,14 +24,14 @@ from pipelines.stats import t_quantile_975
 DRIVING_METRICS = ["reached_line_share", "travel_time_mean", "stopped_share", "stops_mean", "ood_share", "shield_share"]
 #: Table 4's columns, as `pipelines.metrics` names them, plus collisions, the driving metrics, the
 #: near-miss rates over all steps, the share of TTC values the cap touched and the vehicle-steps
-#: braking at the bound (`emergency_braking`, per episode).
+#: braking at the bound (`emergency_braking`, per episode, and `emergency_braking_share` of the vehicle-steps).
 TABLE4_METRICS = [*DRIVING_METRICS, "ttc_mean", "ttc_std", "ttc_cv", "jerk_mean", "jerk_std", "jerk_cv",
                   "time_headway_mean", "time_headway_std", "time_headway_cv",
                   "near_miss_2s", "near_miss_05s", "collisions", "near_miss_2s_all_steps", "near_miss_05s_all_steps",
-                  "ttc_cap_share", "travel_time_censored_share", "emergency_braking"]
+                  "ttc_cap_share", "travel_time_censored_share", "emergency_braking", "emergency_braking_share"]
 #: Table 5's columns, plus the near-miss rates, collisions, braking at the bound and the driving metrics.
 TABLE5_METRICS = ["ttc_mean", "jerk_mean", "time_headway_mean", "near_miss_2s", "near_miss_05s", "collisions",
-                  "emergency_braking", *DRIVING_METRICS]
+                  "emergency_braking", "emergency_braking_share", *DRIVING_METRICS]
 #: The paper's method order (Table 4 is alphabetical; CRR first reads better), then ours.
 METHOD_ORDER = list(METHODS)
 

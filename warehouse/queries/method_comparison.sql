@@ -18,7 +18,8 @@ SELECT s.method, s.mpr, s.volume, ci.seeds, s.vehicles,
        s.near_miss_05s, ci.near_miss_05s_lo, ci.near_miss_05s_hi,
        s.near_miss_2s_all_steps, s.near_miss_05s_all_steps,
        s.collisions, ci.collisions_lo AS collisions_per_episode_lo, ci.collisions_hi AS collisions_per_episode_hi,
-       s.emergency_braking, s.entered, s.eligible, s.reached,
+       s.emergency_braking, s.emergency_braking_share, ci.emergency_braking_share_lo, ci.emergency_braking_share_hi,
+       s.entered, s.eligible, s.reached,
        s.throughput_veh_per_h, s.ms_per_decision
 FROM evaluation_summaries s
 LEFT JOIN evaluation_bounds ci USING (experiment, method, mpr, volume, variant, fault, is_cav)

@@ -13,6 +13,7 @@ SELECT s.fault, s.method, f.config AS fault_config, ci.seeds,
        s.ttc_mean, ci.ttc_mean_lo, ci.ttc_mean_hi, s.ttc_cv, s.jerk_mean, s.jerk_cv,
        s.time_headway_mean, s.near_miss_2s, ci.near_miss_2s_lo, ci.near_miss_2s_hi,
        s.near_miss_05s, s.near_miss_2s_all_steps, s.collisions, s.emergency_braking,
+       s.emergency_braking_share,
        s.travel_time_mean, ci.travel_time_mean_lo, ci.travel_time_mean_hi, s.travel_time_censored_share
 FROM evaluation_summaries s
 LEFT JOIN evaluation_bounds ci USING (experiment, method, mpr, volume, variant, fault, is_cav)

@@ -56,7 +56,8 @@ CREATE OR REPLACE TABLE evaluation_summaries (
     near_miss_2s_all_steps DOUBLE,       -- over all steps
     near_miss_05s DOUBLE,
     near_miss_05s_all_steps DOUBLE,
-    emergency_braking BIGINT,
+    emergency_braking BIGINT,            -- vehicle-steps braking at 4.5 m/s² or harder
+    emergency_braking_share DOUBLE,      -- their share of the vehicle-steps
     ood_share DOUBLE,                    -- decisions with a feature outside the policy's training support
     shield_share DOUBLE,                 -- decisions the safety law cut by more than 0.5 m/s² (leader or signal)
     entered BIGINT,                      -- vehicles entering the control zone after the warm-up
@@ -95,7 +96,8 @@ CREATE OR REPLACE TABLE evaluation_episodes (
     near_miss_2s_all_steps DOUBLE,       -- over all steps
     near_miss_05s DOUBLE,
     near_miss_05s_all_steps DOUBLE,
-    emergency_braking BIGINT,
+    emergency_braking BIGINT,            -- vehicle-steps braking at 4.5 m/s² or harder
+    emergency_braking_share DOUBLE,      -- their share of the vehicle-steps
     ood_share DOUBLE,                    -- decisions with a feature outside the policy's training support
     shield_share DOUBLE,                 -- decisions the safety law cut by more than 0.5 m/s² (leader or signal)
     entered BIGINT,                      -- vehicles entering the control zone after the warm-up

@@ -10,7 +10,8 @@ WITH long AS (
                ttc_mean::DOUBLE AS ttc_mean, jerk_mean::DOUBLE AS jerk_mean,
                time_headway_mean::DOUBLE AS time_headway_mean, near_miss_2s::DOUBLE AS near_miss_2s,
                near_miss_05s::DOUBLE AS near_miss_05s, collisions::DOUBLE AS collisions,
-               emergency_braking::DOUBLE AS emergency_braking, travel_time_mean::DOUBLE AS travel_time_mean,
+               emergency_braking::DOUBLE AS emergency_braking, emergency_braking_share::DOUBLE AS emergency_braking_share,
+               travel_time_mean::DOUBLE AS travel_time_mean,
                stops_mean::DOUBLE AS stops_mean, throughput_veh_per_h::DOUBLE AS throughput_veh_per_h,
                reached_line_share::DOUBLE AS reached_line_share, stopped_share::DOUBLE AS stopped_share,
                ood_share::DOUBLE AS ood_share,
@@ -18,6 +19,7 @@ WITH long AS (
         FROM evaluation_episodes
     )
     ON ttc_mean, jerk_mean, time_headway_mean, near_miss_2s, near_miss_05s, collisions, emergency_braking,
+       emergency_braking_share,
        travel_time_mean, stops_mean, throughput_veh_per_h, reached_line_share, stopped_share, ood_share,
        shield_share, near_miss_2s_all_steps
     INTO NAME metric VALUE value
@@ -41,7 +43,7 @@ CREATE OR REPLACE VIEW evaluation_bounds AS
 SELECT *
 FROM (PIVOT (SELECT experiment, method, mpr, volume, variant, fault, is_cav, metric, lo, hi FROM evaluation_intervals)
       ON metric IN ('ttc_mean', 'jerk_mean', 'time_headway_mean', 'near_miss_2s', 'near_miss_05s', 'collisions',
-                    'emergency_braking', 'travel_time_mean', 'stops_mean', 'throughput_veh_per_h',
+                    'emergency_braking', 'emergency_braking_share', 'travel_time_mean', 'stops_mean', 'throughput_veh_per_h',
                     'reached_line_share', 'stopped_share', 'ood_share', 'shield_share',
                     'near_miss_2s_all_steps')
       USING max(lo) AS lo, max(hi) AS hi
