@@ -450,6 +450,38 @@ def _print_e1(root: DataRoot) -> None:
         return
     click.echo(f"Do the learned policies drive? {'yes' if passed(checks) else 'NO'} (ilsg drive-check):")
     click.echo(render(checks))
+    click.echo(_not_driving_lines(root))
+
+
+def _not_driving_rows(root: DataRoot) -> list[dict]:
+    """The E3–E5 rows whose CAVs do not drive against their experiment's reference (the `drives`
+    column of the `ablations` and `robustness` queries; the report marks the same rows)."""
+    from warehouse.query import WarehouseError, canned, run_query
+
+    out = []
+    for query, key in (("ablations", "variant"), ("robustness", "fault")):
+        try:
+            table = run_query(canned(query), root)
+        except (WarehouseError, FileNotFoundError):
+            continue
+        for r in table.filter(~table["drives"]).iter_rows(named=True):
+            out.append({"experiment": r.get("experiment", "e5_robustness"), "method": r["method"], key: r[key],
+                        "reached_line_share": r["reached_line_share"], "travel_time_mean": r["travel_time_mean"]})
+    return out
+
+
+def _not_driving_lines(root: DataRoot) -> str:
+    rows = _not_driving_rows(root)
+    if not rows:
+        return "E3-E5: every variant and fault drives against its experiment's reference."
+    lines = ["E3-E5 rows that do not drive against their experiment's reference (not part of this check; "
+             "the report marks them):"]
+    for r in rows:
+        reached = "-" if r["reached_line_share"] is None else f"{100 * r['reached_line_share']:.1f} %"
+        travel = "-" if r["travel_time_mean"] is None else f"{r['travel_time_mean']:.1f} s"
+        lines.append(f"  {r['experiment']}: {r['method']} {r.get('variant') or r.get('fault')}: reached {reached}, "
+                     f"zone travel time {travel}")
+    return "\n".join(lines)
 
 
 @cli.command("drive-check")
@@ -462,11 +494,17 @@ def drive_check(as_json: bool) -> None:
     from warehouse.query import WarehouseError, canned, run_query
 
     try:
-        checks = drive_checks(run_query(canned("method_comparison"), DataRoot.resolve()))
+        checks = drive_checks(run_query(canned("method_comparison"), DataRoot.resolve()))  # E1's acceptance
     except (WarehouseError, FileNotFoundError, ValueError) as e:
         click.echo(f"ilsg drive-check: {e}", err=True)
         sys.exit(2)
-    click.echo(json.dumps({"passed": passed(checks), "methods": checks}, indent=2) if as_json else render(checks))
+    root = DataRoot.resolve()
+    if as_json:
+        click.echo(json.dumps({"passed": passed(checks), "methods": checks,
+                               "experiments_not_driving": _not_driving_rows(root)}, indent=2))
+    else:
+        click.echo(render(checks))
+        click.echo(_not_driving_lines(root))
     if not passed(checks):
         sys.exit(1)
 

@@ -23,10 +23,11 @@ MARK = "**does not drive**"
 
 def not_driving(table: pl.DataFrame, key: str, reference: str, by: Sequence[str] = ()) -> set[tuple]:
     """(*by, key) of the rows that do not drive against the row of the same `by` whose `key` is
-    `reference`; rows without a reference row are not judged."""
+    `reference` (the reference row against itself: its CAVs must reach the line too); rows without
+    a reference row are not judged."""
     refs = {tuple(r[b] for b in by): r for r in table.filter(pl.col(key) == reference).iter_rows(named=True)}
     out = set()
-    for r in table.filter(pl.col(key) != reference).iter_rows(named=True):
+    for r in table.iter_rows(named=True):
         ref = refs.get(tuple(r[b] for b in by))
         if ref is not None and not drives(r, ref):
             out.add((*[r[b] for b in by], r[key]))

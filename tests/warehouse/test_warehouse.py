@@ -216,6 +216,19 @@ def test_the_queries_say_whether_each_row_drives_by_drive_checks_criteria(loaded
     assert dict(zip(robust["fault"], robust["drives"])) == {"none": True, "delay2": True, "v2i_loss": False}
     abl = run_query(canned("ablations"), root)
     assert dict(zip(abl["variant"], abl["drives"])) == {"full": True, "spat_minus": False}  # creeps: 51 > 1.25 x 40
+    # `ilsg drive-check` (and `ilsg run`'s summary) name them beside E1's acceptance.
+    from ilsg_cli.main import _not_driving_lines, _not_driving_rows
+
+    assert [(r["experiment"], r.get("variant") or r.get("fault")) for r in _not_driving_rows(root)] == [
+        ("e3_ablations", "spat_minus"), ("e5_robustness", "v2i_loss")]
+    assert "e5_robustness: crr v2i_loss: reached 8.0 %, zone travel time 300.0 s" in _not_driving_lines(root)
+    res = CliRunner().invoke(cli, ["--home", str(loaded["root"].home), "drive-check", "--json"])
+    assert res.exit_code == 1, res.output  # bcq and td3 are not in this E1
+    listed = {(r["experiment"], r.get("variant") or r.get("fault")) for r in json.loads(res.output)["experiments_not_driving"]}
+    abl = run_query(canned("ablations"), loaded["root"])
+    assert listed == {(r["experiment"], r["variant"]) for r in abl.filter(~pl.col("drives")).iter_rows(named=True)} | {
+        ("e5_robustness", r["fault"]) for r in run_query(canned("robustness"), loaded["root"]).filter(~pl.col("drives"))
+        .iter_rows(named=True)}
 
 
 def test_queries_are_read_only_and_fail_naming_the_query(loaded, tmp_path):
