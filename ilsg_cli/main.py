@@ -453,29 +453,37 @@ def _print_e1(root: DataRoot) -> None:
     click.echo(_not_driving_lines(root))
 
 
-def _not_driving_rows(root: DataRoot) -> list[dict]:
+def _not_driving_rows(root: DataRoot) -> tuple[list[dict], int, list[str]]:
     """The E3–E5 rows whose CAVs do not drive against their experiment's reference (the `drives`
-    column of the `ablations` and `robustness` queries; the report marks the same rows)."""
+    column of the `ablations` and `robustness` queries, on the summary's pooled vehicle-steps: the
+    report judges the means over seeds by the same criteria), how many rows were judged, and the
+    queries that could not run."""
+    import polars as pl
+
     from warehouse.query import WarehouseError, canned, run_query
 
-    out = []
+    out, judged, failed = [], 0, []
     for query, key in (("ablations", "variant"), ("robustness", "fault")):
         try:
             table = run_query(canned(query), root)
-        except (WarehouseError, FileNotFoundError):
+        except (WarehouseError, FileNotFoundError) as e:
+            failed.append(f"{query}: {e}")
             continue
-        for r in table.filter(~table["drives"]).iter_rows(named=True):
+        judged += table["drives"].is_not_null().sum()
+        for r in table.filter(pl.col("drives") == False).iter_rows(named=True):  # noqa: E712 (NULL: not judged)
             out.append({"experiment": r.get("experiment", "e5_robustness"), "method": r["method"], key: r[key],
                         "reached_line_share": r["reached_line_share"], "travel_time_mean": r["travel_time_mean"]})
-    return out
+    return out, judged, failed
 
 
 def _not_driving_lines(root: DataRoot) -> str:
-    rows = _not_driving_rows(root)
+    rows, judged, failed = _not_driving_rows(root)
+    lines = [f"E3-E5: cannot say which rows drive ({f})" for f in failed]
     if not rows:
-        return "E3-E5: every variant and fault drives against its experiment's reference."
-    lines = ["E3-E5 rows that do not drive against their experiment's reference (not part of this check; "
-             "the report marks them):"]
+        return "\n".join(lines + [f"E3-E5: all {judged} variants and faults judged drive against their experiment's "
+                                  "reference" if judged else "E3-E5: no variant or fault to judge"])
+    lines.append("E3-E5 rows that do not drive against their experiment's reference (not part of this check; "
+                 "the report marks them):")
     for r in rows:
         reached = "-" if r["reached_line_share"] is None else f"{100 * r['reached_line_share']:.1f} %"
         travel = "-" if r["travel_time_mean"] is None else f"{r['travel_time_mean']:.1f} s"
@@ -501,7 +509,7 @@ def drive_check(as_json: bool) -> None:
     root = DataRoot.resolve()
     if as_json:
         click.echo(json.dumps({"passed": passed(checks), "methods": checks,
-                               "experiments_not_driving": _not_driving_rows(root)}, indent=2))
+                               "experiments_not_driving": _not_driving_rows(root)[0]}, indent=2))
     else:
         click.echo(render(checks))
         click.echo(_not_driving_lines(root))

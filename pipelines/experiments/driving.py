@@ -64,7 +64,11 @@ def not_driving_text(table: pl.DataFrame, key: str, reference: str, stalled: set
                     f"{fmt(r.get('travel_time_mean'), 1)} s in the zone ({ref_label}: {fmt(ref.get('travel_time_mean'), 1)} s)"
                     + support)
     text = "; ".join(said)
-    return ("**Not every row drives.** " + text[:1].upper() + text[1:] + ". Their TTC, jerk and headway are those of vehicles "
-            "that stand still or creep — a vehicle that does not move has no conflict and no jerk — so they are a "
+    lost = "" if not any(r[key] == reference for r in rows) else (
+        f" The reference itself ({ref_label}) does not drive here, so the rows are compared with a stall: "
+        "their differences say little.")
+    return ("**Not every row drives.** " + text[:1].upper() + text[1:] + "." + lost
+            + " Their TTC, jerk and headway are those of vehicles that stand still or creep — a vehicle that does "
+            "not move has no conflict and no jerk — so they are a "
             f"failure, not an improvement: the table marks them {MARK}. The criteria are `ilsg drive-check`'s "
             f"(`pipelines.evaluation.acceptance.drives`), against {against or ref_label} on the same demand.")

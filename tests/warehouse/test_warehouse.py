@@ -25,7 +25,8 @@ from warehouse.query import WarehouseError, canned, canned_queries, execute, run
 #: Student's t, 97.5 % quantile at one degree of freedom (two seeds).
 T975_DF1 = 12.7062047
 TABLE4 = ["ttc_mean", "ttc_std", "ttc_cv", "jerk_mean", "jerk_std", "jerk_cv", "time_headway_mean",
-          "time_headway_std", "time_headway_cv", "near_miss_2s", "near_miss_05s", "collisions", "travel_time_mean"]
+          "time_headway_std", "time_headway_cv", "near_miss_2s", "near_miss_05s", "collisions", "travel_time_mean",
+          "emergency_braking", "emergency_braking_share"]
 
 
 @pytest.fixture(scope="module")
@@ -185,6 +186,13 @@ def test_the_interval_view_keeps_a_share_within_0_and_1_as_the_report_does(tmp_p
     assert (got["reached_line_share"]["lo"], got["reached_line_share"]["hi"]) == (0.0, 1.0)
     for m in ("reached_line_share", "travel_time_mean"):
         assert got[m]["lo"] == pytest.approx(report[f"{m}_lo"]) and got[m]["hi"] == pytest.approx(report[f"{m}_hi"])
+    # One seed: no interval at all, as in the report (not [0, 1] or [0, inf]).
+    con = duckdb.connect(str(root.warehouse))
+    con.execute("INSERT INTO evaluation_episodes (experiment, eval_id, method, seed, is_cav, reached_line_share, "
+                "travel_time_mean) VALUES ('e1_methods', 'c', 'idm', 0, true, 1.0, 40)")
+    con.close()
+    one = run_query("SELECT metric, lo, hi FROM evaluation_intervals WHERE experiment = 'e1_methods'", root)
+    assert one.height and one["lo"].is_null().all() and one["hi"].is_null().all()
 
 
 def test_the_queries_say_whether_each_row_drives_by_drive_checks_criteria(loaded, tmp_path):
@@ -219,7 +227,7 @@ def test_the_queries_say_whether_each_row_drives_by_drive_checks_criteria(loaded
     # `ilsg drive-check` (and `ilsg run`'s summary) name them beside E1's acceptance.
     from ilsg_cli.main import _not_driving_lines, _not_driving_rows
 
-    assert [(r["experiment"], r.get("variant") or r.get("fault")) for r in _not_driving_rows(root)] == [
+    assert [(r["experiment"], r.get("variant") or r.get("fault")) for r in _not_driving_rows(root)[0]] == [
         ("e3_ablations", "spat_minus"), ("e5_robustness", "v2i_loss")]
     assert "e5_robustness: crr v2i_loss: reached 8.0 %, zone travel time 300.0 s" in _not_driving_lines(root)
     res = CliRunner().invoke(cli, ["--home", str(loaded["root"].home), "drive-check", "--json"])

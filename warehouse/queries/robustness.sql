@@ -3,11 +3,13 @@
 -- zone travel time), out-of-support share, the share the safety law cut and safety metrics.
 -- `drives`: whether its CAVs drive against the same method without fault (`drive_criteria`: where
 -- false, its TTC and jerk are those of vehicles that stall or creep, not a gain; false where a share
--- or travel time is missing, as `ilsg drive-check` fails it).
+-- or travel time is missing, as `ilsg drive-check` fails it; NULL where there is no fault-free row
+-- of the same demand to judge it against, as the report leaves it unjudged).
 SELECT s.fault, s.method, f.config AS fault_config, ci.seeds,
-       coalesce(s.reached_line_share >= d.reached_min
-                AND s.reached_line_share >= ref.reached_line_share - d.reached_margin - 1e-12
-                AND s.travel_time_mean <= d.travel_time_ratio * ref.travel_time_mean + 1e-9, false) AS drives,
+       CASE WHEN ref.method IS NOT NULL THEN
+           coalesce(s.reached_line_share >= d.reached_min
+                    AND s.reached_line_share >= ref.reached_line_share - d.reached_margin - 1e-12
+                    AND s.travel_time_mean <= d.travel_time_ratio * ref.travel_time_mean + 1e-9, false) END AS drives,
        s.reached_line_share, ci.reached_line_share_lo, ci.reached_line_share_hi, s.stopped_share,
        s.ood_share, ci.ood_share_lo, ci.ood_share_hi, s.shield_share, ci.shield_share_lo, ci.shield_share_hi,
        s.ttc_mean, ci.ttc_mean_lo, ci.ttc_mean_hi, s.ttc_cv, s.jerk_mean, s.jerk_cv,
@@ -20,6 +22,8 @@ LEFT JOIN evaluation_bounds ci USING (experiment, method, mpr, volume, variant, 
 LEFT JOIN evaluation_faults f ON f.experiment = s.experiment AND f.fault = s.fault
 LEFT JOIN evaluation_summaries ref
     ON ref.experiment = s.experiment AND ref.method = s.method AND ref.fault = 'none' AND ref.is_cav
+       AND ref.mpr IS NOT DISTINCT FROM s.mpr AND ref.volume IS NOT DISTINCT FROM s.volume
+       AND ref.variant IS NOT DISTINCT FROM s.variant
 CROSS JOIN drive_criteria d
 WHERE s.experiment = 'e5_robustness' AND s.is_cav
 ORDER BY s.fault = 'none' DESC, s.fault, s.method;

@@ -30,10 +30,13 @@ WITH long AS (
     GROUP BY ALL
 )
 -- Clipped to the metric's range (`metric_range`), as in the report: every metric here is
--- non-negative, and a share's upper bound is at most 1.
+-- non-negative, and a share's upper bound is at most 1. (greatest/least skip a NULL, so the
+-- bounds are NULL by CASE where there is no half-width: one seed.)
 SELECT g.*,
-       greatest(g.mean - t.t * g.sd / sqrt(g.n), coalesce(r.lower, 0)) AS lo,
-       least(g.mean + t.t * g.sd / sqrt(g.n), coalesce(r.upper, 'infinity'::DOUBLE)) AS hi
+       CASE WHEN t.t IS NOT NULL AND g.sd IS NOT NULL
+            THEN greatest(g.mean - t.t * g.sd / sqrt(g.n), coalesce(r.lower, 0)) END AS lo,
+       CASE WHEN t.t IS NOT NULL AND g.sd IS NOT NULL
+            THEN least(g.mean + t.t * g.sd / sqrt(g.n), coalesce(r.upper, 'infinity'::DOUBLE)) END AS hi
 FROM g ASOF LEFT JOIN student_t_975 t ON g.n - 1 >= t.df
 LEFT JOIN metric_range r USING (metric);
 
