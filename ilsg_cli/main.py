@@ -463,7 +463,8 @@ def _not_driving_rows(root: DataRoot) -> tuple[list[dict], int, list[str]]:
     from warehouse.query import WarehouseError, canned, run_query
 
     out, judged, failed = [], 0, []
-    for query, key in (("ablations", "variant"), ("robustness", "fault")):
+    # (query, its row's key, its experiment where the query has no `experiment` column)
+    for query, key, experiment in (("ablations", "variant", None), ("robustness", "fault", "e5_robustness")):
         try:
             table = run_query(canned(query), root)
         except (WarehouseError, FileNotFoundError) as e:
@@ -471,7 +472,7 @@ def _not_driving_rows(root: DataRoot) -> tuple[list[dict], int, list[str]]:
             continue
         judged += table["drives"].is_not_null().sum()
         for r in table.filter(pl.col("drives") == False).iter_rows(named=True):  # noqa: E712 (NULL: not judged)
-            out.append({"experiment": r.get("experiment", "e5_robustness"), "method": r["method"], key: r[key],
+            out.append({"experiment": experiment or r["experiment"], "method": r["method"], key: r[key],
                         "reached_line_share": r["reached_line_share"], "travel_time_mean": r["travel_time_mean"]})
     return out, judged, failed
 

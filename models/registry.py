@@ -53,6 +53,7 @@ _VERSION = re.compile(r"^(?P<algo>[a-z0-9]+)-v(?P<n>\d+)$")
 #: version only from a machine that agrees on all of them.
 DETERMINISM_KEYS = ("cpu", "bf16_unit", "cpu_capability", "threads", "torch")
 
+
 class RegistryError(ValueError):
     pass
 

@@ -148,6 +148,7 @@ def summarize(steps: pl.DataFrame, vehicles: pl.DataFrame, collisions: pl.DataFr
         pl.when(defined > 0).then((pl.col("ttc") < s).sum() / defined).otherwise(None).alias(f"near_miss_{k}"),
         ((pl.col("ttc") < s).sum() / pl.len()).alias(f"near_miss_{k}_all_steps"))]
     controlled = pl.col("controlled").sum()
+    at_bound = pl.col("a") <= -EMERGENCY_DECEL + EMERGENCY_TOL
     per = steps.group_by(by).agg(
         pl.len().alias("vehicle_steps"),
         pl.col("veh_id").n_unique().alias("vehicles"),
@@ -158,8 +159,8 @@ def summarize(steps: pl.DataFrame, vehicles: pl.DataFrame, collisions: pl.DataFr
         (pl.col("time_headway") > HEADWAY_CAP_S).sum().truediv(pl.col("time_headway").count())
         .alias("time_headway_cap_share"),
         *near,
-        (pl.col("a") <= -EMERGENCY_DECEL + EMERGENCY_TOL).sum().alias("emergency_braking"),
-        (pl.col("a") <= -EMERGENCY_DECEL + EMERGENCY_TOL).mean().alias("emergency_braking_share"),
+        at_bound.sum().alias("emergency_braking"),
+        at_bound.mean().alias("emergency_braking_share"),
         pl.when(controlled > 0).then((pl.col("ood") & pl.col("controlled")).sum() / controlled)
         .otherwise(0.0).alias("ood_share"),
         pl.when(controlled > 0).then((pl.col("controlled") & (pl.col("shield_cut") > SHIELD_CUT_MPS2)).sum()

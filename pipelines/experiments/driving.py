@@ -21,11 +21,21 @@ from pipelines.reports.tables import fmt
 MARK = "**does not drive**"
 
 
-def not_driving(table: pl.DataFrame, key: str, reference: str, by: Sequence[str] = ()) -> set[tuple]:
+def marked(name: str, stalled: bool) -> str:
+    """A table cell's name, with the mark where its row does not drive."""
+    return f"{name} ({MARK})" if stalled else name
+
+
+def _references(table: pl.DataFrame, key: str, reference, by: Sequence[str]) -> dict[tuple, dict]:
+    """The reference row of each group `by`."""
+    return {tuple(r[b] for b in by): r for r in table.filter(pl.col(key) == reference).iter_rows(named=True)}
+
+
+def not_driving(table: pl.DataFrame, key: str, reference, by: Sequence[str] = ()) -> set[tuple]:
     """(*by, key) of the rows that do not drive against the row of the same `by` whose `key` is
     `reference` (the reference row against itself: its CAVs must reach the line too); rows without
     a reference row are not judged."""
-    refs = {tuple(r[b] for b in by): r for r in table.filter(pl.col(key) == reference).iter_rows(named=True)}
+    refs = _references(table, key, reference, by)
     out = set()
     for r in table.iter_rows(named=True):
         ref = refs.get(tuple(r[b] for b in by))
@@ -39,7 +49,7 @@ def reach_note(r: dict) -> str:
     return f"does not drive:\n{fmt(r.get('reached_line_share'), 1, True)} reach the line"
 
 
-def not_driving_text(table: pl.DataFrame, key: str, reference: str, stalled: set[tuple], by: Sequence[str] = (),
+def not_driving_text(table: pl.DataFrame, key: str, reference, stalled: set[tuple], by: Sequence[str] = (),
                      what: str = "", reference_label: str | None = None, against: str | None = None,
                      labels: Mapping[object, str] | None = None, vehicles: str = "CAVs") -> str:
     """One paragraph naming each row that does not drive (`what` before its name, `labels` its
@@ -48,7 +58,7 @@ def not_driving_text(table: pl.DataFrame, key: str, reference: str, stalled: set
     closing sentence); `vehicles`: whose shares they are. Empty when every row drives."""
     if not stalled:
         return ""
-    refs = {tuple(r[b] for b in by): r for r in table.filter(pl.col(key) == reference).iter_rows(named=True)}
+    refs = _references(table, key, reference, by)
     rows = [r for r in table.iter_rows(named=True) if (*[r[b] for b in by], r[key]) in stalled]
     ref_label = reference_label or f"`{reference}`"
     said = []

@@ -11,7 +11,7 @@ import polars as pl
 from pipelines import metrics
 from pipelines.evaluation.runs import scenario_grid
 from pipelines.experiments.common import Experiment, Inputs, Outcome, finish, method_run, run_episodes
-from pipelines.experiments.driving import MARK, not_driving, not_driving_text
+from pipelines.experiments.driving import marked, not_driving, not_driving_text
 from pipelines.reports import parts, plots
 from pipelines.reports.document import Builder, Experiment as Results, Section
 from pipelines.reports.tables import ci_over_seeds, fmt_ci, markdown_table
@@ -90,8 +90,7 @@ def report(exp_dir: Path, out_dir: Path, report_dir: Path | None = None) -> Sect
                                 labels={m: f"MPR {m:g}" for m in mprs}, vehicles="vehicles"))
     header = ["MPR", "volume", "seeds", "reached line", "zone travel time [s]", "TTC mean [s]", "jerk mean [m/s³]",
               "TH mean [s]", "near-miss TTC<2 s", "throughput [veh/h]"]
-    rows = [[f"{r['mpr']:g} ({MARK})" if (r["volume"], r["mpr"]) in stalled else f"{r['mpr']:g}", r["volume"],
-             r["seeds"], fmt_ci(r, "reached_line_share", 3, True),
+    rows = [[marked(f"{r['mpr']:g}", (r["volume"], r["mpr"]) in stalled), r["volume"], r["seeds"], fmt_ci(r, "reached_line_share", 3, True),
              fmt_ci(r, "travel_time_mean", 1), fmt_ci(r, "ttc_mean"), fmt_ci(r, "jerk_mean"),
              fmt_ci(r, "time_headway_mean"), fmt_ci(r, "near_miss_2s", 3, True), fmt_ci(r, "throughput_veh_per_h", 0)]
             for r in fig8.iter_rows(named=True)]

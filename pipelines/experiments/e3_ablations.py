@@ -10,7 +10,7 @@ import polars as pl
 
 from pipelines.drops.mdp import VARIANTS
 from pipelines.experiments.common import Experiment, Inputs, Outcome
-from pipelines.experiments.driving import MARK, not_driving, not_driving_text
+from pipelines.experiments.driving import marked, not_driving, not_driving_text
 from pipelines.experiments.variants import retraining_text, run_variants, variants_info
 from pipelines.reports import parts, plots
 from pipelines.reports.document import Builder, Experiment as Results, Section
@@ -38,7 +38,8 @@ def report(exp_dir: Path, out_dir: Path, report_dir: Path | None = None) -> Sect
     table = None if episodes is None else seed_table(
         episodes, ["variant"], [*DRIVING_METRICS, "ttc_mean", "jerk_mean", "time_headway_mean", "near_miss_2s",
                                 "collisions"])
-    stalled = set() if table is None else {v for (v,) in not_driving(table, "variant", "full")}
+    stalled = set() if table is None else not_driving(table, "variant", "full")  # {(variant,)}
+    stalled_variants = {v for (v,) in stalled}
     steps = exp.read("steps", ["method", "variant", *parts.SAFETY], where=pl.col("is_cav"))
     present = steps["variant"].unique().to_list() if steps is not None else []
     order = [v for v in ABLATION_LABELS if v in present] + sorted(v for v in present if v not in ABLATION_LABELS)
@@ -47,7 +48,7 @@ def report(exp_dir: Path, out_dir: Path, report_dir: Path | None = None) -> Sect
             b.gap(f"several methods in one ablation run ({', '.join(sorted(steps['method'].unique()))}): pooled per variant")
         samples = parts.step_samples(steps, "variant", order, b, "variant")
         b.figure("ablation_boxes", plots.box_panels(samples, parts.SAFETY, "Ablations: TTC, jerk and time headway (CAVs)",
-                                                    ABLATION_LABELS, stalled),
+                                                    ABLATION_LABELS, stalled_variants),
                  "Fig. 10 — box plots per ablation (all CAV steps of all seeds; boxes: quartiles and median, "
                  "whiskers 1.5 × IQR, outliers not drawn). RelVel−: no leader speed/acceleration features; "
                  "SPaT−: no signal features; Jerk−: no jerk penalty; SlowPen−: no low-speed penalty."
@@ -76,11 +77,11 @@ def report(exp_dir: Path, out_dir: Path, report_dir: Path | None = None) -> Sect
                                               return_dtype=pl.Int64))
         rows = []
         for r in table.iter_rows(named=True):
-            name = ABLATION_LABELS.get(r["variant"], r["variant"])
-            rows.append([f"{name} ({MARK})" if r["variant"] in stalled else name, f"`{r['model_version'] or '–'}`", r["seeds"],
+            rows.append([marked(ABLATION_LABELS.get(r["variant"], r["variant"]), r["variant"] in stalled_variants),
+                         f"`{r['model_version'] or '–'}`", r["seeds"],
                          *parts.driving_cells(r), *[f"{fmt_ci(r, f'{m}_mean')}; median {_median_iqr(r, m)}" for m in parts.SAFETY]])
         if stalled:
-            b.text(not_driving_text(table, "variant", "full", {(v,) for v in stalled}, reference_label="Full",
+            b.text(not_driving_text(table, "variant", "full", stalled, reference_label="Full",
                                     against="the full model", labels=ABLATION_LABELS))
         b.table("ablations", table, "**Per variant**: mean over seeds [95 % t-interval]; median (interquartile "
                 "range) over all CAV steps.\n\n" + markdown_table(

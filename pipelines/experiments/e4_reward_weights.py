@@ -11,7 +11,7 @@ import polars as pl
 import numpy as np
 
 from pipelines.experiments.common import Experiment, Inputs, Outcome
-from pipelines.experiments.driving import MARK, not_driving, not_driving_text
+from pipelines.experiments.driving import marked, not_driving, not_driving_text
 from pipelines.experiments.variants import retraining_text, run_variants, variants_info
 from pipelines.profiles import Profile
 from pipelines.reports import parts, plots
@@ -59,7 +59,8 @@ def report(exp_dir: Path, out_dir: Path, report_dir: Path | None = None) -> Sect
     table = table.join(weights, on="variant", how="left").sort("weight1", "weight2", nulls_last=True)
     # The cell (1, 1) is the reference: the champion's own reward.
     reference = table.filter((pl.col("weight1") == 1.0) & (pl.col("weight2") == 1.0))["variant"].to_list()
-    stalled = {v for (v,) in not_driving(table, "variant", reference[0])} if reference else set()
+    stalled = not_driving(table, "variant", reference[0]) if reference else set()  # {(variant,)}
+    stalled_variants = {v for (v,) in stalled}
     unplaced = table.filter(pl.col("weight1").is_null() | pl.col("weight2").is_null())["variant"].to_list()
     if unplaced:
         b.gap(f"variants without weight1/weight2 in run.json, left out of the heat maps: {', '.join(unplaced)}")
@@ -75,7 +76,7 @@ def report(exp_dir: Path, out_dir: Path, report_dir: Path | None = None) -> Sect
             for m in grid:
                 grid[m][w1s.index(r["weight1"]), w2s.index(r["weight2"])] = np.nan if r[m] is None else r[m]
         stalled_cells = {(w1s.index(r["weight1"]), w2s.index(r["weight2"]))
-                         for r in placed.iter_rows(named=True) if r["variant"] in stalled}
+                         for r in placed.iter_rows(named=True) if r["variant"] in stalled_variants}
         missing = int(np.isnan(grid["ttc_mean"]).sum())
         if missing:
             b.gap(f"{missing} of {grid['ttc_mean'].size} (weight1, weight2) cells have no result (grey, 'n/a')")
@@ -91,9 +92,10 @@ def report(exp_dir: Path, out_dir: Path, report_dir: Path | None = None) -> Sect
                                                   "against the cell (1, 1), so its brightness is not a result."
                                                   if stalled_cells else "."), "reward-weight heat maps")
     if stalled:
-        b.text(not_driving_text(table, "variant", reference[0], {(v,) for v in stalled}, reference_label="cell (1, 1)",
+        b.text(not_driving_text(table, "variant", reference[0], stalled, reference_label="cell (1, 1)",
                                 against="the cell (1, 1), the champion's reward"))
-    rows = [[f"{r['variant']} ({MARK})" if r["variant"] in stalled else r["variant"], fmt(r["weight1"], 2), fmt(r["weight2"], 2), fmt(r["w1"], 2), fmt(r["w2"], 2), fmt(r["w3"], 2),
+    rows = [[marked(r["variant"], r["variant"] in stalled_variants), fmt(r["weight1"], 2), fmt(r["weight2"], 2),
+             fmt(r["w1"], 2), fmt(r["w2"], 2), fmt(r["w3"], 2),
              f"`{r['model_version'] or '–'}`",
              r["seeds"], *parts.driving_cells(r), fmt_ci(r, "ttc_mean"), fmt_ci(r, "jerk_mean"), fmt_ci(r, "time_headway_mean")]
             for r in table.iter_rows(named=True)]

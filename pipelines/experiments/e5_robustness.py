@@ -12,7 +12,7 @@ from dataclasses import replace
 
 from pipelines.evaluation.runs import EpisodeSpec
 from pipelines.experiments.common import Experiment, Inputs, Outcome, finish, method_run, run_episodes
-from pipelines.experiments.driving import MARK, not_driving, not_driving_text, reach_note
+from pipelines.experiments.driving import marked, not_driving, not_driving_text, reach_note
 from pipelines.profiles import Profile
 from pipelines.reports import parts, plots
 from pipelines.reports.document import Builder, Experiment as Results, Section
@@ -84,8 +84,7 @@ def report(exp_dir: Path, out_dir: Path, report_dir: Path | None = None) -> Sect
                                 reference_label="without fault", against="the same policy without fault"))
     rows = []
     for r in table.iter_rows(named=True):
-        fault = f"{r['fault']} ({MARK})" if (r["method"], r["fault"]) in stalled else r["fault"]
-        rows.append([r["method"], fault, "ours", r["seeds"], *parts.driving_cells(r),
+        rows.append([r["method"], marked(r["fault"], (r["method"], r["fault"]) in stalled), "ours", r["seeds"], *parts.driving_cells(r),
                      *[f"{fmt_ci(r, m)} ({parts.signed_pct(r.get(f'{m}_change'))})" for m in _T5],
                      fmt_ci(r, "near_miss_2s", 3, True), fmt_ci(r, "collisions", 2)])
         if r.get("paper_ttc_mean") is not None:

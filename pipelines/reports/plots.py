@@ -285,13 +285,13 @@ def heatmaps(grids: Sequence[tuple[str, list, list, np.ndarray, str]], xlabel: s
                 v = mat[i][j]
                 text = "n/a" if not np.isfinite(v) else f"{v:.2f}"
                 dark = np.isfinite(v) and (v < mid) == (not cmap.endswith("_r"))
-                if (i, j) in not_driving:
+                box = None
+                if (i, j) in not_driving:  # a red hatched frame, the value in black on a white box
                     ax.add_patch(plt.Rectangle((j - 0.5, i - 0.5), 1, 1, fill=False, hatch="//", lw=1.5,
                                                edgecolor=STALLED_COLOUR))
-                    text += "\ndoes not drive"
-                ax.text(j, i, text, ha="center", va="center", fontsize=8,
-                        color="white" if dark and (i, j) not in not_driving else "black", bbox={"boxstyle": "round,pad=0.2", "fc": "white", "ec": "none", "alpha": 0.8}
-                        if (i, j) in not_driving else None)
+                    text, dark = text + "\ndoes not drive", False
+                    box = {"boxstyle": "round,pad=0.2", "fc": "white", "ec": "none", "alpha": 0.8}
+                ax.text(j, i, text, ha="center", va="center", fontsize=8, color="white" if dark else "black", bbox=box)
         ax.set_xlabel(xlabel)
         ax.set_ylabel(ylabel)
         ax.set_title(name)

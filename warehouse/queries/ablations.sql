@@ -2,13 +2,11 @@
 -- its MDP variant and weights, and the controlled vehicles' metrics in the control zone (driving,
 -- out-of-support share, the share the safety law cut, safety) with 95 % t-intervals over seeds.
 -- `drives`: whether its CAVs drive against the experiment's reference variant on the same demand
--- (E3's `full`; E4's cell (1, 1), the full MDP with weights 1, 1, 1), by `drive_criteria`; NULL
+-- (E3's `full`; E4's cell (1, 1), the full MDP with weights 1, 1, 1), by `drives_against`; NULL
 -- where there is no reference row, as the report leaves it unjudged.
 SELECT s.experiment, s.variant, s.method, m.model_version, m.mdp_variant, m.w1, m.w2, m.w3, ci.seeds,
-       CASE WHEN ref.method IS NOT NULL THEN
-           coalesce(s.reached_line_share >= d.reached_min
-                    AND s.reached_line_share >= ref.reached_line_share - d.reached_margin - 1e-12
-                    AND s.travel_time_mean <= d.travel_time_ratio * ref.travel_time_mean + 1e-9, false) END AS drives,
+       CASE WHEN ref.method IS NOT NULL THEN drives_against(s.reached_line_share, s.travel_time_mean,
+                                                            ref.reached_line_share, ref.travel_time_mean) END AS drives,
        s.reached_line_share, ci.reached_line_share_lo, ci.reached_line_share_hi, s.stopped_share,
        s.ood_share, ci.ood_share_lo, ci.ood_share_hi, s.shield_share, ci.shield_share_lo, ci.shield_share_hi,
        s.ttc_mean, ci.ttc_mean_lo, ci.ttc_mean_hi, s.ttc_cv,
@@ -27,6 +25,5 @@ LEFT JOIN (SELECT rs.* FROM evaluation_summaries rs
                                     AND rm.w1 = 1 AND rm.w2 = 1 AND rm.w3 = 1))) ref
     ON ref.experiment = s.experiment AND ref.method = s.method AND ref.mpr IS NOT DISTINCT FROM s.mpr
        AND ref.volume IS NOT DISTINCT FROM s.volume AND ref.fault IS NOT DISTINCT FROM s.fault
-CROSS JOIN drive_criteria d
 WHERE s.experiment IN ('e3_ablations', 'e4_reward_weights') AND s.is_cav
 ORDER BY s.experiment, s.variant, s.method;

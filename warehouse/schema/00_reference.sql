@@ -20,6 +20,14 @@ CREATE OR REPLACE TABLE drive_criteria (
     travel_time_ratio DOUBLE NOT NULL
 );
 
+-- Those criteria as one function for the queries (`acceptance.drives` in SQL): false where a share
+-- or a travel time is missing, as `ilsg drive-check` fails it.
+CREATE OR REPLACE MACRO drives_against(reached, travel_time, ref_reached, ref_travel_time) AS (
+    SELECT coalesce(reached >= d.reached_min AND reached >= ref_reached - d.reached_margin - 1e-12
+                    AND travel_time <= d.travel_time_ratio * ref_travel_time + 1e-9, false)
+    FROM drive_criteria d
+);
+
 -- The load that wrote this file: when, by which profile and code, from which data root.
 CREATE OR REPLACE TABLE warehouse_load (
     loaded_utc TIMESTAMP NOT NULL,
