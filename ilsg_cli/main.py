@@ -454,17 +454,19 @@ def _print_e1(root: DataRoot) -> None:
 
 
 def _not_driving_rows(root: DataRoot) -> tuple[list[dict], int, list[str]]:
-    """The E3–E5 rows whose CAVs do not drive against their experiment's reference (the `drives`
-    column of the `ablations` and `robustness` queries, on the summary's pooled vehicle-steps: the
-    report judges the means over seeds by the same criteria), how many rows were judged, and the
-    queries that could not run."""
+    """The E2-E5 rows whose CAVs do not drive against their experiment's reference (the `drives`
+    column of the `mpr_sweep`, `ablations` and `robustness` queries, on the summary's pooled
+    vehicle-steps: the report judges the means over seeds by the same criteria, E2's over all
+    vehicles), how many rows were judged, and the queries that could not run."""
     import polars as pl
 
     from warehouse.query import WarehouseError, canned, run_query
 
     out, judged, failed = [], 0, []
-    # (query, its row's key, its experiment where the query has no `experiment` column)
-    for query, key, experiment in (("ablations", "variant", None), ("robustness", "fault", "e5_robustness")):
+    # (query, its row's keys, its experiment where the query has no `experiment` column)
+    for query, keys, experiment in (("mpr_sweep", ("volume", "mpr"), "e2_mixed_traffic"),
+                                    ("ablations", ("variant",), None),
+                                    ("robustness", ("fault",), "e5_robustness")):
         try:
             table = run_query(canned(query), root)
         except (WarehouseError, FileNotFoundError) as e:
@@ -472,23 +474,30 @@ def _not_driving_rows(root: DataRoot) -> tuple[list[dict], int, list[str]]:
             continue
         judged += table["drives"].is_not_null().sum()
         for r in table.filter(pl.col("drives") == False).iter_rows(named=True):  # noqa: E712 (NULL: not judged)
-            out.append({"experiment": experiment or r["experiment"], "method": r["method"], key: r[key],
+            out.append({"experiment": experiment or r["experiment"], "method": r["method"], **{k: r[k] for k in keys},
                         "reached_line_share": r["reached_line_share"], "travel_time_mean": r["travel_time_mean"]})
     return out, judged, failed
 
 
+def _row_label(r: dict) -> str:
+    """A judged row as the report names it: its variant, its fault, or its MPR and volume."""
+    if "mpr" in r:
+        return f"MPR {r['mpr']:g}, volume {r['volume']} (CAVs)"
+    return str(r.get("variant") or r.get("fault"))
+
+
 def _not_driving_lines(root: DataRoot) -> str:
     rows, judged, failed = _not_driving_rows(root)
-    lines = [f"E3-E5: cannot say which rows drive ({f})" for f in failed]
+    lines = [f"E2-E5: cannot say which rows drive ({f})" for f in failed]
     if not rows:
-        return "\n".join(lines + [f"E3-E5: all {judged} variants and faults judged drive against their experiment's "
-                                  "reference" if judged else "E3-E5: no variant or fault to judge"])
-    lines.append("E3-E5 rows that do not drive against their experiment's reference (not part of this check; "
+        return "\n".join(lines + [f"E2-E5: all {judged} MPRs, variants and faults judged drive against their "
+                                  "experiment's reference" if judged else "E2-E5: no MPR, variant or fault to judge"])
+    lines.append("E2-E5 rows that do not drive against their experiment's reference (not part of this check; "
                  "the report marks them):")
     for r in rows:
         reached = "-" if r["reached_line_share"] is None else f"{100 * r['reached_line_share']:.1f} %"
         travel = "-" if r["travel_time_mean"] is None else f"{r['travel_time_mean']:.1f} s"
-        lines.append(f"  {r['experiment']}: {r['method']} {r.get('variant') or r.get('fault')}: reached {reached}, "
+        lines.append(f"  {r['experiment']}: {r['method']} {_row_label(r)}: reached {reached}, "
                      f"zone travel time {travel}")
     return "\n".join(lines)
 

@@ -27,7 +27,8 @@ QUERIES_DIR = Path(__file__).resolve().parent / "queries"
 
 #: The columns of `method_comparison` worth a glance (the main job prints them, the asset previews them).
 E1_COLUMNS = ("method", "seeds", "reached_line_share", "travel_time_mean", "stops_mean", "ood_share", "shield_share",
-              "ttc_mean", "ttc_mean_lo", "ttc_mean_hi", "jerk_mean", "time_headway_mean", "near_miss_2s", "near_miss_05s", "collisions")
+              "ttc_mean", "ttc_mean_lo", "ttc_mean_hi", "jerk_mean", "time_headway_mean", "near_miss_2s", "near_miss_05s", "collisions",
+              "emergency_braking_share")
 
 
 class WarehouseError(RuntimeError):

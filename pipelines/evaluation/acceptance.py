@@ -13,7 +13,7 @@ For each learned method (CRR, BC, BCQ, TD3), beside plain IDM in the same runs:
 and CRR, the paper's method, is no worse than IDM on mean jerk and on the near-miss rate (TTC < 2 s).
 A policy that stalls fails here whatever its TTC. This is a check of results, not a timed test:
 `ilsg drive-check` runs it on the warehouse and exits 1 when a criterion fails. `drives` holds any
-table row to the first three criteria against any reference: E3–E5's reports mark their rows that
+table row to the first three criteria against any reference: E2–E5's reports mark their rows that
 do not drive with it (`pipelines.experiments.driving`).
 """
 

@@ -217,6 +217,15 @@ def test_the_queries_say_whether_each_row_drives_by_drive_checks_criteria(loaded
                 "('e5_robustness', 'crr', NULL, 'delay2', true, 0.99, 49), "
                 "('e3_ablations', 'crr', 'full', 'none', true, 1.0, 40), "
                 "('e3_ablations', 'crr', 'spat_minus', 'none', true, 1.0, 51)")
+    # E2: CAV rows against MPR 0 of the same volume (every vehicle IDM); HDV rows are not judged.
+    con.execute("INSERT INTO evaluation_summaries (experiment, method, mpr, volume, variant, fault, is_cav, "
+                "reached_line_share, travel_time_mean) VALUES "
+                "('e2_mixed_traffic', 'crr', 0.0, 'high', 'default', 'none', false, 1.0, 43), "
+                "('e2_mixed_traffic', 'crr', 0.5, 'high', 'default', 'none', true, 1.0, 44), "
+                "('e2_mixed_traffic', 'crr', 0.5, 'high', 'default', 'none', false, 1.0, 46), "
+                "('e2_mixed_traffic', 'crr', 1.0, 'high', 'default', 'none', true, 0.5, 90), "
+                "('e2_mixed_traffic', 'crr', 1.0, 'high', 'default', 'none', false, 1.0, 54.3), "
+                "('e2_mixed_traffic', 'crr', 1.0, 'low', 'default', 'none', true, 1.0, 38)")
     con.execute("INSERT INTO evaluation_models (experiment, method, variant, mdp_variant, w1, w2, w3) VALUES "
                 "('e3_ablations', 'crr', 'full', 'full', 1, 1, 1), ('e3_ablations', 'crr', 'spat_minus', 'spat_minus', 1, 1, 1)")
     con.close()
@@ -224,19 +233,31 @@ def test_the_queries_say_whether_each_row_drives_by_drive_checks_criteria(loaded
     assert dict(zip(robust["fault"], robust["drives"])) == {"none": True, "delay2": True, "v2i_loss": False}
     abl = run_query(canned("ablations"), root)
     assert dict(zip(abl["variant"], abl["drives"])) == {"full": True, "spat_minus": False}  # creeps: 51 > 1.25 x 40
+    sweep = run_query(canned("mpr_sweep"), root)
+    # MPR 1's HDVs (the turning vehicles, 54.3 > 1.25 x 43) are not judged, nor CAVs without an MPR 0 row.
+    assert {(r["volume"], r["mpr"], r["vehicles_class"]): r["drives"] for r in sweep.iter_rows(named=True)} == {
+        ("high", 0.0, "HDV"): None, ("high", 0.5, "CAV"): True, ("high", 0.5, "HDV"): None,
+        ("high", 1.0, "CAV"): False, ("high", 1.0, "HDV"): None, ("low", 1.0, "CAV"): None}
     # `ilsg drive-check` (and `ilsg run`'s summary) name them beside E1's acceptance.
-    from ilsg_cli.main import _not_driving_lines, _not_driving_rows
+    from ilsg_cli.main import _not_driving_lines, _not_driving_rows, _row_label
 
-    assert [(r["experiment"], r.get("variant") or r.get("fault")) for r in _not_driving_rows(root)[0]] == [
-        ("e3_ablations", "spat_minus"), ("e5_robustness", "v2i_loss")]
-    assert "e5_robustness: crr v2i_loss: reached 8.0 %, zone travel time 300.0 s" in _not_driving_lines(root)
+    rows, judged, failed = _not_driving_rows(root)
+    assert [(r["experiment"], _row_label(r)) for r in rows] == [
+        ("e2_mixed_traffic", "MPR 1, volume high (CAVs)"), ("e3_ablations", "spat_minus"),
+        ("e5_robustness", "v2i_loss")]
+    assert (judged, failed) == (2 + 2 + 3, [])
+    lines = _not_driving_lines(root)
+    assert "e5_robustness: crr v2i_loss: reached 8.0 %, zone travel time 300.0 s" in lines
+    assert "e2_mixed_traffic: crr MPR 1, volume high (CAVs): reached 50.0 %, zone travel time 90.0 s" in lines
     res = CliRunner().invoke(cli, ["--home", str(loaded["root"].home), "drive-check", "--json"])
     assert res.exit_code == 1, res.output  # bcq and td3 are not in this E1
-    listed = {(r["experiment"], r.get("variant") or r.get("fault")) for r in json.loads(res.output)["experiments_not_driving"]}
+    listed = {(r["experiment"], _row_label(r)) for r in json.loads(res.output)["experiments_not_driving"]}
     abl = run_query(canned("ablations"), loaded["root"])
     assert listed == {(r["experiment"], r["variant"]) for r in abl.filter(~pl.col("drives")).iter_rows(named=True)} | {
         ("e5_robustness", r["fault"]) for r in run_query(canned("robustness"), loaded["root"]).filter(~pl.col("drives"))
         .iter_rows(named=True)}
+    # The fixture's E2 has no MPR 0 row: nothing to judge its CAVs against.
+    assert run_query(canned("mpr_sweep"), loaded["root"])["drives"].is_null().all()
 
 
 def test_queries_are_read_only_and_fail_naming_the_query(loaded, tmp_path):

@@ -12,7 +12,7 @@ SELECT s.experiment, s.variant, s.method, m.model_version, m.mdp_variant, m.w1, 
        s.ttc_mean, ci.ttc_mean_lo, ci.ttc_mean_hi, s.ttc_cv,
        s.jerk_mean, ci.jerk_mean_lo, ci.jerk_mean_hi, s.jerk_cv,
        s.time_headway_mean, s.near_miss_2s, s.near_miss_05s, s.collisions,
-       s.near_miss_2s_all_steps,
+       s.near_miss_2s_all_steps, s.emergency_braking, s.emergency_braking_share,
        s.travel_time_mean, ci.travel_time_mean_lo, ci.travel_time_mean_hi, s.travel_time_censored_share, s.stops_mean
 FROM evaluation_summaries s
 LEFT JOIN evaluation_bounds ci USING (experiment, method, mpr, volume, variant, fault, is_cav)
