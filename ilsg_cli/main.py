@@ -507,7 +507,8 @@ def _not_driving_lines(root: DataRoot) -> str:
 def drive_check(as_json: bool) -> None:
     """Whether E1's learned policies drive: reached share, zone travel time against IDM's, collisions,
     the share the safety law cut, out-of-support share, CRR's jerk and near-miss rate against IDM's;
-    exit 1 when one fails."""
+    exit 1 when one fails. Below, the E2-E5 rows that do not drive against their experiment's
+    reference (information only: not part of the exit code)."""
     from pipelines.evaluation.acceptance import drive_checks, passed, render
     from warehouse.query import WarehouseError, canned, run_query
 
