@@ -19,6 +19,7 @@ from dataclasses import dataclass
 from datetime import datetime, timezone
 from pathlib import Path
 
+from pipelines import driving_criteria as criteria
 from pipelines.atomic import write_atomic, write_text_atomic
 from pipelines.hashing import file_sha256
 from pipelines.paths import DataRoot, code_version  # noqa: F401  (code_version: part of this API)
@@ -28,22 +29,9 @@ CARD_FORMAT_VERSION = 1
 GATE_METRICS = ("near_miss_2s", "near_miss_05s", "collisions")
 #: The driving metrics the gate compares with plain IDM in the same runs: a policy that does not
 #: bring its CAVs to the stop line fails whatever its TTC (a stalled vehicle has no conflicts), and
-#: so does one the safety law drives (its TTC is the law's).
+#: so does one the safety law drives (its TTC is the law's). The criteria are
+#: `pipelines.driving_criteria`'s, the same as `ilsg drive-check`'s and the reports'.
 DRIVING_METRICS = ("reached_line_share", "travel_time_mean", "shield_share")
-#: The candidate's reached_line_share may be at most this far below IDM's ...
-REACHED_MARGIN = 0.02
-#: ... and its zone travel time at most this many times IDM's.
-TRAVEL_TIME_RATIO = 1.5
-#: At most this share of its decisions may the safety law cut by more than
-#: `metrics.SHIELD_CUT_MPS2` (`shield_share`), here and in `ilsg drive-check`: one in ten (MPC, a
-#: model of the same road, needs it for about 2 % on the quick run; plain IDM never, as the law is
-#: its own response).
-SHIELD_MAX = 0.10
-
-
-def within_shield_limit(share) -> bool:
-    """Whether a policy drives on its own: its `shield_share` is known and at most `SHIELD_MAX`."""
-    return share is not None and float(share) <= SHIELD_MAX + 1e-12
 ALIASES = ("champion", "challenger")
 _VERSION = re.compile(r"^(?P<algo>[a-z0-9]+)-v(?P<n>\d+)$")
 
@@ -222,10 +210,9 @@ class Registry:
 
     def promote(self, version: str, alias: str, candidate: dict, incumbent: dict | None, *,
                 idm: dict | None) -> tuple[bool, str]:
-        """Move `alias` to `version` if, measured in the same evaluation, it drives (its
-        reached_line_share at most `REACHED_MARGIN` below plain IDM's `idm` row and its zone travel
-        time at most `TRAVEL_TIME_RATIO` times IDM's), had no collision, and is not worse than the
-        alias's current holder on the E1 safety metrics (near-miss rates, collisions)."""
+        """Move `alias` to `version` if, measured in the same evaluation, it drives against plain
+        IDM's `idm` row (`driving_shortfalls`), had no collision, and is not worse than the alias's
+        current holder on the E1 safety metrics (near-miss rates, collisions)."""
         if alias not in ALIASES:
             raise RegistryError(f"unknown alias {alias!r}; known: {list(ALIASES)}")
         with self._lock():
@@ -267,18 +254,20 @@ class Registry:
 
 def driving_shortfalls(candidate: dict, idm: dict) -> list[str]:
     """What keeps a candidate from counting as a policy that drives, against plain IDM's row from
-    the same runs (empty: it drives). Missing values fail: a policy whose CAVs never reach the
-    stop line has no travel time to compare."""
+    the same runs, by `pipelines.driving_criteria` (empty: it drives). Missing values fail: a
+    policy whose CAVs never reach the stop line has no travel time to compare."""
     out = []
     reached, ref = candidate.get("reached_line_share"), idm.get("reached_line_share")
-    if ref is not None and (reached is None or float(reached) < float(ref) - REACHED_MARGIN - 1e-12):
-        out.append(f"reached_line_share {_fmt(reached)} is more than {REACHED_MARGIN:g} below IDM's {_fmt(ref)}")
+    if not criteria.reached_enough(reached):
+        out.append(f"reached_line_share {_fmt(reached)} is below {criteria.REACHED_MIN:g}")
+    if not criteria.reached_as_many(reached, ref):
+        out.append(f"reached_line_share {_fmt(reached)} is more than {criteria.REACHED_MARGIN:g} below IDM's {_fmt(ref)}")
     tt, tt_ref = candidate.get("travel_time_mean"), idm.get("travel_time_mean")
-    if tt_ref is not None and (tt is None or float(tt) > TRAVEL_TIME_RATIO * float(tt_ref) + 1e-9):
-        out.append(f"zone travel time {_fmt(tt)} s exceeds {TRAVEL_TIME_RATIO:g}× IDM's {_fmt(tt_ref)} s")
+    if not criteria.fast_enough(tt, tt_ref):
+        out.append(f"zone travel time {_fmt(tt)} s exceeds {criteria.TRAVEL_TIME_RATIO:g}× IDM's {_fmt(tt_ref)} s")
     shield = candidate.get("shield_share")
-    if not within_shield_limit(shield):
-        out.append(f"the safety law cut {_fmt(shield)} of its decisions (at most {SHIELD_MAX:g}): the law, "
+    if not criteria.within_shield_limit(shield):
+        out.append(f"the safety law cut {_fmt(shield)} of its decisions (at most {criteria.SHIELD_MAX:g}): the law, "
                    "not the policy, drove")
     return out
 

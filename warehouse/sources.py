@@ -286,7 +286,7 @@ def _models(experiment: str, run: dict, decisions: pl.DataFrame | None) -> list[
 def reference() -> dict[str, Rows]:
     """The t quantiles and the metrics' ranges of the interval view, and the criteria of the
     queries' `drives`, from the definitions the report and `ilsg drive-check` use too."""
-    from pipelines.evaluation.acceptance import REACHED_MARGIN, REACHED_MIN, TRAVEL_TIME_RATIO
+    from pipelines.driving_criteria import REACHED_MARGIN, REACHED_MIN, TRAVEL_TIME_RATIO
     from pipelines.metrics import SHARES
     from pipelines.reports.tables import TABLE4_METRICS, TABLE5_METRICS
     from pipelines.stats import T_TABLE_MAX_DF, t_quantile_975

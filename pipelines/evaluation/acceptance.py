@@ -14,21 +14,22 @@ and CRR, the paper's method, is no worse than IDM on mean jerk and on the near-m
 A policy that stalls fails here whatever its TTC. This is a check of results, not a timed test:
 `ilsg drive-check` runs it on the warehouse and exits 1 when a criterion fails. `drives` holds any
 table row to the first three criteria against any reference: E2–E5's reports mark their rows that
-do not drive with it (`pipelines.experiments.driving`).
+do not drive with it (`pipelines.experiments.driving`). The driving criteria (the first four) are
+`pipelines.driving_criteria`'s, which the promotion gate holds a candidate to as well.
 """
 
 from __future__ import annotations
 
 import polars as pl
 
-from models.registry import SHIELD_MAX, within_shield_limit  # the promotion gate's criterion too
+# The driving criteria, the promotion gate's too (one definition: `pipelines.driving_criteria`).
+from pipelines.driving_criteria import (REACHED_MARGIN, REACHED_MIN, SHIELD_MAX, TRAVEL_TIME_RATIO,  # noqa: F401
+                                        drives, fast_enough, reached_as_many, reached_enough,
+                                        within_shield_limit)
 
 LEARNED = ("crr", "bc", "bcq", "td3")
 OFFLINE = ("crr", "bc", "bcq")
 REFERENCE = "idm"
-REACHED_MIN = 0.95
-REACHED_MARGIN = 0.02
-TRAVEL_TIME_RATIO = 1.25
 OOD_MAX = 0.05
 #: CRR against IDM: these may not be higher than IDM's.
 CRR_NOT_WORSE = ("jerk_mean", "near_miss_2s")
@@ -36,29 +37,6 @@ CRR_NOT_WORSE = ("jerk_mean", "near_miss_2s")
 
 def _check(name: str, value, limit, passed: bool) -> dict:
     return {"criterion": name, "value": value, "limit": limit, "passed": bool(passed)}
-
-
-def _reached_enough(reached) -> bool:
-    return reached is not None and reached >= REACHED_MIN
-
-
-def _reached_as_many(reached, ref_reached) -> bool:
-    return reached is not None and ref_reached is not None and reached >= ref_reached - REACHED_MARGIN - 1e-12
-
-
-def _fast_enough(travel_time, ref_travel_time) -> bool:
-    return travel_time is not None and ref_travel_time is not None \
-        and travel_time <= TRAVEL_TIME_RATIO * ref_travel_time + 1e-9
-
-
-def drives(row: dict, reference: dict) -> bool:
-    """Whether the CAVs of `row` (a table row with `reached_line_share` and `travel_time_mean`)
-    drive, against `reference` on the same demand (IDM in E1; the same policy without fault in
-    E5; the reference variant in E3 and E4): the same criteria as `drive_checks`. Where this is
-    false the row's safety metrics are those of vehicles that stall or creep, not a result."""
-    reached = row.get("reached_line_share")
-    return _reached_enough(reached) and _reached_as_many(reached, reference.get("reached_line_share")) \
-        and _fast_enough(row.get("travel_time_mean"), reference.get("travel_time_mean"))
 
 
 def drive_checks(e1: pl.DataFrame) -> dict[str, list[dict]]:
@@ -76,11 +54,11 @@ def drive_checks(e1: pl.DataFrame) -> dict[str, list[dict]]:
         reached, tt = r.get("reached_line_share"), r.get("travel_time_mean")
         ref_reached, ref_tt = idm["reached_line_share"], idm["travel_time_mean"]
         checks = [
-            _check("reached_line_share", reached, REACHED_MIN, _reached_enough(reached)),
+            _check("reached_line_share", reached, REACHED_MIN, reached_enough(reached)),
             _check("reached_line_share vs IDM", reached, None if ref_reached is None else ref_reached - REACHED_MARGIN,
-                   _reached_as_many(reached, ref_reached)),
+                   reached_as_many(reached, ref_reached)),
             _check("zone travel time vs IDM", tt, None if ref_tt is None else TRAVEL_TIME_RATIO * ref_tt,
-                   _fast_enough(tt, ref_tt)),
+                   fast_enough(tt, ref_tt)),
             _check("collisions", r.get("collisions"), 0, r.get("collisions") == 0),
         ]
         shield = r.get("shield_share")

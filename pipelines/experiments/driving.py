@@ -4,7 +4,7 @@ A vehicle that stands still has no conflict and no jerk: where a fault (E5) or a
 (E3, E4) stalls its CAVs or makes them creep, or a market penetration rate (E2) stalls the traffic,
 its TTC and jerk look better than the reference's. The report marks those rows, in the table (and
 in the figure, E3–E5), and says what shows it, with the criteria `ilsg drive-check` holds E1's
-policies to (`pipelines.evaluation.acceptance.drives`), measured against the experiment's own
+policies to (`pipelines.driving_criteria.drives`), measured against the experiment's own
 reference on the same demand: MPR 0 of the same volume (E2), the full model (E3), the cell (1, 1)
 (E4), the same policy without fault (E5).
 """
@@ -15,7 +15,7 @@ from collections.abc import Mapping, Sequence
 
 import polars as pl
 
-from pipelines.evaluation.acceptance import drives
+from pipelines.driving_criteria import drives
 from pipelines.reports.tables import fmt
 
 MARK = "**does not drive**"
@@ -81,4 +81,4 @@ def not_driving_text(table: pl.DataFrame, key: str, reference, stalled: set[tupl
             + " Their TTC, jerk and headway are those of vehicles that stand still or creep — a vehicle that does "
             "not move has no conflict and no jerk — so they are a "
             f"failure, not an improvement: the table marks them {MARK}. The criteria are `ilsg drive-check`'s "
-            f"(`pipelines.evaluation.acceptance.drives`), against {against or ref_label} on the same demand.")
+            f"(`pipelines.driving_criteria.drives`), against {against or ref_label} on the same demand.")

@@ -67,3 +67,26 @@ def test_drives_holds_any_row_to_the_reached_and_travel_time_criteria_against_it
     row = {"reached_line_share": 0.97, "travel_time_mean": 45.0}
     checks = A.drive_checks(_table(crr=row))["crr"][:3]
     assert A.drives(row, IDM) == all(c["passed"] for c in checks)
+
+
+@pytest.mark.parametrize("candidate", [
+    {"reached_line_share": 1.0, "travel_time_mean": 38.0, "shield_share": 0.02},  # drives
+    {"reached_line_share": 1.0, "travel_time_mean": 1.3 * 37.0, "shield_share": 0.02},  # creeps (the gate took it at 1.5x)
+    {"reached_line_share": 0.97, "travel_time_mean": 38.0, "shield_share": 0.02},  # 3 points below IDM
+    {"reached_line_share": 0.94, "travel_time_mean": 38.0, "shield_share": 0.02},  # below 95 %
+    {"reached_line_share": 1.0, "travel_time_mean": None, "shield_share": 0.02},
+    {"reached_line_share": 1.0, "travel_time_mean": 38.0, "shield_share": 0.2},  # the law drove
+])
+@pytest.mark.parametrize("idm", [IDM, {**IDM, "reached_line_share": 0.94}])
+def test_the_promotion_gate_and_drive_check_judge_driving_alike(candidate, idm):
+    """One definition (`pipelines.driving_criteria`): what the gate refuses as not driving is what
+    drive-check fails on its driving criteria, and the other way round."""
+    from models.registry import driving_shortfalls
+
+    row = {**IDM, "ood_share": 0.005, "jerk_mean": 0.17, "near_miss_2s": 0.07, **candidate, "method": "bc"}
+    checks = A.drive_checks(pl.DataFrame([{**idm, "method": "idm"}] + [
+        {**row, "method": m} for m in A.LEARNED]))
+    driving = ("reached_line_share", "reached_line_share vs IDM", "zone travel time vs IDM", "shield_share")
+    drive_check_ok = all(c["passed"] for c in checks["bc"] if c["criterion"] in driving)
+    assert (not driving_shortfalls(row, idm)) == drive_check_ok
+    assert drive_check_ok == (A.drives(row, idm) and A.within_shield_limit(row["shield_share"]))

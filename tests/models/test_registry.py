@@ -156,6 +156,14 @@ def test_a_policy_that_does_not_drive_gets_no_alias_whatever_its_safety(tmp_path
     short = {**perfect_safety, "reached_line_share": IDM["reached_line_share"] - 0.03, "travel_time_mean": 40.0,
              "shield_share": 0.0}
     assert not reg.promote("bc-v1", "champion", short, None, idm=IDM)[0]
+    # drive-check's criteria (`pipelines.driving_criteria`): 1.3x IDM's zone time creeps (the gate
+    # took up to 1.5x before), and under 95 % reached fails even where IDM reaches as few.
+    ok, why = reg.promote("bc-v1", "champion", {**creeps, "travel_time_mean": 1.3 * IDM["travel_time_mean"]}, None,
+                          idm=IDM)
+    assert not ok and "exceeds 1.25× IDM's" in why
+    few = {**perfect_safety, "reached_line_share": 0.94, "travel_time_mean": 40.0, "shield_share": 0.0}
+    ok, why = reg.promote("bc-v1", "champion", few, None, idm={**IDM, "reached_line_share": 0.94})
+    assert not ok and "below 0.95" in why and "below IDM's" not in why
     # Drives like IDM only because the safety law brakes for it: its TTC is the law's.
     floored = {**perfect_safety, **DRIVES, "shield_share": 0.7}
     ok, why = reg.promote("bc-v1", "champion", floored, None, idm=IDM)
