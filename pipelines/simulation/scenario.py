@@ -16,6 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
+from pipelines import features as F
 from pipelines.demand import approach_lanes, poisson_arrivals
 from pipelines.sites import Site
 from pipelines.support import zone_start_m
@@ -24,8 +25,9 @@ from pipelines.support import zone_start_m
 VOLUME_LEVELS = {"low": 100.0, "medium": 200.0, "high": 300.0}
 
 #: IDM, paper Table 2 (SUMO's defaults): s0, a, b_max, b, v0, startup delay, delta, internal step.
+#: Its a and b are the action's bounds (`features.ACTION_HIGH`, `-features.ACTION_LOW`): one definition.
 IDM_PARAMS = {
-    "minGap": 2.5, "accel": 2.6, "emergencyDecel": 9.0, "decel": 4.5, "maxSpeed": 14.0,
+    "minGap": 2.5, "accel": F.ACTION_HIGH, "emergencyDecel": 9.0, "decel": -F.ACTION_LOW, "maxSpeed": 14.0,
     "startupDelay": 0.0, "delta": 4.0, "stepping": 0.25, "tau": 1.0,
 }
 HDV_TYPE = "hdv"
