@@ -15,7 +15,7 @@ from collections.abc import Mapping, Sequence
 
 import polars as pl
 
-from pipelines.driving_criteria import drives
+from pipelines.driving_criteria import SHIELD_MAX, drives, within_shield_limit
 from pipelines.reports.tables import fmt
 
 MARK = "**does not drive**"
@@ -82,3 +82,31 @@ def not_driving_text(table: pl.DataFrame, key: str, reference, stalled: set[tupl
             "not move has no conflict and no jerk — so they are a "
             f"failure, not an improvement: the table marks them {MARK}. The criteria are `ilsg drive-check`'s "
             f"(`pipelines.driving_criteria.drives`), against {against or ref_label} on the same demand.")
+
+
+def law_driven_text(table: pl.DataFrame, key: str, reference, stalled: set[tuple], by: Sequence[str] = (),
+                    what: str = "", reference_label: str | None = None,
+                    labels: Mapping[object, str] | None = None) -> str:
+    """One paragraph naming each row that drives but whose decisions the safety law cut more often
+    than a policy judged on its own may need (`driving_criteria.SHIELD_MAX`), with its reference's
+    share beside it: there the TTC and headway are partly the law's, not the policy's. Rows that do
+    not drive (`stalled`) are left to `not_driving_text`. Empty when there is none."""
+    refs = _references(table, key, reference, by)
+    said = []
+    for r in table.iter_rows(named=True):
+        group = tuple(r[b] for b in by)
+        share = r.get("shield_share")
+        if (*group, r[key]) in stalled or share is None or within_shield_limit(share):
+            continue
+        ref = refs.get(group) or {}
+        who = "".join(f" ({r[b]})" for b in by if table[b].n_unique() > 1)
+        said.append(f"{what}{(labels or {}).get(r[key], f'`{r[key]}`')}{who}: {fmt(share, 3, True)} "
+                    f"({reference_label or f'`{reference}`'}: {fmt(ref.get('shield_share'), 3, True)})")
+    if not said:
+        return ""
+    text = "; ".join(said)
+    return ("**The safety law drove some rows.** The law v = min(a, a_IDM) cut the policy's command in more "
+            f"than {fmt(SHIELD_MAX, 0, True)} of the decisions, the most a policy may need and still count as "
+            "driving on its own (`pipelines.driving_criteria.SHIELD_MAX`, as `ilsg drive-check` holds E1's "
+            f"policies to): {text}. Their TTC and headway are partly the law's, not the "
+            "policy's.")

@@ -10,7 +10,7 @@ import polars as pl
 
 from pipelines.drops.mdp import VARIANTS
 from pipelines.experiments.common import Experiment, Inputs, Outcome
-from pipelines.experiments.driving import marked, not_driving, not_driving_text
+from pipelines.experiments.driving import law_driven_text, marked, not_driving, not_driving_text
 from pipelines.experiments.variants import retraining_text, run_variants, variants_info
 from pipelines.reports import parts, plots
 from pipelines.reports.document import Builder, Experiment as Results, Section
@@ -83,6 +83,8 @@ def report(exp_dir: Path, out_dir: Path, report_dir: Path | None = None) -> Sect
         if stalled:
             b.text(not_driving_text(table, "variant", "full", stalled, reference_label="Full",
                                     against="the full model", labels=ABLATION_LABELS))
+        if law := law_driven_text(table, "variant", "full", stalled, reference_label="Full", labels=ABLATION_LABELS):
+            b.text(law)
         b.table("ablations", table, "**Per variant**: mean over seeds [95 % t-interval]; median (interquartile "
                 "range) over all CAV steps.\n\n" + markdown_table(
                     ["variant", "model version", "seeds", *parts.DRIVING_HEADER, "TTC [s]", "jerk [m/s³]", "TH [s]"], rows))

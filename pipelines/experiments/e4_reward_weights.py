@@ -11,7 +11,7 @@ import polars as pl
 import numpy as np
 
 from pipelines.experiments.common import Experiment, Inputs, Outcome
-from pipelines.experiments.driving import marked, not_driving, not_driving_text
+from pipelines.experiments.driving import law_driven_text, marked, not_driving, not_driving_text
 from pipelines.experiments.variants import retraining_text, run_variants, variants_info
 from pipelines.profiles import Profile
 from pipelines.reports import parts, plots
@@ -94,6 +94,8 @@ def report(exp_dir: Path, out_dir: Path, report_dir: Path | None = None) -> Sect
     if stalled:
         b.text(not_driving_text(table, "variant", reference[0], stalled, reference_label="cell (1, 1)",
                                 against="the cell (1, 1), the champion's reward"))
+    if reference and (law := law_driven_text(table, "variant", reference[0], stalled, reference_label="cell (1, 1)")):
+        b.text(law)
     rows = [[marked(r["variant"], r["variant"] in stalled_variants), fmt(r["weight1"], 2), fmt(r["weight2"], 2),
              fmt(r["w1"], 2), fmt(r["w2"], 2), fmt(r["w3"], 2),
              f"`{r['model_version'] or '–'}`",

@@ -12,7 +12,7 @@ from dataclasses import replace
 
 from pipelines.evaluation.runs import EpisodeSpec
 from pipelines.experiments.common import Experiment, Inputs, Outcome, finish, method_run, run_episodes
-from pipelines.experiments.driving import marked, not_driving, not_driving_text, reach_note
+from pipelines.experiments.driving import law_driven_text, marked, not_driving, not_driving_text, reach_note
 from pipelines.profiles import Profile
 from pipelines.reports import parts, plots
 from pipelines.reports.document import Builder, Experiment as Results, Section
@@ -40,6 +40,17 @@ def run(inputs: Inputs) -> Outcome:
                                  "methods": {"crr": method_run(f"policy:{crr}", crr)}}, result)
 
 _T5 = ["ttc_mean", "jerk_mean", "time_headway_mean"]
+
+
+#: Why a policy can stall under V2I loss (README "Known gaps"; docs/measurements/lost_spat.py).
+LOST_SPAT_NOTE = (
+    "Why lost SPaT can stall a policy: the paper's defaults (t_cur = t_next = p_cur = 0) are, in this encoding "
+    "(t_next the wait for the green, 0 during green), the state of a red's last instant — not green, the phase "
+    "and the wait both ending now — and under the fault the state never moves on from it. What the policy "
+    "learned for that instant it goes on doing: in the quick profile's data the drivers still moving brake "
+    "there and those stopped wait for the green that comes a moment later. Its decisions count as out of support only because t_cur = 0 "
+    "lies just below the data's smallest value; `docs/measurements/lost_spat.py` shows the data's and the "
+    "champion's actions there.")
 
 
 def report(exp_dir: Path, out_dir: Path, report_dir: Path | None = None) -> Section:
@@ -82,6 +93,11 @@ def report(exp_dir: Path, out_dir: Path, report_dir: Path | None = None) -> Sect
     if stalled:
         b.text(not_driving_text(table, "fault", "none", stalled, by=["method"], what="under ",
                                 reference_label="without fault", against="the same policy without fault"))
+        if any((faults.get(fault) or {}).get("v2i_loss") for _, fault in stalled):
+            b.text(LOST_SPAT_NOTE)
+    if law := law_driven_text(table, "fault", "none", stalled, by=["method"], what="under ",
+                              reference_label="without fault"):
+        b.text(law)
     rows = []
     for r in table.iter_rows(named=True):
         rows.append([r["method"], marked(r["fault"], (r["method"], r["fault"]) in stalled), "ours", r["seeds"], *parts.driving_cells(r),

@@ -309,25 +309,30 @@ def test_a_shares_interval_stays_within_0_and_1_and_other_metrics_only_at_0():
     assert change["reached_line_share_lo"] < 0 and change["reached_line_share_hi"] > 1
 
 
+def _under_variant_and_fault_labels(base: Path, res, reference: str, other: str, fault: str) -> dict[str, Path]:
+    """Two methods' runs (one seed) under E3's, E4's and E5's labels: `reference` as each
+    experiment's reference row (full, cell (1, 1), no fault), `other` as SPaT−, the cell (2, 1) and `fault`."""
+    return {
+        "e3": write_experiment(base, "e3_ablations", relabel(res, "variant", {reference: "full", other: "spat_minus"},
+                                                             method="crr"),
+                               seeds=1, variants={"full": {"mdp_variant": "full"}, "spat_minus": {"mdp_variant": "spat_minus"}}),
+        "e4": write_experiment(base, "e4_reward_weights", relabel(res, "variant", {reference: "w11", other: "w21"},
+                                                                  method="crr"),
+                               seeds=1, variants={"w11": {"weight1": 1, "weight2": 1}, "w21": {"weight1": 2, "weight2": 1}}),
+        "e5": write_experiment(base, "e5_robustness", relabel(res, "fault", {reference: "none", other: fault}, method="crr"),
+                               seeds=1, faults={"none": {}, fault: {fault: True}}),
+    }
+
+
 @pytest.fixture(scope="module")
 def stalled(session_root, tmp_path_factory) -> dict[str, Path]:
     """IDM beside a stand-in that brakes at 2 m/s² in the zone (its CAVs stop and never reach the
-    line: real SUMO, one seed), under E3's, E4's and E5's labels."""
+    line: real SUMO, one seed), under E3's, E4's and E5's labels (E5's V2I loss), and under E2's."""
     base = tmp_path_factory.mktemp("stalled")
     res = evaluate(scenario_grid({"idm": "idm", "stall": "constant:-2"}, [1.0], ["medium"], 1, SCN), session_root)
     mixed = evaluate(scenario_grid({"crr": "constant:-2"}, [0.0, 1.0], ["medium"], 1, SCN), session_root)
-    return {
-        "e2": write_experiment(base, "e2_mixed_traffic", mixed, seeds=1, methods={"crr": {"controller": "constant:-2"}}),
-        "e3": write_experiment(base, "e3_ablations", relabel(res, "variant", {"idm": "full", "stall": "spat_minus"},
-                                                             method="crr"),
-                               seeds=1, variants={"full": {"mdp_variant": "full"}, "spat_minus": {"mdp_variant": "spat_minus"}}),
-        "e4": write_experiment(base, "e4_reward_weights", relabel(res, "variant", {"idm": "w11", "stall": "w21"},
-                                                                  method="crr"),
-                               seeds=1, variants={"w11": {"weight1": 1, "weight2": 1}, "w21": {"weight1": 2, "weight2": 1}}),
-        "e5": write_experiment(base, "e5_robustness", relabel(res, "fault", {"idm": "none", "stall": "v2i_loss"},
-                                                              method="crr"),
-                               seeds=1, faults={"none": {}, "v2i_loss": {"v2i_loss": True}}),
-    }
+    return {"e2": write_experiment(base, "e2_mixed_traffic", mixed, seeds=1, methods={"crr": {"controller": "constant:-2"}}),
+            **_under_variant_and_fault_labels(base, res, "idm", "stall", "v2i_loss")}
 
 
 def test_a_row_whose_vehicles_stall_is_marked_as_not_driving_not_read_as_safer(stalled, tmp_path):
@@ -348,6 +353,8 @@ def test_a_row_whose_vehicles_stall_is_marked_as_not_driving_not_read_as_safer(s
                                 ("| none |" in line or "| Full |" in line or "| w11 |" in line or "| 0 |" in line)), key
         for figure in section.figures.values():
             assert_png(figure)
+        # Under lost SPaT (the stalled row's fault here) E5 says why a policy can stall there.
+        assert (e5_robustness.LOST_SPAT_NOTE in md) == (key == "e5"), key
 
 
 def test_rows_that_drive_are_not_marked(sections):
@@ -355,3 +362,29 @@ def test_rows_that_drive_are_not_marked(sections):
 
     for key in ("e2", "e3", "e4", "e5"):
         assert "Not every row drives" not in sections[1][key].markdown and MARK not in sections[1][key].markdown, key
+    assert e5_robustness.LOST_SPAT_NOTE not in sections[1]["e5"].markdown  # its v2i_loss row drives
+
+
+@pytest.fixture(scope="module")
+def floored(session_root, tmp_path_factory) -> dict[str, Path]:
+    """IDM beside a stand-in that always asks for +2.6 m/s² (the safety law brakes it at every
+    queue and red, so its CAVs reach the line like IDM's: real SUMO, one seed), under E3's, E4's and
+    E5's labels (E5's V2V loss)."""
+    base = tmp_path_factory.mktemp("floored")
+    res = evaluate(scenario_grid({"idm": "idm", "floor": "constant:2.6"}, [1.0], ["medium"], 1, SCN), session_root)
+    return _under_variant_and_fault_labels(base, res, "idm", "floor", "v2v_loss")
+
+
+def test_a_row_the_safety_law_drove_is_named_and_not_read_as_the_policys_safety(floored, tmp_path):
+    from pipelines.driving_criteria import SHIELD_MAX
+    from pipelines.experiments.driving import MARK
+
+    table = robustness_table(pl.read_parquet(floored["e5"] / "episodes.parquet"))
+    shares = dict(zip(table["fault"], table["shield_share"]))
+    assert shares["v2v_loss"] > SHIELD_MAX and shares["none"] == 0.0  # the law really drove the stand-in
+    for key, report, name in [("e3", report_e3, "SPaT−: "), ("e4", report_e4, "`w21`: "), ("e5", report_e5, "`v2v_loss`: ")]:
+        md = report(floored[key], tmp_path / key).markdown
+        law = next(p for p in md.split("\n\n") if p.startswith("**The safety law drove some rows.**"))
+        assert name in law, key
+        assert law.count("%") == 3, law  # one row: the limit, its share and its reference's
+        assert MARK not in md, key  # it drives: its CAVs reach the line
