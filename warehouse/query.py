@@ -155,9 +155,28 @@ def execute(query: str | Path, db: Path | DataRoot) -> Result:
         if any(word in text for word in _REFUSED):
             text += (" — `ilsg sql` is read-only: it cannot write, read other files, attach databases, "
                      "install or load extensions, or change settings")
+        elif isinstance(e, (duckdb.CatalogException, duckdb.BinderException)):
+            text += _stale_hint(con)
         raise WarehouseError(f"{label} failed: {text}") from e
     finally:
         con.close()
+
+
+def _stale_hint(con: duckdb.DuckDBPyConnection) -> str:
+    """Where a query names a table, column or function the warehouse lacks because another commit
+    loaded it (after a `git pull`): say so and how to reload it; else nothing."""
+    from pipelines.paths import code_version
+
+    try:
+        loaded = con.execute("SELECT code_version, loaded_utc FROM warehouse_load").fetchone()
+    except duckdb.Error:
+        loaded = None
+    here = code_version()
+    if loaded is None or loaded[0].removesuffix("+dirty") == here.removesuffix("+dirty"):
+        return ""
+    return (f" — the warehouse was loaded by other code ({loaded[0][:12]}, {loaded[1]:%Y-%m-%d %H:%M} UTC) than "
+            f"this checkout's ({here[:12]}), so its tables and functions may predate the query: reload it by "
+            "materializing the `warehouse` asset (`make ui`, or `ilsg run --force`)")
 
 
 def run_query(path_or_sql: str | Path, db: Path | DataRoot) -> pl.DataFrame:

@@ -286,7 +286,7 @@ def _models(experiment: str, run: dict, decisions: pl.DataFrame | None) -> list[
 def reference() -> dict[str, Rows]:
     """The t quantiles and the metrics' ranges of the interval view, and the criteria of the
     queries' `drives`, from the definitions the report and `ilsg drive-check` use too."""
-    from pipelines.driving_criteria import REACHED_MARGIN, REACHED_MIN, TRAVEL_TIME_RATIO
+    from pipelines.driving_criteria import REACHED_MARGIN, REACHED_MIN, SHIELD_MAX, TRAVEL_TIME_RATIO
     from pipelines.metrics import SHARES
     from pipelines.reports.tables import TABLE4_METRICS, TABLE5_METRICS
     from pipelines.stats import T_TABLE_MAX_DF, t_quantile_975
@@ -295,7 +295,7 @@ def reference() -> dict[str, Rows]:
     return {"student_t_975": [{"df": k, "t": t_quantile_975(k)} for k in range(1, T_TABLE_MAX_DF + 1)],
             "metric_range": [{"metric": m, "lower": 0.0, "upper": 1.0 if m in SHARES else None} for m in metrics],
             "drive_criteria": [{"reached_min": REACHED_MIN, "reached_margin": REACHED_MARGIN,
-                                "travel_time_ratio": TRAVEL_TIME_RATIO}]}
+                                "travel_time_ratio": TRAVEL_TIME_RATIO, "shield_max": SHIELD_MAX}]}
 
 
 def read_all(root: DataRoot, notes: list[str] | None = None) -> dict[str, Rows]:

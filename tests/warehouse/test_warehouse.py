@@ -202,11 +202,16 @@ def test_the_queries_say_whether_each_row_drives_by_drive_checks_criteria(loaded
 
     criteria = run_query("SELECT * FROM drive_criteria", loaded["root"]).row(0, named=True)
     assert criteria == {"reached_min": acceptance.REACHED_MIN, "reached_margin": acceptance.REACHED_MARGIN,
-                        "travel_time_ratio": acceptance.TRAVEL_TIME_RATIO}
+                        "travel_time_ratio": acceptance.TRAVEL_TIME_RATIO, "shield_max": acceptance.SHIELD_MAX}
+    law = run_query("SELECT law_drove(0.2) AS over, law_drove(0.1) AS at, law_drove(NULL) AS unknown",
+                    loaded["root"]).row(0, named=True)
+    assert law == {"over": True, "at": False, "unknown": None}
     # On the real runs: the same verdict as `acceptance.drives` on the query's own columns.
     robust = run_query(canned("robustness"), loaded["root"])
     ref = robust.filter(pl.col("fault") == "none").row(0, named=True)
     assert robust["drives"].to_list() == [acceptance.drives(r, ref) for r in robust.iter_rows(named=True)]
+    assert robust["law_drove"].to_list() == [None if s is None else not acceptance.within_shield_limit(s)
+                                             for s in robust["shield_share"]]
     # A fault and a variant whose CAVs stall, against their references.
     root = DataRoot(tmp_path / "fresh")
     load_warehouse(root, "smoke")
@@ -272,6 +277,29 @@ def test_queries_are_read_only_and_fail_naming_the_query(loaded, tmp_path):
         canned("nope")
     with pytest.raises(WarehouseError, match="no warehouse at"):
         run_query("SELECT 1", DataRoot(tmp_path / "none"))
+    with pytest.raises(WarehouseError) as loaded_here:  # loaded by this checkout: no stale-warehouse hint
+        run_query("SELECT no_such_function(1)", root)
+    assert "loaded by other code" not in str(loaded_here.value)
+
+
+def test_a_query_the_warehouse_predates_says_to_reload_it(tmp_path):
+    """After a `git pull`, a canned query may name what the old load did not create (a new
+    function or column): the error says which code loaded the warehouse and how to reload it."""
+    import duckdb
+
+    root = DataRoot(tmp_path)
+    load_warehouse(root, "smoke")
+    con = duckdb.connect(str(root.warehouse))
+    con.execute("UPDATE warehouse_load SET code_version = 'abcdef1234567890'")
+    con.execute("DROP MACRO law_drove")  # as a load by older code left it
+    con.close()
+    with pytest.raises(WarehouseError, match=r"(?s)robustness failed: .*law_drove.* loaded by other code \(abcdef123456, "
+                                             r".*reload it by materializing the `warehouse` asset"):
+        run_query(canned("robustness"), root)
+    # A refused statement is not a stale warehouse.
+    with pytest.raises(WarehouseError) as refused:
+        execute("CREATE TABLE x (a INTEGER)", root)
+    assert "read-only" in str(refused.value) and "loaded by other code" not in str(refused.value)
 
 
 def test_ilsg_sql_formats_and_errors(loaded, tmp_path):

@@ -3,10 +3,12 @@
 -- out-of-support share, the share the safety law cut, safety) with 95 % t-intervals over seeds.
 -- `drives`: whether its CAVs drive against the experiment's reference variant on the same demand
 -- (E3's `full`; E4's cell (1, 1), the full MDP with weights 1, 1, 1), by `drives_against`; NULL
--- where there is no reference row, as the report leaves it unjudged.
+-- where there is no reference row, as the report leaves it unjudged. `law_drove`: the safety law
+-- cut more of its decisions than a policy may need to drive on its own (drive_criteria.shield_max).
 SELECT s.experiment, s.variant, s.method, m.model_version, m.mdp_variant, m.w1, m.w2, m.w3, ci.seeds,
        CASE WHEN ref.method IS NOT NULL THEN drives_against(s.reached_line_share, s.travel_time_mean,
                                                             ref.reached_line_share, ref.travel_time_mean) END AS drives,
+       law_drove(s.shield_share) AS law_drove,
        s.reached_line_share, ci.reached_line_share_lo, ci.reached_line_share_hi, s.stopped_share,
        s.ood_share, ci.ood_share_lo, ci.ood_share_hi, s.shield_share, ci.shield_share_lo, ci.shield_share_hi,
        s.ttc_mean, ci.ttc_mean_lo, ci.ttc_mean_hi, s.ttc_cv,

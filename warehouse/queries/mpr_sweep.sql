@@ -6,11 +6,14 @@
 -- is IDM (`drives_against`); NULL for HDV rows — at MPR 1 the HDVs are the approach's turning
 -- vehicles, another population with other travel times — and where there is no MPR 0 row. The
 -- report judges all vehicles of each MPR and volume together against the same reference.
+-- `law_drove` (CAV rows): the safety law cut more of their decisions than a policy may need to
+-- drive on its own (drive_criteria.shield_max).
 SELECT s.method, s.volume, s.mpr, CASE WHEN s.is_cav THEN 'CAV' ELSE 'HDV' END AS vehicles_class,
        ci.seeds, s.vehicles,
        CASE WHEN s.is_cav AND ref.method IS NOT NULL
             THEN drives_against(s.reached_line_share, s.travel_time_mean,
                                 ref.reached_line_share, ref.travel_time_mean) END AS drives,
+       CASE WHEN s.is_cav THEN law_drove(s.shield_share) END AS law_drove,
        s.reached_line_share, ci.reached_line_share_lo, ci.reached_line_share_hi, s.stopped_share, s.ood_share,
        s.shield_share,
        s.ttc_mean, ci.ttc_mean_lo, ci.ttc_mean_hi, s.ttc_cv,

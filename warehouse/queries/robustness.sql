@@ -4,10 +4,13 @@
 -- `drives`: whether its CAVs drive against the same method without fault (`drives_against`: where
 -- false, its TTC and jerk are those of vehicles that stall or creep, not a gain; false where a share
 -- or travel time is missing, as `ilsg drive-check` fails it; NULL where there is no fault-free row
--- of the same demand to judge it against, as the report leaves it unjudged).
+-- of the same demand to judge it against, as the report leaves it unjudged). `law_drove`: the
+-- safety law cut more of its decisions than a policy may need to drive on its own (`law_drove`,
+-- drive_criteria.shield_max): its TTC and headway are partly the law's.
 SELECT s.fault, s.method, f.config AS fault_config, ci.seeds,
        CASE WHEN ref.method IS NOT NULL THEN drives_against(s.reached_line_share, s.travel_time_mean,
                                                             ref.reached_line_share, ref.travel_time_mean) END AS drives,
+       law_drove(s.shield_share) AS law_drove,
        s.reached_line_share, ci.reached_line_share_lo, ci.reached_line_share_hi, s.stopped_share,
        s.ood_share, ci.ood_share_lo, ci.ood_share_hi, s.shield_share, ci.shield_share_lo, ci.shield_share_hi,
        s.ttc_mean, ci.ttc_mean_lo, ci.ttc_mean_hi, s.ttc_cv, s.jerk_mean, s.jerk_cv,

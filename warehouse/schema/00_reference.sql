@@ -12,12 +12,14 @@ CREATE OR REPLACE TABLE metric_range (metric VARCHAR PRIMARY KEY, lower DOUBLE N
 
 -- Whether a row's vehicles drive against a reference row on the same demand: reached share at least
 -- reached_min and at most reached_margin below the reference's, zone travel time at most
--- travel_time_ratio times the reference's. One row, filled by the load from
--- `pipelines.evaluation.acceptance` (what `ilsg drive-check` and the report's marks use).
+-- travel_time_ratio times the reference's; and the most of its decisions the safety law may cut for
+-- a policy still to count as driving on its own (shield_max). One row, filled by the load from
+-- `pipelines.driving_criteria` (what the promotion gate, `ilsg drive-check` and the report's marks use).
 CREATE OR REPLACE TABLE drive_criteria (
     reached_min DOUBLE NOT NULL,
     reached_margin DOUBLE NOT NULL,
-    travel_time_ratio DOUBLE NOT NULL
+    travel_time_ratio DOUBLE NOT NULL,
+    shield_max DOUBLE NOT NULL
 );
 
 -- Those criteria as one function for the queries (`acceptance.drives` in SQL): false where a share
@@ -26,6 +28,12 @@ CREATE OR REPLACE MACRO drives_against(reached, travel_time, ref_reached, ref_tr
     SELECT coalesce(reached >= d.reached_min AND reached >= ref_reached - d.reached_margin - 1e-12
                     AND travel_time <= d.travel_time_ratio * ref_travel_time + 1e-9, false)
     FROM drive_criteria d
+);
+
+-- Whether the safety law drove a row: it cut more than shield_max of the decisions (its TTC and
+-- headway are then partly the law's); NULL where the share is missing.
+CREATE OR REPLACE MACRO law_drove(shield_share) AS (
+    SELECT shield_share > d.shield_max + 1e-12 FROM drive_criteria d
 );
 
 -- The load that wrote this file: when, by which profile and code, from which data root.
