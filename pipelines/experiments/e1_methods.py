@@ -9,6 +9,7 @@ from pathlib import Path
 
 import polars as pl
 
+from pipelines.evaluation import acceptance
 from pipelines.evaluation.runs import scenario_grid
 from pipelines.experiments.common import Experiment, Inputs, Outcome, finish, method_run, run_episodes
 from pipelines.methods import LEARNED, METHODS
@@ -70,6 +71,8 @@ def report(exp_dir: Path, out_dir: Path, report_dir: Path | None = None) -> Sect
     if episodes is not None:
         table = method_table(episodes)
         b.table("method_table", table, _table4_markdown(table))
+        if verdict := _drive_verdict(table.filter(pl.col("seeds") > 0)):
+            b.text(verdict)
         if not table.filter(pl.col("seeds") > 0).height:
             b.gap("episodes.parquet holds no CAV episode: Table 4 shows the paper's values only")
         parts.one_seed_note(table.filter(pl.col("seeds") > 0), b, "Table 4")
@@ -138,6 +141,28 @@ def _table4_markdown(table: pl.DataFrame) -> str:
             "rates, collisions and travel time; the CSV holds them for every column, with the near-miss rates "
             "over all steps, the shares the TTC cap touched and the vehicle-steps braking at 4.5 m/s² or harder "
             "(`emergency_braking`, per episode, and `emergency_braking_share`, of the vehicle-steps).\n\n" + markdown_table(header, rows))
+
+
+def _drive_verdict(table: pl.DataFrame) -> str:
+    """Whether each learned method in the table drives, and on its own, by `ilsg drive-check`'s
+    criteria on the table's means over seeds; empty without IDM or a learned method to judge."""
+    present = set(table["method"].to_list())
+    if acceptance.REFERENCE not in present or not present & set(acceptance.LEARNED):
+        return ""
+    checks = {m: cs for m, cs in acceptance.drive_checks(table).items() if m in present}
+
+    def value(c: dict) -> str:
+        share = any(p in c["criterion"] for p in _PERCENT)
+        return f"{fmt(c['value'], 3, share)} (limit {fmt(c['limit'], 3, share)})"
+
+    good = [m for m, cs in checks.items() if all(c["passed"] for c in cs)]
+    bad = [f"**{m} does not**: " + "; ".join(f"{c['criterion']} {value(c)}" for c in cs if not c["passed"])
+           for m, cs in checks.items() if not all(c["passed"] for c in cs)]
+    said = ([f"{', '.join(good)} {'drives' if len(good) == 1 else 'drive'}"] if good else []) + bad
+    return ("**Do the learned policies drive, and on their own?** By `ilsg drive-check`'s criteria "
+            "(`pipelines.evaluation.acceptance`, on this table's means over seeds): " + "; ".join(said) + "."
+            + (" Where a policy fails, its safety columns are not its own result: those of vehicles that stall or "
+               "creep, or the safety law's." if bad else ""))
 
 
 def _table4_notes() -> str:

@@ -188,6 +188,16 @@ def test_method_table_has_table4_columns_intervals_and_the_papers_values(section
     shield = dict(zip(ours["method"], ours["shield_share"]))
     assert shield["crr"] > 0.05 and shield["idm"] == 0.0 and shield["bc"] == 0.0
     assert "cut by the safety law" in md and "stops / CAV" in md and "black cross" in md
+    # drive-check's verdict on the table, for the learned labels it holds (crr and bc here).
+    from pipelines.evaluation import acceptance
+
+    verdict = next(p for p in md.split("\n\n") if p.startswith("**Do the learned policies drive, and on their own?**"))
+    checks = acceptance.drive_checks(ours)
+    for m in ("crr", "bc"):
+        failed = [c["criterion"] for c in checks[m] if not c["passed"]]
+        assert (f"**{m} does not**: " in verdict) == bool(failed), (m, failed, verdict)
+        assert all(f in verdict for f in failed)
+    assert "bcq" not in verdict and "td3" not in verdict  # not in this E1: not judged here
 
 
 def test_paper_tables_are_transcribed_from_the_paper():
