@@ -158,20 +158,27 @@ def test_a_failing_worker_names_its_ensemble_and_stops_the_others(variant_datase
         train_ensembles([(long, data), (bad, data)], workers=2)
     assert time.monotonic() - t0 < 120  # a million steps take far longer than this
     left = [c for c in mp.active_children() if c not in before]  # this pool's workers
-    for child in left:
-        child.join(timeout=10)
     # Asked of the kernel: the executor's own thread may reap a worker first, and `is_alive()` then
-    # wrongly says yes (its waitpid finds no child).
-    assert not [c.pid for c in left if _running(c.pid)]
+    # wrongly says yes (its waitpid finds no child). A killed worker can take seconds to go on a
+    # loaded host (one was still there after a 10 s join on CI): up to a minute, then its state.
+    deadline = time.monotonic() + 60
+    while (running := [c.pid for c in left if _running(c.pid)]) and time.monotonic() < deadline:
+        for child in left:
+            child.join(timeout=1)
+    assert not running, {pid: _state(pid) for pid in running}
+
+
+def _state(pid: int) -> str | None:
+    """Process `pid`'s state letter (R, S, D, Z …) from Linux /proc, None when it is gone."""
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except (FileNotFoundError, ProcessLookupError):
+        return None
 
 
 def _running(pid: int) -> bool:
-    """Whether process `pid` exists and is not a zombie (Linux /proc)."""
-    try:
-        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
-    except (FileNotFoundError, ProcessLookupError):
-        return False
-    return state != "Z"
+    """Whether process `pid` exists and is not a zombie."""
+    return _state(pid) not in (None, "Z")
 
 
 def test_a_variant_already_trained_to_its_spec_is_that_version_and_is_not_trained_again(variant_datasets, tmp_path):
