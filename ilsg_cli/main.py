@@ -512,12 +512,12 @@ def drive_check(as_json: bool) -> None:
     from pipelines.evaluation.acceptance import drive_checks, passed, render
     from warehouse.query import WarehouseError, canned, run_query
 
+    root = DataRoot.resolve()
     try:
-        checks = drive_checks(run_query(canned("method_comparison"), DataRoot.resolve()))  # E1's acceptance
+        checks = drive_checks(run_query(canned("method_comparison"), root))  # E1's acceptance
     except (WarehouseError, FileNotFoundError, ValueError) as e:
         click.echo(f"ilsg drive-check: {e}", err=True)
         sys.exit(2)
-    root = DataRoot.resolve()
     if as_json:
         click.echo(json.dumps({"passed": passed(checks), "methods": checks,
                                "experiments_not_driving": _not_driving_rows(root)[0]}, indent=2))

@@ -31,6 +31,14 @@ def _references(table: pl.DataFrame, key: str, reference, by: Sequence[str]) -> 
     return {tuple(r[b] for b in by): r for r in table.filter(pl.col(key) == reference).iter_rows(named=True)}
 
 
+def _row_name(table: pl.DataFrame, r: dict, key: str, by: Sequence[str], what: str,
+              labels: Mapping[object, str] | None) -> str:
+    """A row as a paragraph names it: `what`, its label as the table shows it, then its `by` values
+    where the table has several."""
+    who = "".join(f" ({r[b]})" for b in by if table[b].n_unique() > 1)
+    return f"{what}{(labels or {}).get(r[key], f'`{r[key]}`')}{who}"
+
+
 def not_driving(table: pl.DataFrame, key: str, reference, by: Sequence[str] = ()) -> set[tuple]:
     """(*by, key) of the rows that do not drive against the row of the same `by` whose `key` is
     `reference` (the reference row against itself: its CAVs must reach the line too); rows without
@@ -64,11 +72,10 @@ def not_driving_text(table: pl.DataFrame, key: str, reference, stalled: set[tupl
     said = []
     for r in rows:
         ref = refs[tuple(r[b] for b in by)]
-        who = "".join(f" ({r[b]})" for b in by if table[b].n_unique() > 1)
         support = "" if r.get("ood_share") is None else (
             f", and {fmt(r['ood_share'], 3, True)} of the decisions are outside the training data's support "
             f"({ref_label}: {fmt(ref.get('ood_share'), 3, True)})")
-        said.append(f"{what}{(labels or {}).get(r[key], f'`{r[key]}`')}{who}: "
+        said.append(f"{_row_name(table, r, key, by, what, labels)}: "
                     f"{fmt(r.get('reached_line_share'), 3, True)} of the {vehicles} reach the line "
                     f"({ref_label}: {fmt(ref.get('reached_line_share'), 3, True)}), they spend "
                     f"{fmt(r.get('travel_time_mean'), 1)} s in the zone ({ref_label}: {fmt(ref.get('travel_time_mean'), 1)} s)"
@@ -92,6 +99,7 @@ def law_driven_text(table: pl.DataFrame, key: str, reference, stalled: set[tuple
     share beside it: there the TTC and headway are partly the law's, not the policy's. Rows that do
     not drive (`stalled`) are left to `not_driving_text`. Empty when there is none."""
     refs = _references(table, key, reference, by)
+    ref_label = reference_label or f"`{reference}`"
     said = []
     for r in table.iter_rows(named=True):
         group = tuple(r[b] for b in by)
@@ -99,9 +107,8 @@ def law_driven_text(table: pl.DataFrame, key: str, reference, stalled: set[tuple
         if (*group, r[key]) in stalled or share is None or within_shield_limit(share):
             continue
         ref = refs.get(group) or {}
-        who = "".join(f" ({r[b]})" for b in by if table[b].n_unique() > 1)
-        said.append(f"{what}{(labels or {}).get(r[key], f'`{r[key]}`')}{who}: {fmt(share, 3, True)} "
-                    f"({reference_label or f'`{reference}`'}: {fmt(ref.get('shield_share'), 3, True)})")
+        said.append(f"{_row_name(table, r, key, by, what, labels)}: {fmt(share, 3, True)} "
+                    f"({ref_label}: {fmt(ref.get('shield_share'), 3, True)})")
     if not said:
         return ""
     text = "; ".join(said)

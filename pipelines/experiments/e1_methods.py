@@ -70,14 +70,15 @@ def report(exp_dir: Path, out_dir: Path, report_dir: Path | None = None) -> Sect
     episodes = exp.read("episodes")
     if episodes is not None:
         table = method_table(episodes)
+        ours = table.filter(pl.col("seeds") > 0)  # the paper's methods we did not run have no seeds
         b.table("method_table", table, _table4_markdown(table))
-        if verdict := _drive_verdict(table.filter(pl.col("seeds") > 0)):
+        if verdict := _drive_verdict(ours):
             b.text(verdict)
-        if not table.filter(pl.col("seeds") > 0).height:
+        if not ours.height:
             b.gap("episodes.parquet holds no CAV episode: Table 4 shows the paper's values only")
-        parts.one_seed_note(table.filter(pl.col("seeds") > 0), b, "Table 4")
+        parts.one_seed_note(ours, b, "Table 4")
         if steps is None:  # otherwise the step distributions have said it already
-            for m in table.filter((pl.col("seeds") > 0) & pl.col("ttc_mean").is_null())["method"].to_list():
+            for m in ours.filter(pl.col("ttc_mean").is_null())["method"].to_list():
                 b.gap(f"method `{m}` has no ttc values in any episode: its TTC columns are empty")
     b.text(_table4_notes())
     return b.section()
