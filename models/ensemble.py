@@ -57,7 +57,7 @@ def _linear_pointwise():
         g = torch.Generator().manual_seed(0)
         x, w, b = (torch.randn(shape, generator=g).to(torch.bfloat16) for shape in ((64, 32), (32, 16), (1, 16)))
         ref = torch.baddbmm(b[None], x[None], w[None]).relu_()[0]
-        out = op(x, w.t().contiguous(), b[0], "relu", [], "")
+        out = op(x, w.t(), b[0], "relu", [], "")  # the weight as `_forward_fused` passes it: a transposed view
     except (RuntimeError, AttributeError):
         return None
     return op if torch.equal(out, ref) else None
@@ -181,14 +181,15 @@ class EnsembleMLP(nn.Module):
     def _forward_fused(self, x: torch.Tensor) -> torch.Tensor:
         """The no-grad bf16 pass member by member through the fused linear + ReLU (module docstring)."""
         op, last = _linear_pointwise(), len(self.layers) - 1
-        # Weights as the op wants them, (out, in) in bf16: the cast and the transpose in one copy.
-        params = [(layer.weight.transpose(1, 2).to(torch.bfloat16, memory_format=torch.contiguous_format),
-                   layer.bias.to(torch.bfloat16).flatten(1)) for layer in self.layers]
+        # Weights cast to bf16 as they lie, (E, in, out), and passed as (out, in) views: a transposing
+        # copy costs ten times the plain cast on (38, 256, 256) (3.1 against 0.25 ms here), and the
+        # op gives the same bits either way (probed, `_linear_pointwise`).
+        params = [(layer.weight.to(torch.bfloat16), layer.bias.to(torch.bfloat16).flatten(1)) for layer in self.layers]
         x = x.to(torch.bfloat16)
         outs = []
         for e in range(x.shape[0]):
             h = x[e]
             for i, (w, b) in enumerate(params):
-                h = op(h, w[e], b[e], "relu" if i < last else "none", [], "")
+                h = op(h, w[e].t(), b[e], "relu" if i < last else "none", [], "")
             outs.append(h)
         return torch.stack(outs)
