@@ -97,11 +97,38 @@ def machine() -> dict:
     it has bf16 in hardware (which decides the default precision and most of the figures) and in
     which unit, the vector width torch's kernels use, torch's threads. The unit and the width tell
     CPUs apart that share a model name ("AMD EPYC" is both an AVX2-only Zen 3 and a Zen 4 with
-    AVX-512 BF16)."""
+    AVX-512 BF16); the vendor's family and model numbers tell apart those the unit and width do not
+    (a Zen 4 is family 25, a Zen 5 family 26: the same "AMD EPYC" and AVX-512 BF16, but twice the
+    bf16 matmul rate, README "Benchmarks")."""
     unit = bf16_unit()
-    return {"cpu": _cpu_model(), "cpus": os.cpu_count(), "native_bf16": unit is not None, "bf16_unit": unit,
+    family, number = _cpu_family_model()
+    return {"cpu": _cpu_model(), "cpu_family": family, "cpu_model_number": number, "cpus": os.cpu_count(),
+            "native_bf16": unit is not None, "bf16_unit": unit,
             "cpu_capability": torch.backends.cpu.get_cpu_capability(),
             "threads": torch.get_num_threads(), "torch": torch.__version__}
+
+
+def _cpuinfo_field(name: str) -> str | None:
+    """The first `name : value` of /proc/cpuinfo (Linux), or None."""
+    try:
+        with open("/proc/cpuinfo") as f:
+            for line in f:
+                key, sep, value = line.partition(":")
+                if sep and key.strip() == name:
+                    return value.strip()
+    except OSError:
+        pass
+    return None
+
+
+@functools.cache
+def _cpu_family_model() -> tuple[int | None, int | None]:
+    """The CPU's vendor family and model numbers (x86 /proc/cpuinfo), None where not given."""
+    def number(name):
+        value = _cpuinfo_field(name)
+        return int(value) if value is not None and value.isdigit() else None
+
+    return number("cpu family"), number("model")
 
 
 @functools.cache

@@ -36,10 +36,11 @@ ALIASES = ("champion", "challenger")
 _VERSION = re.compile(r"^(?P<algo>[a-z0-9]+)-v(?P<n>\d+)$")
 
 
-#: What of `models.hardware.machine()` decides a training's numbers: the CPU, its bf16 unit and
-#: vector width (which kernels run), torch's threads and version. `Registry.find_trained` reuses a
-#: version only from a machine that agrees on all of them.
-DETERMINISM_KEYS = ("cpu", "bf16_unit", "cpu_capability", "threads", "torch")
+#: What of `models.hardware.machine()` decides a training's numbers: the CPU (its name, and its
+#: family and model numbers, which tell a Zen 4 from a Zen 5 that share the name and the units), its
+#: bf16 unit and vector width (which kernels run), torch's threads and version.
+#: `Registry.find_trained` reuses a version only from a machine that agrees on all of them.
+DETERMINISM_KEYS = ("cpu", "cpu_family", "cpu_model_number", "bf16_unit", "cpu_capability", "threads", "torch")
 
 
 class RegistryError(ValueError):

@@ -49,6 +49,13 @@ H = 3600.0
 
 # ----------------------------------------------------------------------------------------- recording
 
+def _family_model(machine: dict) -> str:
+    """", family 26 model 2" where the record has the CPU's numbers (older JSON does not)."""
+    if machine.get("cpu_family") is None:
+        return ""
+    return f", family {machine['cpu_family']} model {machine.get('cpu_model_number')}"
+
+
 def machine_load() -> dict:
     up = subprocess.run(["uptime"], capture_output=True, text=True).stdout.strip()
     return {"utc": datetime.now(timezone.utc).isoformat(timespec="seconds"),
@@ -823,7 +830,8 @@ def write_markdown(data: dict, path: Path) -> None:
         "",
         f"Measured {data.get('started_utc')} – {data.get('finished_utc')} by `docs/measurements/paper_profile.py` "
         f"({data.get('measurement_wall_s', 0) / 60:.0f} min of wall time), code version `{data.get('code_version')}`, "
-        f"on {data['machine']['cpus']} CPUs ({data['machine'].get('cpu', 'CPU model not recorded')}, bf16 in "
+        f"on {data['machine']['cpus']} CPUs ({data['machine'].get('cpu', 'CPU model not recorded')}"
+        f"{_family_model(data['machine'])}, bf16 in "
         f"hardware: {data['machine'].get('native_bf16', 'not recorded')}), no GPU, torch {data['machine']['torch']} with "
         f"{data['machine']['torch_threads']} thread(s). The full arithmetic of each row is in `{path.with_suffix('.json').name}` "
         "(`rows.<key>.how`), with every timing's load average at its start and end.",

@@ -225,6 +225,13 @@ def test_a_variant_already_trained_to_its_spec_is_that_version_and_is_not_traine
     card = json.loads(card_path.read_text())
     card_path.write_text(json.dumps({**card, "machine": {**card["machine"], "torch": "0.0.0"}}))
     assert registry.find_trained("crr", **spec) is None
+    # Nor another CPU generation under the same name and units (a Zen 4 card on a Zen 5), nor a
+    # card from before the family was recorded.
+    other = (card["machine"]["cpu_family"] or 0) + 1
+    for machine in ({**card["machine"], "cpu_family": other},
+                    {k: v for k, v in card["machine"].items() if k not in ("cpu_family", "cpu_model_number")}):
+        card_path.write_text(json.dumps({**card, "machine": machine}))
+        assert registry.find_trained("crr", **spec) is None
     card_path.write_text(json.dumps(card))
     # A checkpoint whose bytes are not the card's is not reused (it would be refused at loading).
     checkpoint = root.home / "registry" / card["checkpoint"]

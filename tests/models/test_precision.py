@@ -3,6 +3,8 @@ environment's override, and the card saying which."""
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import pytest
 import torch
 
@@ -23,6 +25,12 @@ def test_the_machine_record_names_the_bf16_unit_and_the_vector_width(monkeypatch
     here = machine()
     assert here["bf16_unit"] == bf16_unit() and here["native_bf16"] is (here["bf16_unit"] is not None)
     assert here["cpu_capability"] == torch.backends.cpu.get_cpu_capability()
+    # The vendor's family and model numbers, as /proc/cpuinfo gives them where it does (x86 Linux).
+    info = Path("/proc/cpuinfo").read_text() if Path("/proc/cpuinfo").is_file() else ""
+    family = next((int(v) for k, _, v in (line.partition(":") for line in info.splitlines())
+                   if k.strip() == "cpu family" and v.strip().isdigit()), None)
+    assert here["cpu_family"] == family
+    assert family is None or isinstance(here["cpu_model_number"], int)
     for amx, avx512, unit in ((True, True, "amx"), (False, True, "avx512_bf16"), (False, False, None)):
         monkeypatch.setattr(torch.cpu, "_is_amx_tile_supported", lambda amx=amx: amx)
         monkeypatch.setattr(torch.cpu, "_is_avx512_bf16_supported", lambda avx512=avx512: avx512)
