@@ -310,11 +310,28 @@ def tune(trials: int | None, study_name: str, workers: int | None) -> None:
 
     prof, root = get_profile(), DataRoot.resolve()
     ds = _dataset_or_exit(root)
+    wanted = trials or prof.tune_trials
+    bar, update = _progress_bar(f"tune {study_name}")
+    bar.unit = "trial"
+    update(0, wanted)
+
+    def progress(study, trial) -> None:
+        """The study's finished trials (resumed ones and every worker's), the pruned among them, the best value."""
+        finished = [t for t in study.get_trials(deepcopy=False) if t.state.is_finished()]
+        update(len(finished), wanted)
+        pruned = sum(t.state.name == "PRUNED" for t in finished)
+        try:
+            bar.set_postfix(best=round(study.best_value, 3), pruned=pruned)
+        except ValueError:  # no trial completed yet
+            bar.set_postfix(pruned=pruned)
+
     try:
-        study = tune_crr(root, prof, ds, study_name, trials=trials, workers=workers)
+        study = tune_crr(root, prof, ds, study_name, trials=trials, workers=workers, callbacks=[progress])
     except (DataRootBusy, WorkerFailed) as e:
         click.echo(f"ilsg tune: {e}", err=True)
         sys.exit(1)
+    finally:
+        bar.close()
     states = [t.state.name for t in study.trials]
     best = study.best_trial if "COMPLETE" in states else None
     # Other workers (other machines) may still run the study's last trials: this one's part is done.

@@ -139,6 +139,9 @@ def test_tune_runs_and_resumes_the_study_on_the_lake_dataset(small_drop, tmp_pat
     res = CliRunner().invoke(cli, ["--home", str(home), "--profile", "smoke", "tune", "--trials", "2"])
     best = _json(res.output)
     assert best["trials"] == 2
+    # Progress on stderr: the study's finished trials (the resumed one counted) of those wanted, the best value.
+    bar = res.stderr.replace("\r", "\n").splitlines()
+    assert any(line.startswith("tune crr") and "2/2" in line and "trial" in line and "best=" in line for line in bar), bar
     # The best trial retrained and registered: its card names the study and the trial.
     res = CliRunner().invoke(cli, ["--home", str(home), "--profile", "smoke", "train", "--algo", "crr",
                                    "--from-study", "crr", "--steps", "5", "--register"])
