@@ -134,9 +134,4 @@ def _cpu_family_model() -> tuple[int | None, int | None]:
 @functools.cache
 def _cpu_model() -> str:
     """The CPU's model name (read once: every card records it)."""
-    model = platform.processor() or platform.machine()
-    try:
-        with open("/proc/cpuinfo") as f:
-            return next((line.split(":", 1)[1].strip() for line in f if line.startswith("model name")), model)
-    except OSError:
-        return model
+    return _cpuinfo_field("model name") or platform.processor() or platform.machine()
