@@ -108,25 +108,28 @@ def machine() -> dict:
             "threads": torch.get_num_threads(), "torch": torch.__version__}
 
 
-def _cpuinfo_field(name: str) -> str | None:
-    """The first `name : value` of /proc/cpuinfo (Linux), or None."""
+@functools.cache
+def _cpuinfo() -> dict[str, str]:
+    """The first processor's `name : value` fields of /proc/cpuinfo (Linux), read once; empty elsewhere."""
+    fields: dict[str, str] = {}
     try:
         with open("/proc/cpuinfo") as f:
             for line in f:
+                if not line.strip():
+                    break  # the end of the first processor's block
                 key, sep, value = line.partition(":")
-                if sep and key.strip() == name:
-                    return value.strip()
+                if sep:
+                    fields.setdefault(key.strip(), value.strip())
     except OSError:
         pass
-    return None
+    return fields
 
 
-@functools.cache
 def _cpu_family_model() -> tuple[int | None, int | None]:
     """The CPU's vendor family and model numbers (x86 /proc/cpuinfo), None where not given."""
     def number(name):
-        value = _cpuinfo_field(name)
-        return int(value) if value is not None and value.isdigit() else None
+        value = _cpuinfo().get(name, "")
+        return int(value) if value.isdigit() else None
 
     return number("cpu family"), number("model")
 
@@ -134,4 +137,4 @@ def _cpu_family_model() -> tuple[int | None, int | None]:
 @functools.cache
 def _cpu_model() -> str:
     """The CPU's model name (read once: every card records it)."""
-    return _cpuinfo_field("model name") or platform.processor() or platform.machine()
+    return _cpuinfo().get("model name") or platform.processor() or platform.machine()

@@ -344,9 +344,9 @@ def stage_tuning(c: Ctx) -> None:
               f"same 2 cores). " if pool else "")
            + f"Total {h(train_total + eval_total)}. Precision {precision} (models.hardware.default_precision() = "
            f"{default_precision()}). Lower bound for training: later rungs hold ~1/{eta} of the members, so each "
-           f"step batches fewer of them (the per-member cost of a step rises); and the 1/{eta} going on at each "
-           "rung is the textbook rate, not Optuna's: a whole paper study on a Zen 5 (README, 2026-12-24) let "
-           "54 %, 45 % and 26 % on and averaged 45.6 epochs per trial, 1.56x the above.")
+           f"step batches fewer of them (the per-member cost of a step rises); and 1/{eta} going on at each "
+           "rung is the textbook rate, not what Optuna's successive halving, asked a generation at a time, "
+           "lets on (more: a whole study is measured in the README, \"Benchmarks\").")
     c.rec.row("2_tuning", "2. tuning (Optuna, 100 trials)",
               f"1 generation, first rung: {F}/{first_rung_steps:,} steps per ensemble + full evaluation", timed,
               train_total + eval_total, how, b, groups=per_group, rungs=rungs, expected_epochs_per_trial=exp_epochs,
@@ -865,7 +865,7 @@ def write_markdown(data: dict, path: Path) -> None:
               "length depends on how the policy drives (an early policy that creeps runs the 240-step limit), so the "
               "evaluation rows hold for policies like the barely trained ones timed; the tuning's training is a lower "
               "bound (later rungs batch fewer members, and Optuna's successive halving keeps more than 1/eta at each rung: "
-              "a whole paper study took at least twice its row, README \"Benchmarks\"); the report/warehouse row is "
+              "a whole study against its row in the README, \"Benchmarks\"); the report/warehouse row is "
               "linear in rows and rough.", ""]
     path.write_text("\n".join(lines))
 
