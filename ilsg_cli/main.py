@@ -304,7 +304,11 @@ def _study_or_exit(root: DataRoot, name: str):
 def tune(trials: int | None, study_name: str, workers: int | None) -> None:
     """Tune CRR with Optuna on the lake's MDP dataset; the study resumes from $ILSG_HOME/optuna/NAME.journal,
     or from the PostgreSQL database of ILSG_POSTGRES_URL."""
+    import optuna
+
+    from models.tuning import FINISHED, rung_survival
     from pipelines.learning.recipe import study_path, tune_crr
+    from pipelines.learning.studies import StudyStore
     from pipelines.learning.workers import WorkerFailed, trials_by_worker
     from pipelines.writer_lock import DataRootBusy
 
@@ -313,11 +317,15 @@ def tune(trials: int | None, study_name: str, workers: int | None) -> None:
     wanted = trials or prof.tune_trials
     bar, update = _progress_bar(f"tune {study_name}")
     bar.unit = "trial"
-    update(0, wanted)
+    store, held = StudyStore(root), 0  # a resumed study's bar starts at the trials it already holds
+    if store.exists(study_name):
+        held = len(optuna.load_study(study_name=study_name, storage=store.storage(study_name))
+                   .get_trials(deepcopy=False, states=FINISHED))
+    update(held, wanted)
 
     def progress(study, trial) -> None:
         """The study's finished trials (resumed ones and every worker's), the pruned among them, the best value."""
-        finished = [t for t in study.get_trials(deepcopy=False) if t.state.is_finished()]
+        finished = study.get_trials(deepcopy=False, states=FINISHED)  # not the failed ones a killed tuner left
         update(len(finished), wanted)
         pruned = sum(t.state.name == "PRUNED" for t in finished)
         try:
@@ -339,7 +347,8 @@ def tune(trials: int | None, study_name: str, workers: int | None) -> None:
                            "trials": len(study.trials), "finished": sum(s in ("COMPLETE", "PRUNED") for s in states),
                            "running_elsewhere": states.count("RUNNING"),
                            "best_value": best and best.value, "best_params": best and best.params,
-                           "best_trial": best and best.number, "workers": trials_by_worker(study)}, indent=2))
+                           "best_trial": best and best.number, "workers": trials_by_worker(study),
+                           "pruning": rung_survival(study)}, indent=2))
     if best is None and "RUNNING" not in states:
         click.echo(f"ilsg tune: study {study_name} has no completed trial", err=True)
         sys.exit(1)

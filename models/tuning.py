@@ -173,3 +173,37 @@ def _finish(study, trial, callbacks, value: float | None = None, state=None) -> 
     frozen = study.trials[trial.number]
     for cb in callbacks:
         cb(study, frozen)
+
+
+def textbook_reach(rungs: list[int], reduction_factor: int) -> list[float]:
+    """The share of a study's trials that reach each rung if 1/η of those at a rung go on (synchronous
+    successive halving)."""
+    return [reduction_factor ** -k for k in range(len(rungs))]
+
+
+def epochs_per_trial(rungs: list[int], reach: list[float]) -> float:
+    """Epochs a trial trains on average, from the share of the trials that reach each rung."""
+    return sum(r * (e - (rungs[k - 1] if k else 0)) for k, (e, r) in enumerate(zip(rungs, reach)))
+
+
+def rung_survival(study: optuna.Study) -> dict:
+    """How the pruner spent the study's budget: the finished trials evaluated at each rung of its
+    schedule (`schedule` user attribute), their share of all finished trials and of the previous
+    rung's, and the epochs a finished trial trained on average against the textbook's 1/η per rung.
+    Optuna's successive halving promotes a trial when it is in the top 1/η of the values reported
+    at its rung so far (the best, while fewer than η have), so the first trials to reach a rung go on
+    and a study keeps more than 1/η; how many more is measured here, not assumed."""
+    schedule = study.user_attrs.get("schedule") or {}
+    finished = study.get_trials(deepcopy=False, states=FINISHED)
+    rungs = schedule.get("rungs") or sorted({s for t in finished for s in t.intermediate_values})
+    counts = [sum(r in t.intermediate_values for t in finished) for r in rungs]
+    n = len(finished)
+    reach = [c / n if n else 0.0 for c in counts]
+    out = {"finished": n, "rungs": [{"epoch": r, "trials": c, "share": round(s, 4),
+                                     "of_previous": round(c / counts[k - 1], 4) if k and counts[k - 1] else None}
+                                    for k, (r, c, s) in enumerate(zip(rungs, counts, reach))],
+           "epochs_per_trial": round(epochs_per_trial(rungs, reach), 3) if n else None}
+    if "reduction_factor" in schedule:
+        textbook = textbook_reach(rungs, schedule["reduction_factor"])
+        out["textbook_epochs_per_trial"] = round(epochs_per_trial(rungs, textbook), 3)
+    return out

@@ -75,6 +75,10 @@ def test_the_main_job_materializes_the_whole_graph_and_prints_the_e1_table(graph
     with duckdb.connect(str(root.warehouse), read_only=True) as con:
         methods = {r[0] for r in con.execute("SELECT method FROM evaluation_summaries WHERE experiment = 'e1_methods'").fetchall()}
     assert methods == set(METHODS)
+    # The study's materialization says how the pruner spent its budget, rung by rung.
+    with dg.DagsterInstance.from_config(str(prepare_dagster_home(root))) as instance:
+        meta = instance.get_latest_materialization_event(dg.AssetKey("crr_tuning")).asset_materialization.metadata
+    assert "| after epoch | trials evaluated |" in meta["pruning"].value and "epochs per finished trial" in meta["pruning"].value
 
 
 def test_with_nothing_to_run_the_main_job_names_the_results_of_other_code(graph_root, graph_run, monkeypatch):

@@ -124,9 +124,12 @@ def test_train_on_the_lake_dataset_then_evaluate_the_policy_in_sumo(small_drop, 
 
 
 def test_tune_runs_and_resumes_the_study_on_the_lake_dataset(small_drop, tmp_path):
+    import optuna
+
     from pipelines.drops.dataset import build_dataset, write_dataset
     from pipelines.drops.ingest import read_drop
     from pipelines.drops.mdp import MdpConfig, build_transitions
+    from pipelines.learning.studies import journal
 
     home = tmp_path / "home"
     drop = read_drop(small_drop)
@@ -136,12 +139,21 @@ def test_tune_runs_and_resumes_the_study_on_the_lake_dataset(small_drop, tmp_pat
     assert res.exit_code == 0, res.output
     out = _json(res.output)
     assert out["trials"] == 1 and (home / "optuna" / "crr.journal").exists()
+    # A tuner killed mid-trial left one RUNNING: the next one fails it and runs its own.
+    optuna.create_study(study_name="crr", storage=journal(home / "optuna" / "crr.journal"), direction="maximize",
+                        load_if_exists=True).ask()
     res = CliRunner().invoke(cli, ["--home", str(home), "--profile", "smoke", "tune", "--trials", "2"])
     best = _json(res.output)
-    assert best["trials"] == 2
-    # Progress on stderr: the study's finished trials (the resumed one counted) of those wanted, the best value.
+    assert best["trials"] == 3 and best["finished"] == 2
+    # Progress on stderr: the study's finished trials (the resumed one counted, the failed one not) of
+    # those wanted, the best value.
     bar = res.stderr.replace("\r", "\n").splitlines()
     assert any(line.startswith("tune crr") and "2/2" in line and "trial" in line and "best=" in line for line in bar), bar
+    assert not any("3/2" in line for line in bar), bar
+    assert any(line.startswith("tune crr") and "1/2" in line for line in bar), bar  # resumed: starts at the one held
+    # How the pruner spent the budget: the finished trials evaluated at each rung of the schedule.
+    assert best["pruning"]["finished"] == 2 and best["pruning"]["rungs"][0] == {
+        "epoch": 1, "trials": 2, "share": 1.0, "of_previous": None}
     # The best trial retrained and registered: its card names the study and the trial.
     res = CliRunner().invoke(cli, ["--home", str(home), "--profile", "smoke", "train", "--algo", "crr",
                                    "--from-study", "crr", "--steps", "5", "--register"])

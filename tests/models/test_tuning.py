@@ -7,7 +7,7 @@ import optuna
 import pytest
 
 from models.crr import CRRConfig
-from models.tuning import TuningConfig, tune
+from models.tuning import TuningConfig, rung_survival, tune
 from pipelines.learning.studies import journal
 from pipelines.paths import DataRoot
 from tests.models.test_algorithms import D, bandit
@@ -81,6 +81,13 @@ def test_a_generation_is_one_ensemble_whose_trials_score_as_their_lone_runs(tmp_
     assert study.user_attrs["schedule"]["rungs"] == [1, 3] and study.user_attrs["schedule"]["seeds_per_trial"] == 2
     done = [t for t in study.trials if t.state == optuna.trial.TrialState.COMPLETE]
     assert done
+    # How the pruner spent the budget: every trial at rung 1, the completed ones at rung 3, and the
+    # epochs a trial trained on average; Optuna's halving kept more than the textbook's 1/3 of 4.
+    spent = rung_survival(study)
+    assert [r["trials"] for r in spent["rungs"]] == [4, len(done)] and spent["finished"] == 4
+    assert spent["rungs"][1]["share"] == spent["rungs"][1]["of_previous"] == len(done) / 4
+    assert spent["epochs_per_trial"] == pytest.approx(np.mean([max(t.intermediate_values) for t in study.trials]), abs=1e-3)
+    assert spent["textbook_epochs_per_trial"] == pytest.approx(1 + 2 / 3, abs=1e-3)
     for t in done:
         params = {k: v for k, v in t.params.items() if k != "batch_size"}
         lone = CRR(CRRConfig(hidden=(16,), batch_size=t.params["batch_size"], seeds=(0, 1)), data.inputs,

@@ -80,6 +80,20 @@ def _offline(context, ilsg: IlsgResource, ds: Dataset, algo: str, params=None, o
     return _version(context, ilsg, ds, algo, card)
 
 
+def _pruning_table(study) -> str:
+    """How the pruner spent the study's budget (`models.tuning.rung_survival`)."""
+    from models.tuning import rung_survival
+
+    spent = rung_survival(study)
+    rows = ["| after epoch | trials evaluated | share of finished | share of the rung before |", "|---:|---:|---:|---:|"]
+    rows += [f"| {r['epoch']} | {r['trials']} | {r['share']:.0%} | "
+             f"{'' if r['of_previous'] is None else format(r['of_previous'], '.0%')} |" for r in spent["rungs"]]
+    rows.append(f"\n{spent['epochs_per_trial']} epochs per finished trial"
+                + (f" (the textbook 1/η per rung: {spent['textbook_epochs_per_trial']})"
+                   if "textbook_epochs_per_trial" in spent else ""))
+    return "\n".join(rows)
+
+
 def _trial_table(study) -> str:
     best = study.best_trial
     rows = ["| trial | state | value | " + " | ".join(best.params) + " |", "|---" * (3 + len(best.params)) + "|"]
@@ -106,11 +120,13 @@ def crr_tuning(context: dg.AssetExecutionContext, config: CrrTuningConfig, ilsg:
     One study per dataset and profile, in `optuna/` (or PostgreSQL): re-materializing continues it."""
     import optuna
 
+    from models.tuning import FINISHED
+
     root, prof = ilsg.root(), ilsg.get_profile()
     name = recipe.study_name(mdp_dataset, prof)
 
     def log_trial(study: optuna.Study, trial: optuna.trial.FrozenTrial) -> None:
-        done = sum(t.state.is_finished() for t in study.trials)
+        done = len(study.get_trials(deepcopy=False, states=FINISHED))  # not the failed ones a killed tuner left
         context.log.info(f"trial {trial.number} {trial.state.name.lower()} value={trial.value} "
                          f"({done}/{prof.tune_trials}) params={trial.params}")
 
@@ -124,7 +140,8 @@ def crr_tuning(context: dg.AssetExecutionContext, config: CrrTuningConfig, ilsg:
     return versioned_output(value, data_version=run_version(context), metadata={
         "study": name, "best_trial": study.best_trial.number, "best_value": round(study.best_value, 4),
         "best_params": dg.MetadataValue.json(study.best_params), "trials": len(study.trials),
-        "trial_table": dg.MetadataValue.md(_trial_table(study)), "storage": dg.MetadataValue.path(str(storage)),
+        "trial_table": dg.MetadataValue.md(_trial_table(study)), "pruning": dg.MetadataValue.md(_pruning_table(study)),
+        "storage": dg.MetadataValue.path(str(storage)),
         "dashboard": f"ilsg dashboard --study {name}"})
 
 
