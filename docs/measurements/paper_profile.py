@@ -5,7 +5,9 @@ out in the output.
 
     .venv/bin/python docs/measurements/paper_profile.py --out docs/measurements/paper_profile.json
 
-writes the JSON and, beside it, the Markdown table (`paper_profile.md`). Everything is produced
+writes the JSON and, beside it, the Markdown table (`paper_profile.md`). `--into EARLIER.json
+--stages 12` re-measures some rows into an earlier run's file (the same CPU only; the file then says
+which rows were re-measured, when and on which code). Everything is produced
 under a scratch data root (`--home`, default /tmp/ilsg_paper_measure, emptied first), never the
 checkout's `.ilsg/`. Nothing in the project is changed: the few timers below wrap methods of the
 project's classes inside this process only (`Meter`), so that e.g. the gradient steps and the SUMO
@@ -14,8 +16,9 @@ curve evaluation of one `offline_version` call can be told apart.
 Stages (the `paper` profile, `pipelines/profiles.py`):
   1 data      synthetic drop (synth_minutes) + ingest + MDP transitions + dataset, run fully
   2 tuning    one generation (tune_generation trials asked from the TPE study, split by batch size into
-              ensembles as `models.tuning._run_group` does), a fraction of its first rung's steps, its
-              first-rung SUMO evaluation at full size; extrapolated with successive halving
+              ensembles as `models.tuning._run_group` does), a fraction of its steps at each rung's
+              ensemble size, its first-rung SUMO evaluation at full size; extrapolated with the share of
+              the trials a whole study took to each rung (`--tune-study`, or `REFERENCE_STUDY`)
   3 training  CRR, BC, BCQ (`recipe.offline_version`, 2 epochs: cold and warm curve evaluation)
   4 td3       TD3 online (`recipe.online_version`), a fraction of its environment steps
   5 episodes  one shorter evaluation episode per kind of controller (`runs.evaluate`, eval_workers),
@@ -91,7 +94,9 @@ class Recorder:
 
     def row(self, key: str, stage: str, timed: str, timed_s: float, extrapolated_s: float, how: str,
             bucket: dict, **details) -> None:
-        self.data["rows"][key] = {"stage": stage, "what_was_timed": timed, "timed_s": round(timed_s, 2),
+        self.data["rows"][key] = {"stage": stage, "measured_utc": machine_load()["utc"],
+                                  "code_version": self.data.get("code_version"), "what_was_timed": timed,
+                                  "timed_s": round(timed_s, 2),
                                   "extrapolated_s": round(extrapolated_s, 1),
                                   "extrapolated_h": round(extrapolated_s / H, 3), "how": how,
                                   "timings": bucket.get("timings", {}), "details": details}
@@ -228,6 +233,44 @@ def both_busy(timings: list[dict]) -> tuple[float, float]:
 
 # ----------------------------------------------------------------------------------- 2: tuning
 
+#: How a whole paper-profile study spent its budget (`models.tuning.rung_survival`), when no study is
+#: given (`--tune-study`): the share of the finished trials that reached each rung. It belongs to the
+#: study (its objective, the TPE sampler, the pruner, the order generations report in), not to the
+#: machine, so it holds on any CPU. Source: the README's whole study ("Benchmarks").
+REFERENCE_STUDY = {"source": "ILSG_HOME=/tmp/ph ilsg --profile paper tune, 2026-12-24 (Zen 5, 2 workers): "
+                             "100 finished trials",
+                   "rungs": [10, 30, 90, 250], "reach": [1.0, 0.59, 0.35, 0.09]}
+
+
+def study_reach(c: Ctx, rungs: list[int]) -> dict:
+    """The rung reach the tuning row spends: from `--tune-study JOURNAL` (a real study of this
+    profile), else `REFERENCE_STUDY`."""
+    if c.args.tune_study is None:
+        ref = REFERENCE_STUDY
+    else:
+        import optuna
+
+        from models.tuning import rung_survival
+        from pipelines.learning.studies import journal
+
+        storage = journal(c.args.tune_study)
+        (name,) = optuna.get_all_study_names(storage)
+        spent = rung_survival(optuna.load_study(study_name=name, storage=storage))
+        ref = {"source": f"{c.args.tune_study} ({spent['finished']} finished trials)",
+               "rungs": [r["epoch"] for r in spent["rungs"]], "reach": [r["share"] for r in spent["rungs"]]}
+    if ref["rungs"] != rungs:
+        raise SystemExit(f"the study's rungs {ref['rungs']} are not this profile's {rungs}")
+    return ref
+
+
+def time_steps(model, data, steps: int, warm: int = 10) -> float:
+    """Seconds per gradient step of `model`, after `warm` steps (first-call work left out)."""
+    model.fit(data, warm)
+    t0 = time.perf_counter()
+    model.fit(data, steps)
+    return (time.perf_counter() - t0) / steps
+
+
 def stage_tuning(c: Ctx) -> None:
     import numpy as np
     import optuna
@@ -235,7 +278,7 @@ def stage_tuning(c: Ctx) -> None:
     from models.hardware import default_precision, precision_for
     from models.crr import CRR, CRRConfig
     from models.data import training_split
-    from models.tuning import TuningConfig, _by_batch_size, _run_group, group_ensemble
+    from models.tuning import TuningConfig, _by_batch_size, _run_group, epochs_per_trial, group_ensemble, textbook_reach
     from pipelines.learning import recipe
     from pipelines.learning.studies import StudyStore
 
@@ -245,6 +288,8 @@ def stage_tuning(c: Ctx) -> None:
                        steps_per_epoch=p.tune_steps_per_epoch, generation=p.tune_generation,
                        min_epochs=p.tune_min_epochs, reduction_factor=p.tune_reduction_factor)
     rungs, eta = cfg.rungs(), cfg.reduction_factor
+    ref = study_reach(c, rungs)
+    reach = ref["reach"]
     first_rung_steps = rungs[0] * cfg.steps_per_epoch
     precision = precision_for(CRR)
     data = training_split(c.ds)
@@ -282,8 +327,21 @@ def stage_tuning(c: Ctx) -> None:
             per_group.append({"batch_size": batch_size, "trials": len(group), "members": len(group) * cfg.seeds,
                               "steps": F, "group_s": t["seconds"], "eval_s": round(ev, 2),
                               "train_s": round(t["seconds"] - ev, 2),
-                              "s_per_step": round((t["seconds"] - ev) / F, 4),
                               "member_episodes": len(group) * cfg.seeds * p.tune_eval_episodes})
+    # A step of each ensemble as it is at each rung: the group's trials that reach the rung (their
+    # expected number, `reach`, whole trials timed), so that later rungs pay the dearer per-member step
+    # of a smaller ensemble.
+    for g, (batch_size, group) in zip(per_group, sorted(groups.items())):
+        g["rungs"] = []
+        for k, r in enumerate(reach):
+            expected = g["trials"] * r
+            n = max(1, min(g["trials"], round(expected)))
+            config, params = group_ensemble(group[:n], batch_size, cfg.seeds, CRRConfig())
+            with c.rec.timing(b, f"ensemble batch {batch_size} at rung {rungs[k]}: {n} trials x {cfg.seeds} seeds, "
+                                 f"{F} steps (after 10)") as t:
+                per_step = time_steps(CRR(config, data.inputs, member_params=params, precision=precision), data, F)
+            g["rungs"].append({"epoch": rungs[k], "expected_trials": round(expected, 3), "timed_trials": n,
+                               "s_per_step": round(per_step, 5), "s_per_trial_step": round(per_step / n, 5)})
     # Tuning workers (`tune_workers` processes, one torch thread each) run a generation each, side by
     # side: the same ensembles trained here in that many processes at once give the slowdown of a
     # step when the other core is busy too.
@@ -302,15 +360,18 @@ def stage_tuning(c: Ctx) -> None:
         pool = {"workers": W, "ensembles": pooled, "slowdown": round(slow, 3), "both_busy": round(both, 3),
                 "wall_s": round(tp["seconds"], 2)}
     n_gen = sum(g["trials"] for g in per_group)
-    step_sum = sum(g["s_per_step"] for g in per_group)  # one step of every ensemble of the generation
+    # A generation's training: each rung's epochs, for each group the trials expected there at the
+    # per-trial step of the ensemble they form.
+    rung_epochs = [rungs[0]] + [rungs[k] - rungs[k - 1] for k in range(1, len(rungs))]
+    gen_rung_s = [sum(g["rungs"][k]["s_per_trial_step"] * g["rungs"][k]["expected_trials"] for g in per_group)
+                  * rung_epochs[k] * cfg.steps_per_epoch for k in range(len(rungs))]
+    per_trial_train = sum(gen_rung_s) / n_gen
+    exp_epochs = epochs_per_trial(rungs, reach)
+    textbook_epochs = epochs_per_trial(rungs, textbook_reach(rungs, eta))
     eval_sum = sum(g["eval_s"] for g in per_group)
-    per_trial_epoch = step_sum * cfg.steps_per_epoch / n_gen
     per_trial_rung_eval = eval_sum / n_gen
-    # Successive halving: every trial runs to rung 0; about 1/η of those at rung k go on to rung k+1.
-    epochs_terms = [rungs[0]] + [(rungs[k] - rungs[k - 1]) / eta ** k for k in range(1, len(rungs))]
-    exp_epochs = sum(epochs_terms)
-    exp_evals = sum(1 / eta ** k for k in range(len(rungs)))
-    train_serial = cfg.trials * exp_epochs * per_trial_epoch
+    exp_evals = sum(reach)
+    train_serial = cfg.trials * per_trial_train
     # The workers take generations in turn: the busiest one runs this share of the trials.
     loads = [0] * W
     for k in range(int(np.ceil(cfg.trials / cfg.generation))):
@@ -318,39 +379,41 @@ def stage_tuning(c: Ctx) -> None:
     busiest = max(loads) / cfg.trials
     train_total = train_serial * slow * busiest
     eval_total = cfg.trials * exp_evals * per_trial_rung_eval + pool_warmup
-    timed = sum(g["group_s"] for g in per_group) + pool_warmup + (pool["wall_s"] if pool else 0.0)
-    gen_first_rung = step_sum * first_rung_steps + eval_sum
-    e_str = " + ".join([f"{rungs[0]}"] + [f"{rungs[k] - rungs[k - 1]}/{eta ** k}" for k in range(1, len(rungs))])
-    m_str = " + ".join(["1"] + [f"1/{eta ** k}" for k in range(1, len(rungs))])
+    timed = sum(t["seconds"] for t in b["timings"].values())
+    first = per_group and per_group[0]["rungs"][0]
     groups_str = ", ".join(f"{g['batch_size']}: {g['trials']} trials" for g in per_group)
+    reach_str = ", ".join(f"{r:.1%} at epoch {e}" for e, r in zip(rungs, reach))
+    rung_str = "; ".join(f"epochs {rungs[k - 1] if k else 0}-{rungs[k]}: {s(x)}" for k, x in enumerate(gen_rung_s))
     how = (f"generation of {n_gen} trials (TPE seed 0) -> {len(per_group)} ensembles by batch size "
-           f"({groups_str}); {F} of the first rung's "
-           f"{first_rung_steps:,} steps timed per ensemble: one step of every ensemble = {step_sum:.3f} s -> "
-           f"{per_trial_epoch:.1f} s per trial-epoch ({cfg.steps_per_epoch} steps, / {n_gen} trials); first-rung "
-           f"evaluation at full size ({n_gen} trials x {cfg.seeds} seeds x {p.tune_eval_episodes} episodes = "
-           f"{n_gen * cfg.seeds * p.tune_eval_episodes} episodes, {p.eval_workers} workers) = {s(eval_sum)} -> "
-           f"{per_trial_rung_eval:.1f} s per trial-rung. So one generation's first rung = {step_sum:.3f} x "
-           f"{first_rung_steps:,} + {eval_sum:.0f} = {s(gen_first_rung)}. Successive halving on rungs {rungs} "
-           f"(eta {eta}, ~1/{eta} of the trials go on at each rung): expected epochs per trial = {e_str} = "
-           f"{exp_epochs:.2f}, rung evaluations per trial = {m_str} = {exp_evals:.3f}; "
-           f"{cfg.trials} trials x ({exp_epochs:.2f} x {per_trial_epoch:.1f} s + {exp_evals:.3f} x "
-           f"{per_trial_rung_eval:.1f} s) + the evaluator's start once ({s(pool_warmup)}, timed with 3 episodes of "
-           f"a 1-member model) = {s(train_serial)} training in one process + {s(eval_total)} evaluation. "
+           f"({groups_str}), each run through models.tuning._run_group for {F} steps with its SUMO evaluation at "
+           f"full size ({n_gen} trials x {cfg.seeds} seeds x {p.tune_eval_episodes} episodes = "
+           f"{n_gen * cfg.seeds * p.tune_eval_episodes} episodes, {p.eval_workers} workers: {s(eval_sum)} -> "
+           f"{per_trial_rung_eval:.1f} s per trial-rung). Share of the trials reaching each rung, from a whole "
+           f"study ({ref['source']}): {reach_str}, so {exp_epochs:.1f} epochs per trial (the textbook 1/{eta} per "
+           f"rung would be {textbook_epochs:.1f}) and {exp_evals:.2f} rung evaluations. Each group's step timed "
+           f"({F} steps after 10) at each rung's size: its trials expected there, rounded to whole trials (e.g. "
+           f"batch {per_group[0]['batch_size']}: {first['s_per_trial_step'] * 1e3:.1f} ms per trial-step with "
+           f"{first['timed_trials']} trials, {per_group[0]['rungs'][-1]['s_per_trial_step'] * 1e3:.1f} ms with "
+           f"{per_group[0]['rungs'][-1]['timed_trials']}); a generation's training = sum over rungs and groups of "
+           f"expected trials x per-trial step x the rung's epochs x {cfg.steps_per_epoch} steps ({rung_str}) = "
+           f"{s(sum(gen_rung_s))} -> {per_trial_train:.1f} s per trial; {cfg.trials} trials x ({per_trial_train:.1f} s "
+           f"+ {exp_evals:.2f} x {per_trial_rung_eval:.1f} s) + the evaluator's start once ({s(pool_warmup)}, timed "
+           f"with {p.tune_eval_episodes} episodes of a 1-member model) = {s(train_serial)} training in one process + {s(eval_total)} "
+           f"evaluation. "
            + (f"In {W} tuning workers (tune_workers; one generation each, side by side): the generation's ensembles "
               f"trained in {W} processes at once took {slow:.2f}x their time alone (both busy "
               f"{pool['both_busy']:.0%} of the time), and the busiest worker runs {max(loads)} of the "
               f"{cfg.trials} trials (generations of {cfg.generation} taken in turn), so training = "
-              f"{s(train_serial)} x {slow:.2f} x {max(loads)}/{cfg.trials} = {s(train_total)}; evaluation counted as in one process (each worker's 2 SUMO workers share the "
-              f"same 2 cores). " if pool else "")
+              f"{s(train_serial)} x {slow:.2f} x {max(loads)}/{cfg.trials} = {s(train_total)}; evaluation counted as "
+              f"in one process (each worker's 2 SUMO workers share the same 2 cores). " if pool else "")
            + f"Total {h(train_total + eval_total)}. Precision {precision} (models.hardware.default_precision() = "
-           f"{default_precision()}). Lower bound for training: later rungs hold ~1/{eta} of the members, so each "
-           f"step batches fewer of them (the per-member cost of a step rises); and 1/{eta} going on at each "
-           "rung is the textbook rate, not what Optuna's successive halving, asked a generation at a time, "
-           "lets on (more: a whole study is measured in the README, \"Benchmarks\").")
+           f"{default_precision()}). Not counted: a worker idle while the other runs the last generation beyond "
+           "the busiest share, and generations of unequal cost (their batch sizes differ).")
     c.rec.row("2_tuning", "2. tuning (Optuna, 100 trials)",
-              f"1 generation, first rung: {F}/{first_rung_steps:,} steps per ensemble + full evaluation", timed,
-              train_total + eval_total, how, b, groups=per_group, rungs=rungs, expected_epochs_per_trial=exp_epochs,
-              expected_rung_evals_per_trial=exp_evals, generation_first_rung_s=gen_first_rung,
+              f"1 generation: {F} steps per ensemble at each rung's size + full first-rung evaluation", timed,
+              train_total + eval_total, how, b, groups=per_group, rungs=rungs, reach=reach, reach_source=ref["source"],
+              expected_epochs_per_trial=exp_epochs, textbook_epochs_per_trial=textbook_epochs,
+              expected_rung_evals_per_trial=exp_evals, generation_rung_train_s=gen_rung_s,
               train_s=train_total, train_serial_s=train_serial, tune_workers=W, workers_pool=pool,
               eval_s=eval_total, precision=precision, default_precision=default_precision(),
               generations=int(np.ceil(cfg.trials / cfg.generation)))
@@ -857,15 +920,19 @@ def write_markdown(data: dict, path: Path) -> None:
     top = sorted(keys, key=lambda k: -rows[k]["extrapolated_s"])[:5]
     lines += ["", "Largest stages: " + "; ".join(f"{rows[k]['stage']} {rows[k]['extrapolated_h']:,.2f} h "
                                                   f"({100 * rows[k]['extrapolated_s'] / total:.0f} %)" for k in top) + "."]
+    for again in data.get("remeasured", []):
+        lines += ["", f"**Re-measured rows.** {', '.join(again['rows'])} at {again['started_utc']} – "
+                  f"{again['finished_utc']}, code version `{again['code_version']}` (`{again['command']}`); the other "
+                  "rows as first measured."]
     if "episode_timing" in data:
         lines += ["", "**Episode timing (stage 5).** " + data["episode_timing"]["how"] + "."]
     if data.get("errors"):
         lines += ["", "**Errors.**"] + [f"- `{k}`: {v['error']}" for k, v in data["errors"].items()]
     lines += ["", "Caveats: fractions were timed at the real ensemble sizes and batch sizes; the curve episodes' "
               "length depends on how the policy drives (an early policy that creeps runs the 240-step limit), so the "
-              "evaluation rows hold for policies like the barely trained ones timed; the tuning's training is a lower "
-              "bound (later rungs batch fewer members, and Optuna's successive halving keeps more than 1/eta at each rung: "
-              "a whole study against its row in the README, \"Benchmarks\"); the report/warehouse row is "
+              "evaluation rows hold for policies like the barely trained ones timed; the tuning row spends the rung "
+              "reach of one whole study (Optuna's successive halving keeps more than 1/eta at each rung; its row says "
+              "which study), and another dataset's study may prune more or less; the report/warehouse row is "
               "linear in rows and rough.", ""]
     path.write_text("\n".join(lines))
 
@@ -878,12 +945,16 @@ STAGES = {"1": stage_data, "2": stage_tuning, "3": stage_training, "4": stage_td
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--out", type=Path, default=Path("docs/measurements/paper_profile.json"))
+    ap.add_argument("--out", type=Path, default=None,
+                    help="the JSON written (default: --into's file, else docs/measurements/paper_profile.json)")
     ap.add_argument("--md", type=Path, default=None, help="Markdown table (default: --out with .md)")
     ap.add_argument("--home", type=Path, default=Path("/tmp/ilsg_paper_measure"), help="scratch data root (emptied)")
     ap.add_argument("--reuse-home", action="store_true", help="keep --home and its dataset (skips stage 1 if absent)")
     ap.add_argument("--stages", default="1234567")
     ap.add_argument("--tune-steps", type=int, default=100, help="steps timed per tuning ensemble (of 2,000)")
+    ap.add_argument("--tune-study", type=Path, default=None,
+                    help="journal of a whole paper-profile study whose rung reach the tuning row spends "
+                         "(default: REFERENCE_STUDY, the README's)")
     ap.add_argument("--crr-steps", type=int, default=1000)
     ap.add_argument("--bc-steps", type=int, default=1000)
     ap.add_argument("--bcq-steps", type=int, default=300)
@@ -895,9 +966,12 @@ def main() -> int:
     ap.add_argument("--e4-steps", type=int, default=60)
     ap.add_argument("--e4-builds", type=int, default=2, help="E4 variant datasets actually built (the rest reuse them)")
     ap.add_argument("--keep", action="store_true", help="keep the scratch data root afterwards")
+    ap.add_argument("--into", type=Path, default=None,
+                    help="an earlier run's JSON (this CPU's): the stages run now replace its rows, into --out")
     ap.add_argument("--override", action="append", default=[], metavar="FIELD=VALUE",
                     help="change a paper-profile field (only to try the script quickly; the output then says so)")
     args = ap.parse_args()
+    args.out = args.out or args.into or Path("docs/measurements/paper_profile.json")
 
     if args.home.resolve() == (Path(__file__).resolve().parents[2] / ".ilsg").resolve():
         raise SystemExit("refusing to measure in the checkout's own data root")
@@ -914,6 +988,7 @@ def main() -> int:
     from pipelines.profiles import get_profile
 
     rec = Recorder(args.out)
+    earlier = json.loads(args.into.read_text()) if args.into else None
     profile = get_profile("paper")
     for item in args.override:
         field, value = item.split("=", 1)
@@ -927,6 +1002,14 @@ def main() -> int:
                      "machine": {**hardware.machine(), "platform": platform.platform(),
                                  "torch_threads": TORCH_THREADS, "cuda": torch.cuda.is_available(),
                                  "load_at_start": machine_load()}})
+    if earlier is not None:  # rows measured now replace the earlier run's; the rest stay as measured then
+        same = ("cpu", "cpu_family", "cpu_model_number", "cpus", "torch")
+        if any(earlier["machine"].get(k) != rec.data["machine"].get(k) for k in same):
+            raise SystemExit(f"{args.into} was measured on another machine "
+                             f"({ {k: earlier['machine'].get(k) for k in same} }): measure it whole here")
+        now = {k: rec.data[k] for k in ("started_utc", "command", "code_version")}
+        rec.data = {**earlier, "errors": {}}
+        rec.data.setdefault("remeasured", []).append(now)
     rec.save()
     c = Ctx(rec, DataRoot.resolve(args.home), profile, args, Meter())
     for key in args.stages:
@@ -938,9 +1021,15 @@ def main() -> int:
             fn(c)
         except Exception as e:  # noqa: BLE001 - record and go on
             rec.error(f"stage_{key}", e)
-    rec.data["finished_utc"] = datetime.now(timezone.utc).isoformat(timespec="seconds")
-    rec.data["measurement_wall_s"] = round(time.perf_counter() - t_start, 1)
-    rec.data["machine"]["load_at_end"] = machine_load()
+    finished = datetime.now(timezone.utc).isoformat(timespec="seconds")
+    if earlier is None:
+        rec.data["finished_utc"] = finished
+        rec.data["measurement_wall_s"] = round(time.perf_counter() - t_start, 1)
+        rec.data["machine"]["load_at_end"] = machine_load()
+    else:
+        rec.data["remeasured"][-1].update(finished_utc=finished, rows=[k for k in rec.data["rows"]
+                                                                       if rec.data["rows"][k].get("measured_utc", "") >= now["started_utc"]],
+                                          measurement_wall_s=round(time.perf_counter() - t_start, 1))
     rows = rec.data["rows"]
     rec.data["end_to_end_h"] = round(sum(r["extrapolated_s"] for r in rows.values()) / H, 2)
     rec.data["target_h"] = 6.0
