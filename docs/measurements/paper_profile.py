@@ -17,8 +17,9 @@ Stages (the `paper` profile, `pipelines/profiles.py`):
   1 data      synthetic drop (synth_minutes) + ingest + MDP transitions + dataset, run fully
   2 tuning    one generation (tune_generation trials asked from the TPE study, split by batch size into
               ensembles as `models.tuning._run_group` does), a fraction of its steps at each rung's
-              ensemble size, its first-rung SUMO evaluation at full size; extrapolated with the share of
-              the trials a whole study took to each rung (`--tune-study`, or `REFERENCE_STUDY`)
+              ensemble size, its first-rung SUMO evaluation at full size; a whole study's trials (their
+              batch sizes and rungs: `--tune-study`, or `REFERENCE_STUDY`) priced at those steps, in
+              generations the tuning workers take in turn
   3 training  CRR, BC, BCQ (`recipe.offline_version`, 2 epochs: cold and warm curve evaluation)
   4 td3       TD3 online (`recipe.online_version`), a fraction of its environment steps
   5 episodes  one shorter evaluation episode per kind of controller (`runs.evaluate`, eval_workers),
@@ -233,33 +234,45 @@ def both_busy(timings: list[dict]) -> tuple[float, float]:
 
 # ----------------------------------------------------------------------------------- 2: tuning
 
-#: How a whole paper-profile study spent its budget (`models.tuning.rung_survival`), when no study is
-#: given (`--tune-study`): the share of the finished trials that reached each rung. It belongs to the
-#: study (its objective, the TPE sampler, the pruner, the order generations report in), not to the
-#: machine, so it holds on any CPU. Source: the README's whole study ("Benchmarks").
-REFERENCE_STUDY = {"source": "ILSG_HOME=/tmp/ph ilsg --profile paper tune, 2026-12-24 (Zen 5, 2 workers): "
-                             "100 finished trials",
-                   "rungs": [10, 30, 90, 250], "reach": [1.0, 0.59, 0.35, 0.09]}
+#: A whole paper-profile study's finished trials (batch size, the last rung each reached), which the
+#: tuning row prices at this machine's step costs unless `--tune-study` names another. They belong to
+#: the study (its objective, the TPE sampler, the pruner, the order the generations report in), not
+#: to the machine, so they hold on any CPU. The README's whole study ("Benchmarks").
+REFERENCE_STUDY = Path(__file__).with_name("paper_study_zen5.json")
+
+
+def study_summary(path: Path) -> dict:
+    """The finished trials of a study (a journal file, or a summary written by `--save-tune-study`) in
+    the order they were asked, each with its batch size and the rungs it was evaluated at."""
+    if path.suffix == ".json":
+        return json.loads(path.read_text())
+    import optuna
+
+    from models.tuning import FINISHED, rung_survival
+    from pipelines.learning.studies import journal
+
+    storage = journal(path)
+    (name,) = optuna.get_all_study_names(storage)
+    study = optuna.load_study(study_name=name, storage=storage)
+    trials = sorted(study.get_trials(deepcopy=False, states=FINISHED), key=lambda t: t.number)
+    return {"source": f"{path} (study {name!r})", "schedule": study.user_attrs.get("schedule"),
+            "pruning": rung_survival(study),
+            "trials": [{"number": t.number, "state": t.state.name, "batch_size": t.params["batch_size"],
+                        "rungs": sorted(t.intermediate_values), "value": t.value,
+                        "started_utc": t.datetime_start.isoformat(timespec="seconds"),
+                        "finished_utc": t.datetime_complete.isoformat(timespec="seconds")} for t in trials]}
 
 
 def study_reach(c: Ctx, rungs: list[int]) -> dict:
-    """The rung reach the tuning row spends: from `--tune-study JOURNAL` (a real study of this
-    profile), else `REFERENCE_STUDY`."""
-    if c.args.tune_study is None:
-        ref = REFERENCE_STUDY
-    else:
-        import optuna
-
-        from models.tuning import rung_survival
-        from pipelines.learning.studies import journal
-
-        storage = journal(c.args.tune_study)
-        (name,) = optuna.get_all_study_names(storage)
-        spent = rung_survival(optuna.load_study(study_name=name, storage=storage))
-        ref = {"source": f"{c.args.tune_study} ({spent['finished']} finished trials)",
-               "rungs": [r["epoch"] for r in spent["rungs"]], "reach": [r["share"] for r in spent["rungs"]]}
-    if ref["rungs"] != rungs:
-        raise SystemExit(f"the study's rungs {ref['rungs']} are not this profile's {rungs}")
+    """The study the tuning row spends (`--tune-study`, else `REFERENCE_STUDY`), with its share of the
+    finished trials reaching each rung, overall and by batch size."""
+    ref = study_summary(c.args.tune_study or REFERENCE_STUDY)
+    if c.args.save_tune_study:
+        c.args.save_tune_study.write_text(json.dumps(ref, indent=1) + "\n")
+    trials = ref["trials"]
+    if any(set(t["rungs"]) - set(rungs) for t in trials):
+        raise SystemExit(f"the study's trials were evaluated at other rungs than this profile's {rungs}")
+    ref["reach"] = [sum(r in t["rungs"] for t in trials) / len(trials) for r in rungs]
     return ref
 
 
@@ -328,20 +341,23 @@ def stage_tuning(c: Ctx) -> None:
                               "steps": F, "group_s": t["seconds"], "eval_s": round(ev, 2),
                               "train_s": round(t["seconds"] - ev, 2),
                               "member_episodes": len(group) * cfg.seeds * p.tune_eval_episodes})
-    # A step of each ensemble as it is at each rung: the group's trials that reach the rung (their
-    # expected number, `reach`, whole trials timed), so that later rungs pay the dearer per-member step
-    # of a smaller ensemble.
-    for g, (batch_size, group) in zip(per_group, sorted(groups.items())):
-        g["rungs"] = []
+    # A step of each batch size's ensemble as it is at each rung: the generation's trials of that batch
+    # size expected there (`reach`, whole trials timed, at least one), so that later rungs pay the dearer
+    # per-member step of a smaller ensemble.
+    by_bs = dict(sorted(groups.items()))
+    steps_at: dict[int, list[dict]] = {}
+    for batch_size in sorted({t["batch_size"] for t in ref["trials"]} | set(by_bs)):
+        group = by_bs.get(batch_size) or next(iter(by_bs.values()))[:1]  # another's settings at this batch size
+        steps_at[batch_size] = []
         for k, r in enumerate(reach):
-            expected = g["trials"] * r
-            n = max(1, min(g["trials"], round(expected)))
+            expected = len(by_bs.get(batch_size, [])) * r
+            n = max(1, min(len(group), round(expected)))
             config, params = group_ensemble(group[:n], batch_size, cfg.seeds, CRRConfig())
             with c.rec.timing(b, f"ensemble batch {batch_size} at rung {rungs[k]}: {n} trials x {cfg.seeds} seeds, "
                                  f"{F} steps (after 10)") as t:
                 per_step = time_steps(CRR(config, data.inputs, member_params=params, precision=precision), data, F)
-            g["rungs"].append({"epoch": rungs[k], "expected_trials": round(expected, 3), "timed_trials": n,
-                               "s_per_step": round(per_step, 5), "s_per_trial_step": round(per_step / n, 5)})
+            steps_at[batch_size].append({"epoch": rungs[k], "timed_trials": n, "s_per_step": round(per_step, 5),
+                                         "s_per_trial_step": round(per_step / n, 5)})
     # Tuning workers (`tune_workers` processes, one torch thread each) run a generation each, side by
     # side: the same ensembles trained here in that many processes at once give the slowdown of a
     # step when the other core is busy too.
@@ -360,63 +376,70 @@ def stage_tuning(c: Ctx) -> None:
         pool = {"workers": W, "ensembles": pooled, "slowdown": round(slow, 3), "both_busy": round(both, 3),
                 "wall_s": round(tp["seconds"], 2)}
     n_gen = sum(g["trials"] for g in per_group)
-    # A generation's training: each rung's epochs, for each group the trials expected there at the
-    # per-trial step of the ensemble they form.
+    # The study's trials priced here: each trial's rungs at its batch size's per-trial step there, in
+    # generations of the profile's size in the order they were asked, which the workers take in turn
+    # as each gets free (a worker idles while the other ends a long generation: the makespan).
     rung_epochs = [rungs[0]] + [rungs[k] - rungs[k - 1] for k in range(1, len(rungs))]
-    gen_rung_s = [sum(g["rungs"][k]["s_per_trial_step"] * g["rungs"][k]["expected_trials"] for g in per_group)
-                  * rung_epochs[k] * cfg.steps_per_epoch for k in range(len(rungs))]
-    per_trial_train = sum(gen_rung_s) / n_gen
+
+    def trial_s(t: dict) -> float:
+        return sum(rung_epochs[k] * cfg.steps_per_epoch * steps_at[t["batch_size"]][k]["s_per_trial_step"]
+                   for k, r in enumerate(rungs) if r in t["rungs"])
+
+    study_trials = ref["trials"]
+    scale = cfg.trials / len(study_trials)  # a study of another size: its trials stand for the profile's
+    gens = [study_trials[i:i + cfg.generation] for i in range(0, len(study_trials), cfg.generation)]
+    gen_s = [sum(trial_s(t) for t in g) * scale for g in gens]
+    train_serial = sum(gen_s)
+    clocks = [0.0] * W
+    for x in gen_s:
+        clocks[clocks.index(min(clocks))] += x * slow
+    train_total = max(clocks)
     exp_epochs = epochs_per_trial(rungs, reach)
     textbook_epochs = epochs_per_trial(rungs, textbook_reach(rungs, eta))
     eval_sum = sum(g["eval_s"] for g in per_group)
     per_trial_rung_eval = eval_sum / n_gen
     exp_evals = sum(reach)
-    train_serial = cfg.trials * per_trial_train
-    # The workers take generations in turn: the busiest one runs this share of the trials.
-    loads = [0] * W
-    for k in range(int(np.ceil(cfg.trials / cfg.generation))):
-        loads[loads.index(min(loads))] += min(cfg.generation, cfg.trials - k * cfg.generation)
-    busiest = max(loads) / cfg.trials
-    train_total = train_serial * slow * busiest
     eval_total = cfg.trials * exp_evals * per_trial_rung_eval + pool_warmup
     timed = sum(t["seconds"] for t in b["timings"].values())
-    first = per_group and per_group[0]["rungs"][0]
+    by_size = {bs: sum(t["batch_size"] == bs for t in study_trials) for bs in steps_at}
+    epochs_by_size = {bs: sum(max(t["rungs"]) for t in study_trials if t["batch_size"] == bs) / max(1, n)
+                      for bs, n in by_size.items()}
     groups_str = ", ".join(f"{g['batch_size']}: {g['trials']} trials" for g in per_group)
-    reach_str = ", ".join(f"{r:.1%} at epoch {e}" for e, r in zip(rungs, reach))
-    rung_str = "; ".join(f"epochs {rungs[k - 1] if k else 0}-{rungs[k]}: {s(x)}" for k, x in enumerate(gen_rung_s))
+    reach_str = ", ".join(f"{r:.0%} at epoch {e}" for e, r in zip(rungs, reach))
+    size_str = ", ".join(f"{bs}: {n} trials, {epochs_by_size[bs]:.1f} epochs each" for bs, n in by_size.items())
+    step_str = "; ".join(f"{bs}: " + "/".join(f"{x['s_per_trial_step'] * 1e3:.1f}" for x in xs)
+                         for bs, xs in steps_at.items())
     how = (f"generation of {n_gen} trials (TPE seed 0) -> {len(per_group)} ensembles by batch size "
            f"({groups_str}), each run through models.tuning._run_group for {F} steps with its SUMO evaluation at "
            f"full size ({n_gen} trials x {cfg.seeds} seeds x {p.tune_eval_episodes} episodes = "
            f"{n_gen * cfg.seeds * p.tune_eval_episodes} episodes, {p.eval_workers} workers: {s(eval_sum)} -> "
-           f"{per_trial_rung_eval:.1f} s per trial-rung). Share of the trials reaching each rung, from a whole "
-           f"study ({ref['source']}): {reach_str}, so {exp_epochs:.1f} epochs per trial (the textbook 1/{eta} per "
-           f"rung would be {textbook_epochs:.1f}) and {exp_evals:.2f} rung evaluations. Each group's step timed "
-           f"({F} steps after 10) at each rung's size: its trials expected there, rounded to whole trials (e.g. "
-           f"batch {per_group[0]['batch_size']}: {first['s_per_trial_step'] * 1e3:.1f} ms per trial-step with "
-           f"{first['timed_trials']} trials, {per_group[0]['rungs'][-1]['s_per_trial_step'] * 1e3:.1f} ms with "
-           f"{per_group[0]['rungs'][-1]['timed_trials']}); a generation's training = sum over rungs and groups of "
-           f"expected trials x per-trial step x the rung's epochs x {cfg.steps_per_epoch} steps ({rung_str}) = "
-           f"{s(sum(gen_rung_s))} -> {per_trial_train:.1f} s per trial; {cfg.trials} trials x ({per_trial_train:.1f} s "
-           f"+ {exp_evals:.2f} x {per_trial_rung_eval:.1f} s) + the evaluator's start once ({s(pool_warmup)}, timed "
-           f"with {p.tune_eval_episodes} episodes of a 1-member model) = {s(train_serial)} training in one process + {s(eval_total)} "
-           f"evaluation. "
-           + (f"In {W} tuning workers (tune_workers; one generation each, side by side): the generation's ensembles "
-              f"trained in {W} processes at once took {slow:.2f}x their time alone (both busy "
-              f"{pool['both_busy']:.0%} of the time), and the busiest worker runs {max(loads)} of the "
-              f"{cfg.trials} trials (generations of {cfg.generation} taken in turn), so training = "
-              f"{s(train_serial)} x {slow:.2f} x {max(loads)}/{cfg.trials} = {s(train_total)}; evaluation counted as "
-              f"in one process (each worker's 2 SUMO workers share the same 2 cores). " if pool else "")
-           + f"Total {h(train_total + eval_total)}. Precision {precision} (models.hardware.default_precision() = "
-           f"{default_precision()}). Not counted: a worker idle while the other runs the last generation beyond "
-           "the busiest share, and generations of unequal cost (their batch sizes differ).")
+           f"{per_trial_rung_eval:.1f} s per trial-rung). The trials priced are a whole study's "
+           f"({ref['source']}, {len(study_trials)} finished): {reach_str} (the textbook 1/{eta} per rung: "
+           f"{textbook_epochs:.1f} epochs per trial, this study {exp_epochs:.1f}); by batch size {size_str}. "
+           f"Per-trial step at each rung's ensemble size (the generation's trials of that batch size expected "
+           f"there, whole trials, {F} steps timed after 10), ms at rungs {rungs}: {step_str}. Each trial = its "
+           f"rungs' epochs x {cfg.steps_per_epoch} steps x that step; the study's trials in generations of "
+           f"{cfg.generation} in the order asked: " + ", ".join(s(x) for x in gen_s)
+           + f" = {s(train_serial)} in one process"
+           + (f"; x {slow:.2f} in {W} tuning workers side by side (the generation's ensembles trained in {W} "
+              f"processes at once against alone, both busy {pool['both_busy']:.0%} of the time)" if pool else "")
+           + f", the workers taking generations in turn as each gets free: busiest {s(train_total)}"
+           + (f" (the other {s(min(clocks))}, idle the rest)" if W > 1 else "")
+           + f". Evaluation {cfg.trials} trials x {exp_evals:.2f} rung evaluations x {per_trial_rung_eval:.1f} s + "
+           f"the evaluator's start once ({s(pool_warmup)}, timed with {p.tune_eval_episodes} episodes of a "
+           f"1-member model) = {s(eval_total)}, counted as in one process (each worker's 2 SUMO workers share the "
+           f"same 2 cores). Total {h(train_total + eval_total)}. Precision {precision} "
+           f"(models.hardware.default_precision() = {default_precision()}). Not counted: later epochs slower than "
+           "the first timed, and trained policies' evaluations longer than a fresh one's.")
     c.rec.row("2_tuning", "2. tuning (Optuna, 100 trials)",
-              f"1 generation: {F} steps per ensemble at each rung's size + full first-rung evaluation", timed,
-              train_total + eval_total, how, b, groups=per_group, rungs=rungs, reach=reach, reach_source=ref["source"],
+              f"1 generation: {F} steps per ensemble at each rung's size + full first-rung evaluation; a whole "
+              f"study's {len(study_trials)} trials priced", timed, train_total + eval_total, how, b, groups=per_group,
+              steps_at=steps_at, rungs=rungs, reach=reach, study=ref["source"], trials_by_batch_size=by_size,
               expected_epochs_per_trial=exp_epochs, textbook_epochs_per_trial=textbook_epochs,
-              expected_rung_evals_per_trial=exp_evals, generation_rung_train_s=gen_rung_s,
+              expected_rung_evals_per_trial=exp_evals, generation_train_s=gen_s, worker_train_s=clocks,
               train_s=train_total, train_serial_s=train_serial, tune_workers=W, workers_pool=pool,
               eval_s=eval_total, precision=precision, default_precision=default_precision(),
-              generations=int(np.ceil(cfg.trials / cfg.generation)))
+              generations=len(gens))
 
 
 # ----------------------------------------------------------------------------------- 3: training
@@ -953,8 +976,10 @@ def main() -> int:
     ap.add_argument("--stages", default="1234567")
     ap.add_argument("--tune-steps", type=int, default=100, help="steps timed per tuning ensemble (of 2,000)")
     ap.add_argument("--tune-study", type=Path, default=None,
-                    help="journal of a whole paper-profile study whose rung reach the tuning row spends "
-                         "(default: REFERENCE_STUDY, the README's)")
+                    help="a whole paper-profile study (its journal, or a summary --save-tune-study wrote) whose "
+                         "trials the tuning row prices (default: paper_study_zen5.json beside this script)")
+    ap.add_argument("--save-tune-study", type=Path, default=None,
+                    help="write the summary of the study the tuning row priced (its finished trials) here")
     ap.add_argument("--crr-steps", type=int, default=1000)
     ap.add_argument("--bc-steps", type=int, default=1000)
     ap.add_argument("--bcq-steps", type=int, default=300)
