@@ -265,7 +265,7 @@ def study_summary(path: Path) -> dict:
 
 def study_reach(c: Ctx, rungs: list[int]) -> dict:
     """The study the tuning row spends (`--tune-study`, else `REFERENCE_STUDY`), with its share of the
-    finished trials reaching each rung, overall and by batch size."""
+    finished trials reaching each rung."""
     ref = study_summary(c.args.tune_study or REFERENCE_STUDY)
     if c.args.save_tune_study:
         c.args.save_tune_study.write_text(json.dumps(ref, indent=1) + "\n")
@@ -303,7 +303,6 @@ def stage_tuning(c: Ctx) -> None:
     rungs, eta = cfg.rungs(), cfg.reduction_factor
     ref = study_reach(c, rungs)
     reach = ref["reach"]
-    first_rung_steps = rungs[0] * cfg.steps_per_epoch
     precision = precision_for(CRR)
     data = training_split(c.ds)
     name = recipe.study_name(c.ds, p)
