@@ -61,8 +61,8 @@ def _study(root: DataRoot) -> optuna.Study:
         for epoch in range(2):
             trial.report(score - 1 + epoch, epoch)
             trial.set_user_attr(f"epoch{epoch}", [{"return": score, "ttc_mean": float("nan")}])
-        if trial.number == 2:
-            raise optuna.TrialPruned()
+            if trial.number == 2:  # pruned at its first evaluation
+                raise optuna.TrialPruned()
         return score
 
     study.optimize(objective, n_trials=3)

@@ -20,6 +20,7 @@ from pipelines.learning.recipe import training_code
 from pipelines.code_versions import code_fingerprint
 from pipelines.paths import DataRoot
 from warehouse.load import load_warehouse, schema_objects
+from models.tuning import rung_survival
 from warehouse.query import WarehouseError, canned, canned_queries, execute, run_query
 
 #: Student's t, 97.5 % quantile at one degree of freedom (two seeds).
@@ -120,6 +121,13 @@ def test_every_canned_query_runs(loaded):
     tuning = results["tuning_summary"].row(0, named=True)
     assert (tuning["trials"], tuning["complete"], tuning["pruned"]) == (3, 2, 1)
     assert tuning["best_trial"] == loaded["study"].best_trial.number and tuning["model_versions"] == "crr-v1"
+    # How the pruner spent the study's budget, as models.tuning.rung_survival counts it.
+    pruning, spent = results["tuning_pruning"], rung_survival(loaded["study"])
+    assert pruning["epoch"].to_list() == [r["epoch"] for r in spent["rungs"]] == [0, 1]
+    assert pruning["trials"].to_list() == [r["trials"] for r in spent["rungs"]] == [3, 2]
+    assert pruning["share"].to_list() == pytest.approx([r["share"] for r in spent["rungs"]], abs=1e-4)
+    assert pruning["of_previous"][1] == pytest.approx(spent["rungs"][1]["of_previous"], abs=1e-4)
+    assert pruning["epochs_per_trial"][0] == pytest.approx(spent["epochs_per_trial"], abs=1e-3)
     robust = results["robustness"]
     assert robust["fault"].to_list() == ["none", "v2v_loss"] and robust["fault_config"][1] is not None
     abl = results["ablations"].row(0, named=True)
