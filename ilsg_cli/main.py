@@ -282,17 +282,24 @@ def train(algo: str, steps: int | None, epochs: int | None, no_eval: bool, seeds
     click.echo(json.dumps(summary, indent=2))
 
 
-def _study_or_exit(root: DataRoot, name: str):
-    """A study of the data root by its name, and where it is; exit 1 when there is none."""
+def _existing_study(root: DataRoot, name: str):
+    """A study of the data root by its name, or None when there is none; and where it is (or would be)."""
     import optuna
 
     from pipelines.learning.studies import StudyStore
 
     store = StudyStore(root)
-    if not store.exists(name):
-        click.echo(f"no study {name!r} at {store.location(name)} (ilsg tune first)", err=True)
+    study = optuna.load_study(study_name=name, storage=store.storage(name)) if store.exists(name) else None
+    return study, store.location(name)
+
+
+def _study_or_exit(root: DataRoot, name: str):
+    """A study of the data root by its name, and where it is; exit 1 when there is none."""
+    study, location = _existing_study(root, name)
+    if study is None:
+        click.echo(f"no study {name!r} at {location} (ilsg tune first)", err=True)
         sys.exit(1)
-    return optuna.load_study(study_name=name, storage=store.storage(name)), store.location(name)
+    return study, location
 
 
 @cli.command()
@@ -304,11 +311,8 @@ def _study_or_exit(root: DataRoot, name: str):
 def tune(trials: int | None, study_name: str, workers: int | None) -> None:
     """Tune CRR with Optuna on the lake's MDP dataset; the study resumes from $ILSG_HOME/optuna/NAME.journal,
     or from the PostgreSQL database of ILSG_POSTGRES_URL."""
-    import optuna
-
     from models.tuning import FINISHED, rung_survival
     from pipelines.learning.recipe import study_path, tune_crr
-    from pipelines.learning.studies import StudyStore
     from pipelines.learning.workers import WorkerFailed, trials_by_worker
     from pipelines.writer_lock import DataRootBusy
 
@@ -317,11 +321,8 @@ def tune(trials: int | None, study_name: str, workers: int | None) -> None:
     wanted = trials or prof.tune_trials
     bar, update = _progress_bar(f"tune {study_name}")
     bar.unit = "trial"
-    store, held = StudyStore(root), 0  # a resumed study's bar starts at the trials it already holds
-    if store.exists(study_name):
-        held = len(optuna.load_study(study_name=study_name, storage=store.storage(study_name))
-                   .get_trials(deepcopy=False, states=FINISHED))
-    update(held, wanted)
+    held, _ = _existing_study(root, study_name)  # a resumed study's bar starts at the trials it holds
+    update(len(held.get_trials(deepcopy=False, states=FINISHED)) if held else 0, wanted)
 
     def progress(study, trial) -> None:
         """The study's finished trials (resumed ones and every worker's), the pruned among them, the best value."""
@@ -342,13 +343,14 @@ def tune(trials: int | None, study_name: str, workers: int | None) -> None:
         bar.close()
     states = [t.state.name for t in study.trials]
     best = study.best_trial if "COMPLETE" in states else None
+    spent = rung_survival(study)
     # Other workers (other machines) may still run the study's last trials: this one's part is done.
     click.echo(json.dumps({"study": study_name, "storage": str(study_path(root, study_name)),
-                           "trials": len(study.trials), "finished": sum(s in ("COMPLETE", "PRUNED") for s in states),
+                           "trials": len(study.trials), "finished": spent["finished"],
                            "running_elsewhere": states.count("RUNNING"),
                            "best_value": best and best.value, "best_params": best and best.params,
                            "best_trial": best and best.number, "workers": trials_by_worker(study),
-                           "pruning": rung_survival(study)}, indent=2))
+                           "pruning": spent}, indent=2))
     if best is None and "RUNNING" not in states:
         click.echo(f"ilsg tune: study {study_name} has no completed trial", err=True)
         sys.exit(1)

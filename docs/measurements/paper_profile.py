@@ -72,6 +72,7 @@ class Recorder:
     def __init__(self, out: Path):
         self.out = out
         self.data: dict = {"rows": {}, "errors": {}}
+        self.written: list[str] = []  # the rows this run measured
 
     def save(self) -> None:
         self.out.parent.mkdir(parents=True, exist_ok=True)
@@ -101,6 +102,7 @@ class Recorder:
                                   "extrapolated_s": round(extrapolated_s, 1),
                                   "extrapolated_h": round(extrapolated_s / H, 3), "how": how,
                                   "timings": bucket.get("timings", {}), "details": details}
+        self.written.append(key)
         print(f"  => {stage}: timed {timed_s:.1f} s -> {extrapolated_s / H:.2f} h", flush=True)
         self.save()
 
@@ -264,15 +266,14 @@ def study_summary(path: Path) -> dict:
 
 
 def study_reach(c: Ctx, rungs: list[int]) -> dict:
-    """The study the tuning row spends (`--tune-study`, else `REFERENCE_STUDY`), with its share of the
-    finished trials reaching each rung."""
+    """The study the tuning row spends (`--tune-study`, else `REFERENCE_STUDY`), refused when its
+    schedule is not this profile's."""
     ref = study_summary(c.args.tune_study or REFERENCE_STUDY)
     if c.args.save_tune_study:
         c.args.save_tune_study.write_text(json.dumps(ref, indent=1) + "\n")
-    trials = ref["trials"]
-    if any(set(t["rungs"]) - set(rungs) for t in trials):
-        raise SystemExit(f"the study's trials were evaluated at other rungs than this profile's {rungs}")
-    ref["reach"] = [sum(r in t["rungs"] for t in trials) / len(trials) for r in rungs]
+    if [r["epoch"] for r in ref["pruning"]["rungs"]] != rungs:
+        raise SystemExit(f"the study's rungs {[r['epoch'] for r in ref['pruning']['rungs']]} are not this "
+                         f"profile's {rungs}")
     return ref
 
 
@@ -285,7 +286,6 @@ def time_steps(model, data, steps: int, warm: int = 10) -> float:
 
 
 def stage_tuning(c: Ctx) -> None:
-    import numpy as np
     import optuna
 
     from models.hardware import default_precision, precision_for
@@ -302,7 +302,7 @@ def stage_tuning(c: Ctx) -> None:
                        min_epochs=p.tune_min_epochs, reduction_factor=p.tune_reduction_factor)
     rungs, eta = cfg.rungs(), cfg.reduction_factor
     ref = study_reach(c, rungs)
-    reach = ref["reach"]
+    reach = [r["share"] for r in ref["pruning"]["rungs"]]  # models.tuning.rung_survival's
     precision = precision_for(CRR)
     data = training_split(c.ds)
     name = recipe.study_name(c.ds, p)
@@ -393,7 +393,7 @@ def stage_tuning(c: Ctx) -> None:
     for x in gen_s:
         clocks[clocks.index(min(clocks))] += x * slow
     train_total = max(clocks)
-    exp_epochs = epochs_per_trial(rungs, reach)
+    exp_epochs = ref["pruning"]["epochs_per_trial"]
     textbook_epochs = epochs_per_trial(rungs, textbook_reach(rungs, eta))
     eval_sum = sum(g["eval_s"] for g in per_group)
     per_trial_rung_eval = eval_sum / n_gen
@@ -1051,8 +1051,7 @@ def main() -> int:
         rec.data["measurement_wall_s"] = round(time.perf_counter() - t_start, 1)
         rec.data["machine"]["load_at_end"] = machine_load()
     else:
-        rec.data["remeasured"][-1].update(finished_utc=finished, rows=[k for k in rec.data["rows"]
-                                                                       if rec.data["rows"][k].get("measured_utc", "") >= now["started_utc"]],
+        rec.data["remeasured"][-1].update(finished_utc=finished, rows=rec.written,
                                           measurement_wall_s=round(time.perf_counter() - t_start, 1))
     rows = rec.data["rows"]
     rec.data["end_to_end_h"] = round(sum(r["extrapolated_s"] for r in rows.values()) / H, 2)

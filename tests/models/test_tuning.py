@@ -81,8 +81,8 @@ def test_a_generation_is_one_ensemble_whose_trials_score_as_their_lone_runs(tmp_
     assert study.user_attrs["schedule"]["rungs"] == [1, 3] and study.user_attrs["schedule"]["seeds_per_trial"] == 2
     done = [t for t in study.trials if t.state == optuna.trial.TrialState.COMPLETE]
     assert done
-    # How the pruner spent the budget: every trial at rung 1, the completed ones at rung 3, and the
-    # epochs a trial trained on average; Optuna's halving kept more than the textbook's 1/3 of 4.
+    # How the pruner spent the budget: every trial at rung 1, the completed ones at rung 3, the epochs
+    # a trial trained on average, and what 1/3 going on at each rung would have spent.
     spent = rung_survival(study)
     assert [r["trials"] for r in spent["rungs"]] == [4, len(done)] and spent["finished"] == 4
     assert spent["rungs"][1]["share"] == spent["rungs"][1]["of_previous"] == len(done) / 4
