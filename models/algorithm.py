@@ -25,6 +25,17 @@ from models.optim import MemberAdam
 #: Set when the first model is built, not at import.
 TORCH_THREADS = int(os.environ.get("ILSG_TORCH_THREADS", "1"))
 
+
+def training_machine() -> dict:
+    """`models.hardware.machine()` as a training runs on it: with the torch threads every model
+    trains with (TORCH_THREADS, set when one is built), not those of the process asking. A fresh
+    process (a Dagster step under the multiprocess executor, a model registered from a worker's
+    result) has the cores' count until it builds a model, so a card written or looked up there
+    would otherwise name threads no training ran with, and `Registry.find_trained` would miss."""
+    from models.hardware import machine
+
+    return {**machine(), "threads": TORCH_THREADS}
+
 #: Version of the checkpoint layout written by `save`; `load` reads it and the older ones below.
 #: 2: the network input (`models.inputs.NetworkInput`: support, gap encoding, normalisation);
 #: 1: features, mean and std only (loads unguarded, reading dd raw, as it was trained).

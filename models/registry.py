@@ -36,9 +36,9 @@ ALIASES = ("champion", "challenger")
 _VERSION = re.compile(r"^(?P<algo>[a-z0-9]+)-v(?P<n>\d+)$")
 
 
-#: What of `models.hardware.machine()` decides a training's numbers: the CPU (its name, and its
+#: What of `models.algorithm.training_machine()` decides a training's numbers: the CPU (its name, and its
 #: family and model numbers, which tell a Zen 4 from a Zen 5 that share the name and the units), its
-#: bf16 unit and vector width (which kernels run), torch's threads and version.
+#: bf16 unit and vector width (which kernels run), torch's threads (those training runs with) and version.
 #: `Registry.find_trained` reuses a version only from a machine that agrees on all of them.
 DETERMINISM_KEYS = ("cpu", "cpu_family", "cpu_model_number", "bf16_unit", "cpu_capability", "threads", "torch")
 
@@ -123,14 +123,14 @@ class Registry:
         """The oldest version trained to exactly this spec — algorithm, dataset (what it was built from
         and the rows it holds), hyperparameters (the seeds among them), gradient steps, precision, the
         code that trained it and a machine whose kernels give the same numbers (`DETERMINISM_KEYS`
-        of `models.hardware.machine`) — whose checkpoint is here and intact; None if there is none.
+        of `models.algorithm.training_machine`) — whose checkpoint is here and intact; None if there is none.
         Training is deterministic per seed on such a machine, so training the spec again would give
         these weights (which `register` would return as this version), only hours later. A card
         without `training_code` or the dataset's content hash (older) never matches."""
-        from models.hardware import machine
+        from models.algorithm import training_machine
 
         wanted = json.loads(json.dumps(hyperparameters))  # as a card holds them
-        here = {k: machine()[k] for k in DETERMINISM_KEYS}
+        here = {k: training_machine()[k] for k in DETERMINISM_KEYS}
         for c in self.list():
             if (c["algorithm"] == algorithm and c.get("dataset_id") == dataset_id and dataset_content is not None
                     and c.get("dataset_content") == dataset_content and c["hyperparameters"] == wanted
@@ -157,14 +157,14 @@ class Registry:
 
     def _write_card(self, version: str, model, digest: str, dataset_manifest: dict, history, profile, evaluation,
                     optuna, evaluation_curve, training=None, training_code=None) -> dict:
-        from models.hardware import machine  # torch; reading the registry does not need it
+        from models.algorithm import training_machine  # torch; reading the registry does not need it
 
         card = {
             "format_version": CARD_FORMAT_VERSION, "version": version, "algorithm": model.name,
             "sha256": digest, "checkpoint": f"checkpoints/{digest}.pt",
             "created_utc": datetime.now(timezone.utc).isoformat(timespec="seconds"),
             "hyperparameters": model.config.as_dict(), "seeds": list(model.config.seeds),
-            "precision": model.precision, "machine": machine(), "state_features": list(model.features),
+            "precision": model.precision, "machine": training_machine(), "state_features": list(model.features),
             "network_input": model.inputs.as_dict(), "support": model.inputs.support,
             "control_zone": dataset_manifest.get("control_zone"),
             "normalisation": {"columns": list(model.inputs.columns), "mean": list(model.inputs.mean),

@@ -11,7 +11,9 @@ from pathlib import Path
 import numpy as np
 import polars as pl
 import pytest
+import torch
 
+from models.algorithm import TORCH_THREADS
 from models.registry import Registry
 from pipelines.drops.dataset import build_dataset
 from pipelines.drops.ingest import read_drop
@@ -215,6 +217,16 @@ def test_a_variant_already_trained_to_its_spec_is_that_version_and_is_not_traine
                 hyperparameters=champion["hyperparameters"], steps=20, precision=champion["precision"],
                 training_code=champion["training_code"])
     assert registry.find_trained("crr", **spec)["version"] == champion["version"]
+    # Nor do the asking process's own torch threads: a fresh process (a Dagster step under the
+    # multiprocess executor) has the cores' count until it builds an algorithm, and every training
+    # runs with TORCH_THREADS, which the card records.
+    assert champion["machine"]["threads"] == TORCH_THREADS
+    before = torch.get_num_threads()
+    torch.set_num_threads(TORCH_THREADS + 1)
+    try:
+        assert registry.find_trained("crr", **spec)["version"] == champion["version"]
+    finally:
+        torch.set_num_threads(before)
     assert registry.find_trained("crr", **{**spec, "training_code": "0" * 16}) is None
     assert registry.find_trained("crr", **{**spec, "precision": "fp64"}) is None
     # The same id, other rows (transitions rebuilt by other code from the same files): trained anew.
