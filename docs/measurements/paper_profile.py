@@ -7,7 +7,9 @@ out in the output.
 
 writes the JSON and, beside it, the Markdown table (`paper_profile.md`). `--into EARLIER.json
 --stages 12` re-measures some rows into an earlier run's file (the same CPU only; the file then says
-which rows were re-measured, when and on which code). Everything is produced
+which rows were re-measured, when and on which code); `--stages 6 --home H --reuse-home --keep --crr
+crr-v1` times the retraining rows alone, with the hyperparameters of a CRR already registered in H
+(what `whole_variants.py` then runs whole, to check them). Everything is produced
 under a scratch data root (`--home`, default /tmp/ilsg_paper_measure, emptied first), never the
 checkout's `.ilsg/`. Nothing in the project is changed: the few timers below wrap methods of the
 project's classes inside this process only (`Meter`), so that e.g. the gradient steps and the SUMO
@@ -218,6 +220,39 @@ def load_dataset(c: Ctx) -> None:
     from pipelines.drops.dataset import read_dataset
 
     c.ds = read_dataset(c.root)
+
+
+@contextmanager
+def captured_fits():
+    """Each ensemble's fit as its worker timed it (`ensemble_pool.TrainedEnsemble.timing`, with its
+    member count), as `train_ensembles` returns them, into the list this yields: the cards cannot
+    say (E4's variants that reuse a built dataset train to the same weights, and the registry gives
+    them one version). The one seam, inside this process only."""
+    from pipelines.learning import ensemble_pool
+
+    fits, real = [], ensemble_pool.train_ensembles
+
+    def capture(*a, **k):
+        out = real(*a, **k)
+        fits.extend({**t.timing(), "members": t.model.members} for t in out)
+        return out
+
+    ensemble_pool.train_ensembles = capture
+    try:
+        yield fits
+    finally:
+        ensemble_pool.train_ensembles = real
+
+
+def untimed_members(fits: list[dict], members: int, root, other: str) -> None:
+    """Refuse a retraining whose members were not all trained here: in a reused data root the
+    registry may hold some already (`Registry.find_trained` returns their versions untrained), and
+    their steps cannot be timed."""
+    trained = sum(g["members"] for g in fits)
+    if trained < members:
+        raise RuntimeError(f"{members - trained} of the {members} members were already trained in {root.home} "
+                           f"(`Registry.find_trained` reused their versions), so their steps cannot be timed: "
+                           f"measure in a fresh --home, or with another {other}")
 
 
 def both_busy(timings: list[dict]) -> tuple[float, float]:
@@ -723,12 +758,13 @@ def stage_variants(c: Ctx) -> None:
     from pipelines.experiments.e3_ablations import ABLATIONS
     from pipelines.experiments.e4_reward_weights import weight_grid
     from pipelines.experiments.variants import _raw_drops
-    from pipelines.learning import ensemble_pool, recipe
+    from pipelines.learning import recipe
 
     p = c.profile
     crr = c.versions.get("crr")
     if crr is None:
-        raise RuntimeError("stage 6 needs the CRR version registered in stage 3 (the champion's hyperparameters)")
+        raise RuntimeError("stage 6 needs the CRR version registered in stage 3, or --crr VERSION "
+                           "(the champion's hyperparameters)")
     inputs = Inputs(c.root, p, c.ds, crr)
     champion = Registry(c.root).card(crr)
     params = {k: v for k, v in champion["hyperparameters"].items() if k not in ("seeds", "device")}
@@ -772,24 +808,11 @@ def stage_variants(c: Ctx) -> None:
                     write_dataset(c.root, datasets[name], variant_table(name))
                 build_s.append(tb["seconds"])
             members = len(variants) * p.train_seeds
-            # Each ensemble's fit, timed in its worker (`ensemble_pool.TrainedEnsemble.timing`), as
-            # `train_ensembles` returns them (the cards cannot say: E4's variants that reuse a built
-            # dataset train to the same weights, and the registry gives them one version).
-            ensembles, real = [], ensemble_pool.train_ensembles
-
-            def capture(*a, **k):
-                out = real(*a, **k)
-                ensembles.extend({**t_.timing(), "members": t_.model.members} for t_ in out)
-                return out
-
-            ensemble_pool.train_ensembles = capture
-            try:
-                with c.rec.timing(b, f"offline_variants: {len(variants)} variants x {p.train_seeds} seeds = {members} "
-                                     f"members, {steps} steps in {p.train_workers} worker processes, then "
-                                     f"{len(variants)} registrations") as t:
-                    cards = recipe.offline_variants(c.root, p, datasets, params=params, steps=steps)
-            finally:
-                ensemble_pool.train_ensembles = real
+            with captured_fits() as ensembles, c.rec.timing(
+                    b, f"offline_variants: {len(variants)} variants x {p.train_seeds} seeds = {members} members, "
+                       f"{steps} steps in {p.train_workers} worker processes, then {len(variants)} registrations") as t:
+                cards = recipe.offline_variants(c.root, p, datasets, params=params, steps=steps)
+            untimed_members(ensembles, members, c.root, "--e3-steps / --e4-steps")
         except Exception as e:  # noqa: BLE001
             c.rec.error(key, e)
             continue
@@ -990,6 +1013,9 @@ def main() -> int:
     ap.add_argument("--e4-steps", type=int, default=60)
     ap.add_argument("--e4-builds", type=int, default=2, help="E4 variant datasets actually built (the rest reuse them)")
     ap.add_argument("--keep", action="store_true", help="keep the scratch data root afterwards")
+    ap.add_argument("--crr", default=None, metavar="VERSION",
+                    help="a CRR registered in --home (with --reuse-home --keep) that stage 6 takes the champion's "
+                         "hyperparameters from when stage 3 is not run")
     ap.add_argument("--into", type=Path, default=None,
                     help="an earlier run's JSON (this CPU's): the stages run now replace its rows, into --out")
     ap.add_argument("--override", action="append", default=[], metavar="FIELD=VALUE",
@@ -1036,6 +1062,8 @@ def main() -> int:
         rec.data.setdefault("remeasured", []).append(now)
     rec.save()
     c = Ctx(rec, DataRoot.resolve(args.home), profile, args, Meter())
+    if args.crr:
+        c.versions["crr"] = args.crr
     for key in args.stages:
         fn = STAGES[key]
         print(f"stage {key}: {fn.__name__} (load {os.getloadavg()[0]:.1f})", flush=True)
