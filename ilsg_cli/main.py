@@ -321,8 +321,8 @@ def tune(trials: int | None, study_name: str, workers: int | None) -> None:
     wanted = trials or prof.tune_trials
     bar, update = _progress_bar(f"tune {study_name}")
     bar.unit = "trial"
-    held, _ = _existing_study(root, study_name)  # a resumed study's bar starts at the trials it holds
-    update(len(held.get_trials(deepcopy=False, states=FINISHED)) if held else 0, wanted)
+    resumed, _ = _existing_study(root, study_name)  # a resumed study's bar starts at the trials it holds
+    update(len(resumed.get_trials(deepcopy=False, states=FINISHED)) if resumed else 0, wanted)
 
     def progress(study, trial) -> None:
         """The study's finished trials (resumed ones and every worker's), the pruned among them, the best value."""

@@ -36,6 +36,7 @@ def training_machine() -> dict:
 
     return {**machine(), "threads": TORCH_THREADS}
 
+
 #: Version of the checkpoint layout written by `save`; `load` reads it and the older ones below.
 #: 2: the network input (`models.inputs.NetworkInput`: support, gap encoding, normalisation);
 #: 1: features, mean and std only (loads unguarded, reading dd raw, as it was trained).

@@ -754,10 +754,9 @@ def stage_variants(c: Ctx) -> None:
     from models.registry import Registry
     from pipelines.drops.dataset import build_dataset, variant_table, write_dataset
     from pipelines.drops.mdp import build_transitions
+    from pipelines.experiments import e3_ablations, e4_reward_weights
     from pipelines.experiments.common import Inputs
-    from pipelines.experiments.e3_ablations import ABLATIONS
-    from pipelines.experiments.e4_reward_weights import weight_grid
-    from pipelines.experiments.variants import _raw_drops
+    from pipelines.experiments.variants import _raw_drops, has_champions_mdp
     from pipelines.learning import recipe
 
     p = c.profile
@@ -774,20 +773,17 @@ def stage_variants(c: Ctx) -> None:
     with c.rec.timing(b0, "variants._raw_drops (read the raw lake once)"):
         raw = _raw_drops(inputs)
     raw_s = b0["timings"]["variants._raw_drops (read the raw lake once)"]["seconds"]
-    e3 = {v: {"mdp_variant": v, "w1": base_cfg.reward.w1, "w2": base_cfg.reward.w2, "w3": base_cfg.reward.w3}
-          for v in ABLATIONS}
-    e4 = {name: {"mdp_variant": "full", **w} for name, w in weight_grid(p).items()}
+    e3, e4 = e3_ablations.retrained_variants(inputs), e4_reward_weights.retrained_variants(inputs)
     # The variants the run does not train: on this profile the variants train as long as the
     # champion (ablation_train_steps = train_steps) with its hyperparameters and seeds, so the one
     # with the champion's own MDP (E3's full model, E4's cell (1, 1)) is the champion's version
     # (`Registry.find_trained`); here, at a fraction of the steps, it would not be found, so it is
     # left out rather than timed.
-    base_w = (base_cfg.reward.w1, base_cfg.reward.w2, base_cfg.reward.w3)
     same_spec = p.ablation_train_steps == p.train_steps
-    reused = {n for group in (e3, e4) for n, v in group.items()
-              if same_spec and v["mdp_variant"] == "full" and (v["w1"], v["w2"], v["w3"]) == base_w}
-    e3 = {n: v for n, v in e3.items() if n not in reused}
-    e4 = {n: v for n, v in e4.items() if n not in reused}
+    reused = {key: sorted(n for n, v in group.items() if same_spec and has_champions_mdp(inputs, v))
+              for key, group in (("6_e3", e3), ("6_e4", e4))}
+    e3 = {n: v for n, v in e3.items() if n not in reused["6_e3"]}
+    e4 = {n: v for n, v in e4.items() if n not in reused["6_e4"]}
     for key, title, variants, steps, builds in (("6_e3", f"6. E3 retraining ({len(e3)} ablations)", e3, c.args.e3_steps,
                                                  len(e3)),
                                                 ("6_e4", "6. E4 retraining (reward grid)", e4, c.args.e4_steps,
@@ -843,8 +839,8 @@ def stage_variants(c: Ctx) -> None:
                f"{seed_rate:.0f} seed-steps/s together) -> the busiest {per_step:.3f} s/step x "
                f"{p.ablation_train_steps:,} = {h(train_total)}; worker start, transfers and {len(variants)} "
                f"registrations {s(other)}; total {h(total)} (its SUMO episodes are in stage 5)"
-               + (f"; not trained: {', '.join(sorted(reused & set(ABLATIONS) if key == '6_e3' else reused - set(ABLATIONS)))}"
-                  ", the champion's own training (`Registry.find_trained`)" if reused else "") + ".")
+               + (f"; not trained: {', '.join(reused[key])}, the champion's own training (`Registry.find_trained`)"
+                  if reused[key] else "") + ".")
         c.rec.row(key, title, f"{steps} steps x {members} members in {len(per_worker)} workers + {len(build_s)} "
                               f"dataset builds", timed, total, how, b,
                   members=members, s_per_step=per_step, worker_s_per_step=list(worker_s_per_step.values()),

@@ -41,14 +41,14 @@ def main() -> int:
     from models.hardware import machine
     from models.registry import Registry
     from pipelines.drops.dataset import read_dataset
-    from pipelines.experiments import variants as V
+    from pipelines.experiments import e3_ablations, e4_reward_weights, variants as V
     from pipelines.experiments.common import Inputs
-    from pipelines.experiments.e3_ablations import ABLATIONS
-    from pipelines.experiments.e4_reward_weights import weight_grid
     from pipelines.paths import DataRoot, code_version
     from pipelines.profiles import get_profile
 
-    root = DataRoot.resolve(Path(os.environ["ILSG_HOME"]))
+    if not os.environ.get("ILSG_HOME"):
+        ap.error("set ILSG_HOME to the data root that holds the dataset and --champion")
+    root = DataRoot.resolve(os.environ["ILSG_HOME"])
     p = get_profile(args.profile)
     ds = read_dataset(root)
     Registry(root).card(args.champion)  # fails early, naming the version, when it is not there
@@ -58,14 +58,12 @@ def main() -> int:
         print(f"{time.perf_counter() - t0:8.1f} s  {msg}", flush=True)
 
     inputs = Inputs(root, p, ds, args.champion, log=log)
-    base = inputs.mdp.reward
-    if args.experiment == "e3":
-        variants = {v: {"mdp_variant": v, "w1": base.w1, "w2": base.w2, "w3": base.w3} for v in ABLATIONS}
-    else:
-        variants = {n: {"mdp_variant": "full", **w} for n, w in weight_grid(p).items()}
-    left_out = [n for n, v in variants.items()
-                if v["mdp_variant"] == "full" and (v["w1"], v["w2"], v["w3"]) == (base.w1, base.w2, base.w3)]
+    variants = {"e3": e3_ablations, "e4": e4_reward_weights}[args.experiment].retrained_variants(inputs)
+    left_out = [n for n, v in variants.items() if V.has_champions_mdp(inputs, v)]
     variants = {n: v for n, v in variants.items() if n not in left_out}
+    if not variants:
+        ap.error(f"{args.experiment} on the {p.name} profile has no variant but the champion's own MDP "
+                 f"({', '.join(left_out)}): nothing to retrain")
 
     started = datetime.now(timezone.utc).isoformat(timespec="seconds")
     parts = {}

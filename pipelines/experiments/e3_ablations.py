@@ -22,10 +22,13 @@ ABLATIONS = VARIANTS
 ABLATION_LABELS = {"full": "Full", "relvel_minus": "RelVel−", "spat_minus": "SPaT−",
                    "jerk_minus": "Jerk−", "slowpen_minus": "SlowPen−"}
 
-def run(inputs: Inputs) -> Outcome:
+def retrained_variants(inputs: Inputs) -> dict[str, dict]:
+    """The CRRs E3 retrains: one per ablated MDP, each with the dataset's reward weights."""
     base = inputs.mdp.reward
-    variants = {v: {"mdp_variant": v, "w1": base.w1, "w2": base.w2, "w3": base.w3} for v in ABLATIONS}
-    return run_variants(inputs, NAME, variants)
+    return {v: {"mdp_variant": v, "w1": base.w1, "w2": base.w2, "w3": base.w3} for v in ABLATIONS}
+
+def run(inputs: Inputs) -> Outcome:
+    return run_variants(inputs, NAME, retrained_variants(inputs))
 
 def report(exp_dir: Path, out_dir: Path, report_dir: Path | None = None) -> Section:
     """E3, ablations (paper §5.4.1): box plots of TTC, jerk and headway per retrained variant (Fig. 10)."""

@@ -28,9 +28,12 @@ def weight_grid(profile: Profile) -> dict[str, dict[str, float]]:
     return {f"weight1={a:g},weight2={b:g}": {"weight1": a, "weight2": b, **paper_weights(a, b)}
             for a in profile.reward_weights for b in profile.reward_weights}
 
+def retrained_variants(inputs: Inputs) -> dict[str, dict]:
+    """The CRRs E4 retrains: one per weight cell, on the full MDP."""
+    return {name: {"mdp_variant": "full", **w} for name, w in weight_grid(inputs.profile).items()}
+
 def run(inputs: Inputs) -> Outcome:
-    variants = {name: {"mdp_variant": "full", **w} for name, w in weight_grid(inputs.profile).items()}
-    return run_variants(inputs, NAME, variants)
+    return run_variants(inputs, NAME, retrained_variants(inputs))
 
 def report(exp_dir: Path, out_dir: Path, report_dir: Path | None = None) -> Section:
     """E4, reward weights (paper §5.4.1): heat maps of TTC and jerk over weight1 × weight2 (Fig. 11)."""

@@ -30,6 +30,15 @@ def _raw_drops(inputs: Inputs) -> dict[str, tuple]:
     return out
 
 
+def has_champions_mdp(inputs: Inputs, variant: dict) -> bool:
+    """Whether a variant is trained on the champion's own MDP (E3's full model, E4's cell (1, 1)):
+    where the variants train as long as the champion, `Registry.find_trained` finds it as the
+    champion's own training."""
+    base = inputs.mdp.reward
+    return variant["mdp_variant"] == "full" and (variant["w1"], variant["w2"], variant["w3"]) == (base.w1, base.w2,
+                                                                                                 base.w3)
+
+
 def retrain(inputs: Inputs, variants: dict[str, dict]) -> dict[str, dict]:
     """One CRR per variant (name → {mdp_variant, w1, w2, w3, …}), trained as ensembles of variants
     (`recipe.offline_variants`: each variant's members read its own features and reward); returns

@@ -16,11 +16,11 @@ from click.testing import CliRunner
 from ilsg_assets.defs.resources import IlsgResource
 from ilsg_assets.defs.warehouse.assets import UPSTREAM, warehouse
 from ilsg_cli.main import cli
+from models.tuning import rung_survival
 from pipelines.learning.recipe import training_code
 from pipelines.code_versions import code_fingerprint
 from pipelines.paths import DataRoot
 from warehouse.load import load_warehouse, schema_objects
-from models.tuning import rung_survival
 from warehouse.query import WarehouseError, canned, canned_queries, execute, run_query
 
 #: Student's t, 97.5 % quantile at one degree of freedom (two seeds).
