@@ -19,7 +19,7 @@ from models.hardware import precision_for
 from models.crr import CRR, CRRConfig
 from models.data import from_transitions, network_input, training_split, with_rewards
 from models.registry import Registry
-from models.training import TrainingRun, train_offline, train_online_run
+from models.training import TrainingRun, epoch_sizes, train_offline, train_online_run
 from pipelines import features as F
 from pipelines.code_versions import module_code_version
 from pipelines.drops.dataset import Dataset
@@ -219,6 +219,10 @@ def study_lineage(study, name: str, storage: str) -> dict:
 #: seed-steps/s: 16 → 178, 25 → 210, 40 → 180, 80 → 150; `ilsg bench train --seeds N`), so E4's 16
 #: cells × 5 seeds train as four ensembles of 20 (README "Benchmarks", the paper profile).
 VARIANT_ENSEMBLE_MEMBERS = 25
+#: Times a variant ensemble reports its steps while it trains (E4's ensembles train for about an
+#: hour each on the paper profile). Its steps are that many chunks (`train_offline`'s epochs, no
+#: curve), which trains as one run would (`Algorithm.fit`'s batch stream goes on across calls).
+VARIANT_PROGRESS_REPORTS = 10
 
 
 def variant_groups(names: list[str], seeds: tuple[int, ...], max_members: int = VARIANT_ENSEMBLE_MEMBERS,
@@ -252,7 +256,8 @@ def offline_variants(root: DataRoot, profile: Profile, datasets: dict[str, Datas
     their reward, so each variant's members read their own features (`member_inputs`) and their own
     reward (`member_rewards`) from the widest one's tensors — exactly what training on the variant's
     own dataset would do (tests/models/test_member_ensembles). Each variant is registered as its own
-    version with its own dataset; `progress(k, n, [])` as the k-th of n ensembles ends. A variant
+    version with its own dataset; `progress(k, n, [])` as the k-th of n ensembles ends, and `log`
+    hears each ensemble's steps as it trains (`VARIANT_PROGRESS_REPORTS` times). A variant
     already trained to the same spec (`Registry.find_trained`: its dataset, hyperparameters, seeds,
     steps, precision and training code) is that version, not trained again: E4's weight cell (1, 1)
     is E3's full model, and on the paper profile both are the champion's own training; its card
@@ -300,7 +305,7 @@ def offline_variants(root: DataRoot, profile: Profile, datasets: dict[str, Datas
     for group in groups:
         members = [(k, s) for k, (_, own) in enumerate(group) for s in own]
         job = EnsembleJob("crr", CRRConfig(seeds=tuple(s for _, s in members), **(params or {})), base.inputs,
-                          precision, steps,
+                          precision, steps, epochs=VARIANT_PROGRESS_REPORTS,
                           member_inputs=tuple(base.inputs.subset(encodings[group[k][0]].features) for k, _ in members),
                           member_rewards=tuple(k for k, _ in members))
         jobs.append((job, with_rewards(base, [train[n]["r"].to_numpy() for n, _ in group])))
@@ -311,7 +316,12 @@ def offline_variants(root: DataRoot, profile: Profile, datasets: dict[str, Datas
         if progress:
             progress(len(finished), len(jobs), [])
 
-    trained = train_ensembles(jobs, workers, done)
+    def stepped(i: int, epoch: int, epochs: int, rows: list[dict]) -> None:
+        if epoch < epochs:  # the last one is `done`'s
+            say(f"ensemble {i + 1} of {len(jobs)} ({len(jobs[i][0].config.seeds)} members): "
+                f"{sum(epoch_sizes(steps, epochs)[:epoch]):,} of {steps:,} steps")
+
+    trained = train_ensembles(jobs, workers, done, stepped)
     pieces: dict[str, list[tuple[int, CRR]]] = {n: [] for n in names}  # variant → (ensemble, its members there)
     for i, (group, ensemble) in enumerate(zip(groups, trained)):
         start = 0

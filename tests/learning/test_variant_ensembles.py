@@ -201,6 +201,9 @@ def test_a_variant_already_trained_to_its_spec_is_that_version_and_is_not_traine
     assert [w["variants"] for w in cards["spat_minus"]["training"]["ensembles"]] == [["spat_minus", "efficiency_x2"]]
     assert any(f"as {champion['version']}" in line and "not trained again" in line for line in lines)
     assert any("training 2 variant(s), 4 members" in line for line in lines)
+    # Its steps as it trains, in VARIANT_PROGRESS_REPORTS chunks (the last one is `progress`'s).
+    assert [line for line in lines if line.startswith("ensemble ")] == [
+        f"ensemble 1 of 1 (4 members): {k:,} of 20 steps" for k in range(2, 20, 2)]
     # The same call again trains nothing: every version is already there.
     ends.clear()
     again = offline_variants(root, profile, some, params=PARAMS, steps=20, seeds=(0, 1),
