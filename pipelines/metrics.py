@@ -83,6 +83,12 @@ SHARES = ("reached_line_share", "stopped_share", "travel_time_censored_share", "
           *[f"near_miss_{k}{s}" for k in NEAR_MISS_S for s in ("", "_all_steps")],
           "ttc_cap_share", "time_headway_cap_share", "emergency_braking_share")
 KEYS = ["eval_id", "method", "mpr", "volume", "seed", "variant", "fault"]
+#: A vehicle of one episode: `eval_id` is the episode's hash of its method, scenario, fault and site
+#: (`EpisodeSpec.eval_id`), so it fixes every other key, and `vehicle_table` sorts and windows a
+#: vehicle's steps by it and the vehicle's id alone — with the seven keys' strings as well it took
+#: twice the time and 2.4 times the memory (2.35 M steps of 30 paper-size episodes: 1.8 against
+#: 0.9 s, +775 against +324 MB; the same table to the bit).
+VEHICLE = ["eval_id", "veh_id"]
 #: What each episode's row in `episodes` must hold for the driving metrics.
 EPISODE_COLUMNS = ["eval_id", "warmup_s", "duration_s", "step_s", "zone_start_m", "approach_length_m",
                    "free_speed_mps", "cycle_s", "evaluated_s"]
@@ -99,18 +105,18 @@ def vehicle_table(steps: pl.DataFrame, vehicles: pl.DataFrame, episodes: pl.Data
     whether it entered the zone after the warm-up and its zone travel time (censored at the
     episode's end), and its longest standstill in the zone."""
     window = episodes.select(EPISODE_COLUMNS).unique("eval_id")
-    runs = (steps.select(*KEYS, "veh_id", "t_s", "v").sort(*KEYS, "veh_id", "t_s")
+    runs = (steps.select(*VEHICLE, "t_s", "v").sort(*VEHICLE, "t_s")
             .with_columns((pl.col("v") < STOP_SPEED).alias("_still")))
     # Standstills as runs of consecutive still steps (each recorded step is one decision interval);
     # stops as the moves from moving to still.
     runs = runs.with_columns(
-        (pl.col("_still") != pl.col("_still").shift(1)).fill_null(True).cum_sum().over([*KEYS, "veh_id"]).alias("_run"),
-        (pl.col("_still") & ~pl.col("_still").shift(1).fill_null(True)).over([*KEYS, "veh_id"]).alias("_stop"))
-    still = (runs.filter(pl.col("_still")).group_by([*KEYS, "veh_id", "_run"]).agg(pl.len().alias("_n"))
-             .group_by([*KEYS, "veh_id"]).agg(pl.col("_n").max().alias("_longest")))
-    stops = runs.group_by([*KEYS, "veh_id"]).agg(pl.col("_stop").sum().alias("stops"))
-    per = (vehicles.join(window, on="eval_id", how="left").join(still, on=[*KEYS, "veh_id"], how="left")
-           .join(stops, on=[*KEYS, "veh_id"], how="left"))
+        (pl.col("_still") != pl.col("_still").shift(1)).fill_null(True).cum_sum().over(VEHICLE).alias("_run"),
+        (pl.col("_still") & ~pl.col("_still").shift(1).fill_null(True)).over(VEHICLE).alias("_stop"))
+    still = (runs.filter(pl.col("_still")).group_by([*VEHICLE, "_run"]).agg(pl.len().alias("_n"))
+             .group_by(VEHICLE).agg(pl.col("_n").max().alias("_longest")))
+    stops = runs.group_by(VEHICLE).agg(pl.col("_stop").sum().alias("stops"))
+    per = (vehicles.join(window, on="eval_id", how="left").join(still, on=VEHICLE, how="left")
+           .join(stops, on=VEHICLE, how="left"))
     reached = pl.col("line_s").is_not_null()
     entered = pl.col("zone_s") > pl.col("warmup_s")
     # Scheduled by the demand after the warm-up, early enough to cross the whole approach at free
