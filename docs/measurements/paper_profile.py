@@ -244,6 +244,28 @@ def captured_fits():
         ensemble_pool.train_ensembles = real
 
 
+@contextmanager
+def captured_parts():
+    """Each training's parts as their workers timed them (`recipe._in_parts`'s `training`), into the
+    list this yields: the card cannot say where training gives the weights of a version already
+    registered (a reused data root, `--reuse-home`), since the registry then returns that version
+    and its card with its own training's timings. The one seam, inside this process only."""
+    from pipelines.learning import recipe
+
+    trainings, real = [], recipe._in_parts
+
+    def capture(*a, **k):
+        run, training = real(*a, **k)
+        trainings.append(training)
+        return run, training
+
+    recipe._in_parts = capture
+    try:
+        yield trainings
+    finally:
+        recipe._in_parts = real
+
+
 def untimed_members(fits: list[dict], members: int, root, other: str) -> None:
     """Refuse a retraining whose members were not all trained here: in a reused data root the
     registry may hold some already (`Registry.find_trained` returns their versions untrained), and
@@ -494,14 +516,16 @@ def stage_training(c: Ctx) -> None:
             b = {}
             m.reset()
             try:
-                with c.rec.timing(b, f"{algo}: offline_version {steps} steps x {p.train_seeds} seeds, 2 epochs "
-                                     f"(each + {p.train_eval_episodes} curve episodes x {p.train_seeds} members)") as t:
+                with captured_parts() as trainings, c.rec.timing(
+                        b, f"{algo}: offline_version {steps} steps x {p.train_seeds} seeds, 2 epochs "
+                           f"(each + {p.train_eval_episodes} curve episodes x {p.train_seeds} members)") as t:
                     run, card = recipe.offline_version(c.root, p, c.ds, algo, steps=steps, epochs=2)
             except Exception as e:  # noqa: BLE001
                 c.rec.error(f"3_train_{algo}", e)
                 continue
             c.versions[algo] = card["version"]
-            parts = (card.get("training") or {}).get("parts")
+            # This run's parts, not the card's: a version already registered keeps its own timings.
+            parts = (trainings[-1] or {}).get("parts") if trainings else None
             if parts:
                 # Seeds trained in parts side by side (`recipe.seed_parts`), each timed in its worker:
                 # fit and per-epoch curve seconds; the stage lasts as long as its slowest part.
