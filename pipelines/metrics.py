@@ -86,8 +86,8 @@ KEYS = ["eval_id", "method", "mpr", "volume", "seed", "variant", "fault"]
 #: A vehicle of one episode: `eval_id` is the episode's hash of its method, scenario, fault and site
 #: (`EpisodeSpec.eval_id`), so it fixes every other key, and `vehicle_table` sorts and windows a
 #: vehicle's steps by it and the vehicle's id alone — with the seven keys' strings as well it took
-#: twice the time and 2.4 times the memory (2.35 M steps of 30 paper-size episodes: 1.8 against
-#: 0.9 s, +775 against +324 MB; the same table to the bit).
+#: twice the time and 2.4 times the memory (2.35 M steps of paper-size episodes: 1.8 against 0.9 s,
+#: +775 against +324 MB; the same table to the bit).
 VEHICLE = ["eval_id", "veh_id"]
 #: What each episode's row in `episodes` must hold for the driving metrics.
 EPISODE_COLUMNS = ["eval_id", "warmup_s", "duration_s", "step_s", "zone_start_m", "approach_length_m",
@@ -145,7 +145,44 @@ def vehicle_table(steps: pl.DataFrame, vehicles: pl.DataFrame, episodes: pl.Data
 def summarize(steps: pl.DataFrame, vehicles: pl.DataFrame, collisions: pl.DataFrame, episodes: pl.DataFrame,
               by: list[str]) -> pl.DataFrame:
     """Metrics per group `by` (e.g. KEYS + is_cav for episodes, method + scenario for a table);
-    `vehicles` and `episodes` are the tables described in the module docstring."""
+    `vehicles` and `episodes` are the tables described in the module docstring.
+
+    A group's episodes share the values of `by`'s episode keys (those of `KEYS`), so the episodes
+    are taken a share of those values at a time (`episode_parts`): the group-by over the steps'
+    string keys peaks at about 2.7 times the steps it is given (+930 MB over 2.35 M steps of
+    paper-size episodes taken whole), and the process that asked for the episodes holds them all
+    (README "Evaluation in SUMO", docs/measurements/evaluation_memory.py).
+    Each group's rows reach its aggregations in the same order either way, so the tables are the
+    same to the bit (tests/test_metrics.py)."""
+    parts = episode_parts(episodes, by)
+    if parts is None or len(parts) < 2:
+        return _summarize(steps, vehicles, collisions, episodes, by)
+    index = (steps.select("eval_id")
+             .join(pl.concat([ids.to_frame().with_columns(pl.lit(k, pl.UInt32).alias("_part")) for k, ids in enumerate(parts)]),
+                   on="eval_id", how="left", maintain_order="left")["_part"])
+    if index.null_count():
+        return _summarize(steps, vehicles, collisions, episodes, by)  # steps of an episode `episodes` does not name
+
+    def own(df: pl.DataFrame, ids: pl.Series) -> pl.DataFrame:
+        return df.filter(pl.col("eval_id").is_in(ids.implode())) if "eval_id" in df.columns else df
+
+    return pl.concat([_summarize(steps.filter(index == k), own(vehicles, ids), own(collisions, ids), own(episodes, ids), by)
+                      for k, ids in enumerate(parts)], how="vertical_relaxed").sort(by)
+
+
+def episode_parts(episodes: pl.DataFrame, by: list[str]) -> list[pl.Series] | None:
+    """The episodes' `eval_id`s cut so that no group of `by` spans two parts: one part per value of
+    `by`'s episode keys (each episode its own where `by` holds `eval_id`); None where `episodes`
+    does not hold those keys or `by` has none."""
+    keys = [k for k in KEYS if k in by]
+    if not keys or not {"eval_id", *keys} <= set(episodes.columns):
+        return None
+    table = episodes.select(*dict.fromkeys(["eval_id", *keys])).unique("eval_id", maintain_order=True)
+    return [part["eval_id"] for part in table.partition_by(keys, maintain_order=True)]
+
+
+def _summarize(steps: pl.DataFrame, vehicles: pl.DataFrame, collisions: pl.DataFrame, episodes: pl.DataFrame,
+               by: list[str]) -> pl.DataFrame:
     ttc = pl.col("ttc").clip(upper_bound=TTC_CAP_S)
     thw = pl.col("time_headway").clip(upper_bound=HEADWAY_CAP_S)
     jerk = pl.col("jerk").abs().drop_nulls()  # a vehicle's first step has no previous acceleration

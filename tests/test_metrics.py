@@ -158,3 +158,43 @@ def test_emergency_braking_counts_braking_at_the_bound_of_the_command_or_harder(
     assert summary["emergency_braking"].to_list() == [4]
     # ... and their share of the vehicle-steps, the figure that compares across traffic volumes.
     assert summary["emergency_braking_share"].to_list() == [pytest.approx(4 / summary["vehicle_steps"][0])]
+
+
+def _varied(method: str, seed: int) -> tuple[list[dict], list[dict]]:
+    """An episode whose TTC, jerk, headway and decisions differ from step to step and seed to seed."""
+    steps, vehicles = _episode(method, seed)
+    for i, r in enumerate(steps):
+        r["ttc"] = None if i % 3 == 0 else 0.3 + ((7 * i + 3 * seed + len(method)) % 50) * 0.71
+        r["jerk"] = None if r["jerk"] is None else ((5 * i + seed) % 13) * 0.37 - 2.0
+        r["time_headway"] = None if i % 4 == 0 else ((3 * i + seed) % 17) * 0.9
+        r["is_cav"] = i % 5 != 0
+        r["ood"] = i % 7 == 0
+    return steps, vehicles
+
+
+def test_the_episodes_taken_a_part_at_a_time_give_the_whole_tables_to_the_bit():
+    """`summarize` takes the episodes a share of `by`'s episode keys at a time (the group-by over
+    every episode's steps at once peaks at about 2.7 times them); every group lies in one part,
+    so each `by` gives exactly what the whole steps give in one go."""
+    steps, vehicles = _all(_varied(m, s) for m in ("a", "b", "c") for s in (0, 1, 2))
+    tables = _tables(steps, vehicles)
+    # The evaluation's decisions table: one row per episode with its keys, window and decisions.
+    keys = tables[1].select(metrics.KEYS).unique("eval_id")
+    episodes = keys.join(tables[3], on="eval_id").with_columns(
+        pl.col("seed").add(3).alias("decisions"), pl.col("seed").add(1).mul(0.01).alias("decision_time_s"))
+    coll = pl.DataFrame([{**KEYS, "eval_id": "b1", "method": "b", "seed": 1, "t_s": 20.0, "collider": "v3",
+                          "victim": "stall", "type": "collision", "lane": "0"}])
+    for by in ([*metrics.KEYS, "is_cav"], ["method", "mpr", "volume", "variant", "fault", "is_cav"], ["method"],
+               ["mpr", "volume", "seed"], ["seed", "is_cav"]):
+        parts = metrics.episode_parts(episodes, by)
+        assert parts is not None and len(parts) == (9 if "eval_id" in by else 3)
+        for c in (tables[2], coll):
+            whole = metrics._summarize(tables[0], tables[1], c, episodes, by)
+            assert metrics.summarize(tables[0], tables[1], c, episodes, by).equals(whole), by
+    assert metrics.summarize(tables[0], tables[1], coll, episodes, ["method"])["collisions"].to_list() == [0, 1, 0]
+    # Without the keys in the episodes table (or with steps of an episode it does not name) the
+    # steps are taken whole.
+    assert metrics.episode_parts(tables[3], ["method"]) is None
+    fewer = episodes.filter(pl.col("eval_id") != "c2")
+    assert metrics.summarize(tables[0], tables[1], coll, fewer, ["method"]).equals(
+        metrics._summarize(tables[0], tables[1], coll, fewer, ["method"]))

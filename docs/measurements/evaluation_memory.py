@@ -1,0 +1,137 @@
+"""Peak memory of an evaluation: the asking process and each SUMO worker, sampled from /proc.
+
+    ILSG_HOME=/tmp/ph .venv/bin/python docs/measurements/evaluation_memory.py --profile paper \\
+        --methods policy:crr-v19,policy:crr-v20,... --seeds 2 [--out FILE.json]
+
+Runs every method × seed on the profile's base scenario through `pipelines.evaluation.runs.evaluate`
+(the experiments' own call, in the profile's worker processes) and prints, as JSON, the peak
+resident memory of this process and of each worker, the peak of all of them together, the
+process's memory just before and after the episodes' summary, and the tables' rows and sizes.
+README "Evaluation in SUMO" (memory of an evaluation) has its figures.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import threading
+import time
+from dataclasses import replace
+from pathlib import Path
+
+
+def _rss_mib(pid: int | str = "self") -> dict[str, int]:
+    out = {}
+    with open(f"/proc/{pid}/status") as f:
+        for line in f:
+            if line.startswith(("VmRSS", "VmHWM")):
+                out[line.split(":")[0]] = int(line.split()[1]) // 1024
+    return out
+
+
+def _descendants(pid: int) -> set[int]:
+    seen, todo = set(), [pid]
+    while todo:
+        p = todo.pop()
+        if p in seen:
+            continue
+        seen.add(p)
+        try:
+            for task in os.listdir(f"/proc/{p}/task"):
+                with open(f"/proc/{p}/task/{task}/children") as f:
+                    todo += [int(c) for c in f.read().split()]
+        except OSError:
+            pass
+    return seen
+
+
+class Sampler:
+    """Every process of this tree's RSS every `period` s: each one's peak and the tree's."""
+
+    def __init__(self, period: float = 0.5):
+        self.period, self.peaks, self.total_peak, self._stop = period, {}, 0, threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            total = 0
+            for pid in _descendants(os.getpid()):
+                try:
+                    rss = _rss_mib(pid)["VmRSS"]
+                    with open(f"/proc/{pid}/cmdline") as f:
+                        name = f.read().replace("\0", " ").strip()
+                except (OSError, KeyError):
+                    continue
+                total += rss
+                kind = "this process" if pid == os.getpid() else ("sumo" if "sumo" in name.split(" ")[0] else
+                                                                  "worker" if "multiprocessing" in name else name[:40])
+                self.peaks[pid] = (max(self.peaks.get(pid, (0, kind))[0], rss), kind)
+            self.total_peak = max(self.total_peak, total)
+            self._stop.wait(self.period)
+
+    def __enter__(self):
+        self._thread.start()
+        return self
+
+    def __exit__(self, *exc):
+        self._stop.set()
+        self._thread.join()
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--profile", default="paper")
+    ap.add_argument("--methods", required=True, help="comma-separated controllers (idm, policy:crr-v2, ...)")
+    ap.add_argument("--seeds", type=int, default=1, help="episodes per method")
+    ap.add_argument("--out", type=Path, default=None)
+    args = ap.parse_args()
+
+    from pipelines import metrics
+    from pipelines.drops.dataset import read_dataset
+    from pipelines.evaluation.runs import EpisodeSpec, base_scenario, evaluate
+    from pipelines.paths import DataRoot
+    from pipelines.profiles import get_profile
+
+    if not os.environ.get("ILSG_HOME"):
+        ap.error("set ILSG_HOME to the data root that holds the dataset and the policies")
+    root = DataRoot.resolve(os.environ["ILSG_HOME"])
+    profile = get_profile(args.profile)
+    zone = read_dataset(root).manifest["control_zone"]["start_m"]
+    base = base_scenario(profile, zone)
+    methods = [m for m in args.methods.split(",") if m]
+    specs = [EpisodeSpec(m, replace(base, seed=s, variant=m), label=m.split(":")[-1]) for m in methods
+             for s in range(args.seeds)]
+    around = {}
+    real = metrics.summarize
+
+    def watched(*a, **k):
+        around["before_summary"] = _rss_mib()
+        out = real(*a, **k)
+        around["after_summary"] = _rss_mib()
+        return out
+
+    metrics.summarize = watched
+    t0 = time.perf_counter()
+    with Sampler() as sampler:
+        result = evaluate(specs, root, workers=profile.eval_workers,
+                          progress=lambda i, n: print(f"{i}/{n} episodes, {time.perf_counter() - t0:.0f} s", flush=True))
+        time.sleep(1.0)
+    metrics.summarize = real
+    tables = {k: {"rows": getattr(result, k).height, "MiB": round(getattr(result, k).estimated_size() / 2 ** 20, 1)}
+              for k in ("steps", "vehicles", "episodes", "collisions", "decisions")}
+    out = {"profile": profile.name, "episodes": len(specs), "methods": methods, "seeds": args.seeds,
+           "episode_s": profile.eval_duration_s, "workers": profile.eval_workers,
+           "seconds": round(time.perf_counter() - t0, 1), "tables": tables, "this_process_MiB": around,
+           "peak_MiB": {"all together": sampler.total_peak,
+                        **{f"{kind} {pid}": mib for pid, (mib, kind) in
+                           sorted(sampler.peaks.items(), key=lambda x: -x[1][0]) if kind != "sumo"}}}
+    text = json.dumps(out, indent=2)
+    print(text)
+    if args.out:
+        args.out.write_text(text + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
