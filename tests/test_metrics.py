@@ -177,6 +177,8 @@ def test_the_episodes_taken_a_part_at_a_time_give_the_whole_tables_to_the_bit():
     every episode's steps at once peaks at about 2.7 times them); every group lies in one part,
     so each `by` gives exactly what the whole steps give in one go."""
     steps, vehicles = _all(_varied(m, s) for m in ("a", "b", "c") for s in (0, 1, 2))
+    # An episode whose policy kept every vehicle out of the zone: vehicles and decisions, no steps.
+    vehicles += [_vehicle("stall", 0, f"v{k}", 10.0 + 5 * k) for k in range(10)]
     tables = _tables(steps, vehicles)
     # The evaluation's decisions table: one row per episode with its keys, window and decisions.
     keys = tables[1].select(metrics.KEYS).unique("eval_id")
@@ -187,11 +189,11 @@ def test_the_episodes_taken_a_part_at_a_time_give_the_whole_tables_to_the_bit():
     for by in ([*metrics.KEYS, "is_cav"], ["method", "mpr", "volume", "variant", "fault", "is_cav"], ["method"],
                ["mpr", "volume", "seed"], ["seed", "is_cav"]):
         parts = metrics.episode_parts(episodes, by)
-        assert parts is not None and len(parts) == (9 if "eval_id" in by else 3)
+        assert parts is not None and len(parts) == (10 if "eval_id" in by else 4 if "method" in by else 3)
         for c in (tables[2], coll):
             whole = metrics._summarize(tables[0], tables[1], c, episodes, by)
             assert metrics.summarize(tables[0], tables[1], c, episodes, by).equals(whole), by
-    assert metrics.summarize(tables[0], tables[1], coll, episodes, ["method"])["collisions"].to_list() == [0, 1, 0]
+    assert metrics.summarize(tables[0], tables[1], coll, episodes, ["method"])["collisions"].to_list() == [0, 1, 0, 0]
     # Without the keys in the episodes table (or with steps of an episode it does not name) the
     # steps are taken whole.
     assert metrics.episode_parts(tables[3], ["method"]) is None
