@@ -223,47 +223,42 @@ def load_dataset(c: Ctx) -> None:
 
 
 @contextmanager
-def captured_fits():
-    """Each ensemble's fit as its worker timed it (`ensemble_pool.TrainedEnsemble.timing`, with its
-    member count), as `train_ensembles` returns them, into the list this yields: the cards cannot
-    say (E4's variants that reuse a built dataset train to the same weights, and the registry gives
-    them one version). The one seam, inside this process only."""
-    from pipelines.learning import ensemble_pool
-
-    fits, real = [], ensemble_pool.train_ensembles
+def _captured(owner, attr: str, keep):
+    """`owner.attr` wrapped so that `keep(result)` adds what it returns to the list this yields: the
+    timings a training's workers measured, where the card the registry hands back cannot say
+    (below). Inside this process only; put back on exit."""
+    found, real = [], getattr(owner, attr)
 
     def capture(*a, **k):
         out = real(*a, **k)
-        fits.extend({**t.timing(), "members": t.model.members} for t in out)
+        found.extend(keep(out))
         return out
 
-    ensemble_pool.train_ensembles = capture
+    setattr(owner, attr, capture)
     try:
-        yield fits
+        yield found
     finally:
-        ensemble_pool.train_ensembles = real
+        setattr(owner, attr, real)
 
 
-@contextmanager
+def captured_fits():
+    """Each ensemble's fit as its worker timed it (`ensemble_pool.TrainedEnsemble.timing`, with its
+    member count), as `train_ensembles` returns them: the cards cannot say (E4's variants that
+    reuse a built dataset train to the same weights, and the registry gives them one version)."""
+    from pipelines.learning import ensemble_pool
+
+    return _captured(ensemble_pool, "train_ensembles",
+                     lambda out: ({**t.timing(), "members": t.model.members} for t in out))
+
+
 def captured_parts():
-    """Each training's parts as their workers timed them (`recipe._in_parts`'s `training`), into the
-    list this yields: the card cannot say where training gives the weights of a version already
-    registered (a reused data root, `--reuse-home`), since the registry then returns that version
-    and its card with its own training's timings. The one seam, inside this process only."""
+    """Each training's parts as their workers timed them (`recipe._in_parts`'s `training`): the card
+    cannot say where training gives the weights of a version already registered (a reused data
+    root, `--reuse-home`), since the registry then returns that version and its card with its own
+    training's timings."""
     from pipelines.learning import recipe
 
-    trainings, real = [], recipe._in_parts
-
-    def capture(*a, **k):
-        run, training = real(*a, **k)
-        trainings.append(training)
-        return run, training
-
-    recipe._in_parts = capture
-    try:
-        yield trainings
-    finally:
-        recipe._in_parts = real
+    return _captured(recipe, "_in_parts", lambda out: [out[1]])
 
 
 def untimed_members(fits: list[dict], members: int, root, other: str) -> None:
