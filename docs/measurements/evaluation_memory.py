@@ -21,13 +21,10 @@ from dataclasses import replace
 from pathlib import Path
 
 
-def _rss_mib(pid: int | str = "self") -> dict[str, int]:
-    out = {}
+def _rss_mib(pid: int | str = "self") -> int:
+    """A process's resident memory now (its peak, for this process: `pipelines.measure.peak_rss_mb`)."""
     with open(f"/proc/{pid}/status") as f:
-        for line in f:
-            if line.startswith(("VmRSS", "VmHWM")):
-                out[line.split(":")[0]] = int(line.split()[1]) // 1024
-    return out
+        return next(int(line.split()[1]) // 1024 for line in f if line.startswith("VmRSS"))
 
 
 def _descendants(pid: int) -> set[int]:
@@ -58,14 +55,14 @@ class Sampler:
             total = 0
             for pid in _descendants(os.getpid()):
                 try:
-                    rss = _rss_mib(pid)["VmRSS"]
+                    rss = _rss_mib(pid)
                     with open(f"/proc/{pid}/cmdline") as f:
                         name = f.read().replace("\0", " ").strip()
                 except (OSError, KeyError):
                     continue
                 total += rss
                 kind = "this process" if pid == os.getpid() else ("sumo" if "sumo" in name.split(" ")[0] else
-                                                                  "worker" if "multiprocessing" in name else name[:40])
+                                                                  "worker" if "multiprocessing.spawn" in name else name[:40])
                 self.peaks[pid] = (max(self.peaks.get(pid, (0, kind))[0], rss), kind)
             self.total_peak = max(self.total_peak, total)
             self._stop.wait(self.period)
@@ -88,6 +85,7 @@ def main() -> int:
     args = ap.parse_args()
 
     from pipelines import metrics
+    from pipelines.measure import peak_rss_mb
     from pipelines.drops.dataset import read_dataset
     from pipelines.evaluation.runs import EpisodeSpec, base_scenario, evaluate
     from pipelines.paths import DataRoot
@@ -106,9 +104,9 @@ def main() -> int:
     real = metrics.summarize
 
     def watched(*a, **k):
-        around["before_summary"] = _rss_mib()
+        around["before_summary"] = {"rss": _rss_mib(), "peak": round(peak_rss_mb())}
         out = real(*a, **k)
-        around["after_summary"] = _rss_mib()
+        around["after_summary"] = {"rss": _rss_mib(), "peak": round(peak_rss_mb())}
         return out
 
     metrics.summarize = watched
@@ -123,9 +121,9 @@ def main() -> int:
     out = {"profile": profile.name, "episodes": len(specs), "methods": methods, "seeds": args.seeds,
            "episode_s": profile.eval_duration_s, "workers": profile.eval_workers,
            "seconds": round(time.perf_counter() - t0, 1), "tables": tables, "this_process_MiB": around,
-           "peak_MiB": {"all together": sampler.total_peak,
+           "peak_MiB": {"all together": sampler.total_peak, "this process": round(peak_rss_mb()),
                         **{f"{kind} {pid}": mib for pid, (mib, kind) in
-                           sorted(sampler.peaks.items(), key=lambda x: -x[1][0]) if kind != "sumo"}}}
+                           sorted(sampler.peaks.items(), key=lambda x: -x[1][0]) if kind == "worker"}}}
     text = json.dumps(out, indent=2)
     print(text)
     if args.out:
