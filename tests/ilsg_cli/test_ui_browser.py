@@ -115,6 +115,9 @@ def _rendered_images(driver) -> list[int]:
 
 def test_the_ui_shows_the_graph_renders_e1s_figure_and_runs_a_partition_from_its_buttons(ui_server, browser,
                                                                                          tmp_path):
+    from selenium.webdriver.common.action_chains import ActionChains
+    from selenium.webdriver.common.keys import Keys
+
     port, home = ui_server
     page = Page(browser, port, tmp_path / "screens")
     groups = _groups()
@@ -139,7 +142,9 @@ def test_the_ui_shows_the_graph_renders_e1s_figure_and_runs_a_partition_from_its
     page.click("//*[@role='dialog']//button[normalize-space()='Confirm']", "the multi-asset notice")  # drop_job's siblings
     page.click("//*[@role='dialog']//*[contains(text(), 'Select a partition')]", "the partition selector")
     page.click(f"//*[normalize-space(text())='{UI_DROP}'][not(ancestor::*[@role='dialog'])]", "the drop in the list")
-    browser.switch_to.active_element.send_keys("\ue00c")  # Escape closes the list, not the dialog
+    # Escape closes the list, not the dialog: sent to whatever has the focus when it is dispatched, as a
+    # user's key would be (the focused element itself may be re-rendered in between: a stale reference).
+    ActionChains(browser).send_keys(Keys.ESCAPE).perform()
     page.wait_for("one partition selected", page.shows("1 partition", "Launch 1 run"))
     page.shot("launch_dialog")
     page.click("//*[@role='dialog']//button[normalize-space()='Launch 1 run']", "the launch button")
