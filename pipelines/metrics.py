@@ -56,6 +56,8 @@ controller's `decisions` and `decision_time_s`).
 
 from __future__ import annotations
 
+from collections.abc import Iterator
+
 import polars as pl
 
 from pipelines import features as F
@@ -142,19 +144,30 @@ def vehicle_table(steps: pl.DataFrame, vehicles: pl.DataFrame, episodes: pl.Data
     ).drop("_longest", *[c for c in EPISODE_COLUMNS if c != "eval_id"])
 
 
-def summarize(steps: pl.DataFrame, vehicles: pl.DataFrame, collisions: pl.DataFrame, episodes: pl.DataFrame,
-              by: list[str]) -> pl.DataFrame:
+def summarize(steps: pl.DataFrame | pl.LazyFrame, vehicles: pl.DataFrame, collisions: pl.DataFrame,
+              episodes: pl.DataFrame, by: list[str]) -> pl.DataFrame:
     """Metrics per group `by` (e.g. KEYS + is_cav for episodes, method + scenario for a table);
-    `vehicles` and `episodes` are the tables described in the module docstring.
+    `vehicles` and `episodes` are the tables described in the module docstring. `steps` may be
+    lazy (an evaluation's steps on disk, `evaluation.runs.EvaluationResult`): then only one part's
+    steps are read at a time (`steps_of`), and the process never holds them all.
 
     A group's episodes share the values of `by`'s episode keys (those of `KEYS`), so the episodes
     are taken a share of those values at a time (`episode_parts`): the group-by over the steps'
     string keys peaks at about 2.7 times the steps it is given (+930 MB over 2.35 M steps of
-    paper-size episodes taken whole), and the process that asked for the episodes holds them all
-    (README "Evaluation in SUMO", docs/measurements/evaluation_memory.py).
+    paper-size episodes taken whole; README "Evaluation in SUMO",
+    docs/measurements/evaluation_memory.py).
     Each group's rows reach its aggregations in the same order either way, so the tables are the
     same to the bit (tests/test_metrics.py)."""
     parts = episode_parts(episodes, by)
+    if isinstance(steps, pl.LazyFrame):
+        if parts is not None and len(parts) > 1:
+            frames, seen = [], 0
+            for ids, part in steps_of(steps, parts):
+                seen += part.height
+                frames.append(_summarize(part, _own(vehicles, ids), _own(collisions, ids), _own(episodes, ids), by))
+            if seen == rows(steps):
+                return join_parts(frames, by)
+        steps = steps.collect()  # one part, or steps of an episode `episodes` does not name: as below
     if parts is None or len(parts) < 2:
         return _summarize(steps, vehicles, collisions, episodes, by)
     index = (steps.select("eval_id")
@@ -162,12 +175,29 @@ def summarize(steps: pl.DataFrame, vehicles: pl.DataFrame, collisions: pl.DataFr
                    on="eval_id", how="left", maintain_order="left")["_part"])
     if index.null_count():
         return _summarize(steps, vehicles, collisions, episodes, by)  # steps of an episode `episodes` does not name
+    return join_parts([_summarize(steps.filter(index == k), _own(vehicles, ids), _own(collisions, ids),
+                                  _own(episodes, ids), by) for k, ids in enumerate(parts)], by)
 
-    def own(df: pl.DataFrame, ids: pl.Series) -> pl.DataFrame:
-        return df.filter(pl.col("eval_id").is_in(ids.implode())) if "eval_id" in df.columns else df
 
-    return pl.concat([_summarize(steps.filter(index == k), own(vehicles, ids), own(collisions, ids), own(episodes, ids), by)
-                      for k, ids in enumerate(parts)], how="vertical_relaxed").sort(by)
+def join_parts(frames: list[pl.DataFrame], by: list[str]) -> pl.DataFrame:
+    """The summaries of disjoint parts of the episodes as one table, in the order of `by`."""
+    return pl.concat(frames, how="vertical_relaxed").sort(by)
+
+
+def steps_of(steps: pl.LazyFrame, parts: list[pl.Series]) -> Iterator[tuple[pl.Series, pl.DataFrame]]:
+    """Each part's `eval_id`s and its steps, read one part at a time in the order of `steps` (a
+    scan of parquet files skips those whose `eval_id` statistics rule them out)."""
+    for ids in parts:
+        yield ids, steps.filter(pl.col("eval_id").is_in(ids.implode())).collect()
+
+
+def rows(steps: pl.LazyFrame) -> int:
+    """How many rows (a scan of parquet files reads it from their metadata)."""
+    return steps.select(pl.len()).collect().item()
+
+
+def _own(df: pl.DataFrame, ids: pl.Series) -> pl.DataFrame:
+    return df.filter(pl.col("eval_id").is_in(ids.implode())) if "eval_id" in df.columns else df
 
 
 def episode_parts(episodes: pl.DataFrame, by: list[str]) -> list[pl.Series] | None:

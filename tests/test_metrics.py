@@ -193,10 +193,13 @@ def test_the_episodes_taken_a_part_at_a_time_give_the_whole_tables_to_the_bit():
         for c in (tables[2], coll):
             whole = metrics._summarize(tables[0], tables[1], c, episodes, by)
             assert metrics.summarize(tables[0], tables[1], c, episodes, by).equals(whole), by
+            # Lazy steps (an evaluation's, on disk) are read a part at a time, to the same table.
+            assert metrics.summarize(tables[0].lazy(), tables[1], c, episodes, by).equals(whole), by
     assert metrics.summarize(tables[0], tables[1], coll, episodes, ["method"])["collisions"].to_list() == [0, 1, 0, 0]
     # Without the keys in the episodes table (or with steps of an episode it does not name) the
     # steps are taken whole.
     assert metrics.episode_parts(tables[3], ["method"]) is None
     fewer = episodes.filter(pl.col("eval_id") != "c2")
-    assert metrics.summarize(tables[0], tables[1], coll, fewer, ["method"]).equals(
-        metrics._summarize(tables[0], tables[1], coll, fewer, ["method"]))
+    for steps in (tables[0], tables[0].lazy()):
+        assert metrics.summarize(steps, tables[1], coll, fewer, ["method"]).equals(
+            metrics._summarize(tables[0], tables[1], coll, fewer, ["method"]))

@@ -5,9 +5,11 @@
 
 Runs every method × seed on the profile's base scenario through `pipelines.evaluation.runs.evaluate`
 (the experiments' own call, in the profile's worker processes) and prints, as JSON, the peak
-resident memory of this process and of each worker, the peak of all of them together, the
-process's memory just before and after the episodes' summary, and the tables' rows and sizes.
-README "Evaluation in SUMO" (memory of an evaluation) has its figures.
+resident memory of this process and of each worker, the peak of all of them together, this
+process's memory after the episodes and after writing them as an experiment does (the summary and
+every table, `write_evaluation`), and the tables' rows and sizes (the steps' on disk, in the spool).
+README "Evaluation in SUMO" (memory of an evaluation) has its figures. With `PYTHONPATH` at a
+checkout of an earlier commit it measures that code (the script itself from this one).
 """
 
 from __future__ import annotations
@@ -15,6 +17,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import tempfile
 import threading
 import time
 from dataclasses import replace
@@ -84,10 +87,11 @@ def main() -> int:
     ap.add_argument("--out", type=Path, default=None)
     args = ap.parse_args()
 
-    from pipelines import metrics
+    import polars as pl
+
     from pipelines.measure import peak_rss_mb
     from pipelines.drops.dataset import read_dataset
-    from pipelines.evaluation.runs import EpisodeSpec, base_scenario, evaluate
+    from pipelines.evaluation.runs import EpisodeSpec, base_scenario, evaluate, write_evaluation
     from pipelines.paths import DataRoot
     from pipelines.profiles import get_profile
 
@@ -101,23 +105,26 @@ def main() -> int:
     specs = [EpisodeSpec(m, replace(base, seed=s, variant=m), label=m.split(":")[-1]) for m in methods
              for s in range(args.seeds)]
     around = {}
-    real = metrics.summarize
 
-    def watched(*a, **k):
-        around["before_summary"] = {"rss": _rss_mib(), "peak": round(peak_rss_mb())}
-        out = real(*a, **k)
-        around["after_summary"] = {"rss": _rss_mib(), "peak": round(peak_rss_mb())}
-        return out
+    def mark(name: str) -> None:
+        around[name] = {"rss": _rss_mib(), "peak": round(peak_rss_mb())}
 
-    metrics.summarize = watched
     t0 = time.perf_counter()
-    with Sampler() as sampler:
+    with Sampler() as sampler, tempfile.TemporaryDirectory(dir=root.cache) as written:
         result = evaluate(specs, root, workers=profile.eval_workers,
                           progress=lambda i, n: print(f"{i}/{n} episodes, {time.perf_counter() - t0:.0f} s", flush=True))
+        mark("after_episodes")
+        write_evaluation(Path(written), result)  # what `experiments.common.finish` does: the summary and every table
+        mark("after_writing")
         time.sleep(1.0)
-    metrics.summarize = real
-    tables = {k: {"rows": getattr(result, k).height, "MiB": round(getattr(result, k).estimated_size() / 2 ** 20, 1)}
-              for k in ("steps", "vehicles", "episodes", "collisions", "decisions")}
+    if isinstance(result.steps, pl.DataFrame):  # the code before the spool (run with PYTHONPATH at a checkout of it)
+        steps = {"rows": result.steps.height, "MiB": round(result.steps.estimated_size() / 2 ** 20, 1)}
+    else:
+        steps = {"rows": result.step_rows,
+                 "MiB on disk": round(sum(f.stat().st_size for f in result.spool.path.iterdir()) / 2 ** 20, 1)}
+    tables = {"steps": steps,
+              **{k: {"rows": getattr(result, k).height, "MiB": round(getattr(result, k).estimated_size() / 2 ** 20, 1)}
+                 for k in ("vehicles", "episodes", "collisions", "decisions")}}
     out = {"profile": profile.name, "episodes": len(specs), "methods": methods, "seeds": args.seeds,
            "episode_s": profile.eval_duration_s, "workers": profile.eval_workers,
            "seconds": round(time.perf_counter() - t0, 1), "tables": tables, "this_process_MiB": around,

@@ -913,29 +913,26 @@ def stage_report(c: Ctx) -> None:
     wh = th["seconds"] * factor
     total = tables + report + wh
     timed = tw["seconds"] + tr["seconds"] + tt["seconds"] + th["seconds"]
-    how = (f"on {episodes_written} stage-5 episodes of {D:g} s ({res.steps.height:,} step rows, "
+    how = (f"on {episodes_written} stage-5 episodes of {D:g} s ({res.step_rows:,} step rows, "
            f"{res.vehicles.height:,} vehicle rows): tables {s(tw['seconds'])}, E1 section {s(tr['seconds'])}, "
            f"warehouse {s(th['seconds'])}, scaled by episode-seconds to E1-E5's {written} episodes of "
            f"{p.eval_duration_s:g} s (x {factor:.1f}; rows grow with simulated time): tables {s(tables)}, report "
            f"sections {s(tr['seconds'] * factor)} + training report {s(tt['seconds'])} (grows with epochs), "
            f"warehouse {s(wh)}; total {h(total)}. Rough: linear in rows, every section costed like E1's.")
     c.rec.row("7_report", "7. experiment tables + report + warehouse", "the stage-5 episodes as E1, its section, "
-              "the warehouse", timed, total, how, b, factor=factor, step_rows=res.steps.height, left_out=left_out)
+              "the warehouse", timed, total, how, b, factor=factor, step_rows=res.step_rows, left_out=left_out)
 
 
 def _valid_episodes(res):
     """The evaluation without the episodes whose episode rows hold a NaN (which the schema refuses)."""
     import polars as pl
 
-    from pipelines.evaluation.runs import EvaluationResult
-
     floats = [k for k, t in res.episodes.schema.items() if t in (pl.Float64, pl.Float32)]
     bad = res.episodes.filter(pl.any_horizontal([pl.col(k).is_nan() for k in floats]))["eval_id"].unique().to_list()
     labels = res.decisions.filter(pl.col("eval_id").is_in(bad)).select(
         pl.format("{} (mpr {}, {})", "method", "mpr", "volume"))[:, 0].to_list()
     keep = lambda df: df.filter(~pl.col("eval_id").is_in(bad))  # noqa: E731
-    return EvaluationResult(*(keep(getattr(res, t)) for t in ("steps", "vehicles", "episodes", "collisions",
-                                                              "decisions"))), labels
+    return res.map(keep), labels
 
 
 # ----------------------------------------------------------------------------------------- markdown

@@ -9,11 +9,17 @@ from __future__ import annotations
 import hashlib
 import json
 import multiprocessing as mp
+import os
+import shutil
+import socket
+import tempfile
+import weakref
 from collections.abc import Callable
 from concurrent.futures import ProcessPoolExecutor
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
+import pandera.errors
 import polars as pl
 
 from pipelines import metrics
@@ -34,6 +40,8 @@ KEY_DTYPES = {"eval_id": pl.String, "method": pl.String, "mpr": pl.Float64, "vol
 STEP_COLUMNS = ["eval_id", "method", "mpr", "volume", "seed", "variant", "fault", "veh_id", "is_cav", "t_s",
                 "lane", "d", "v", "a", "jerk", "gap", "ttc", "time_headway", "phase", "leader_id", "controlled", "ood",
                 "shield_cut"]
+#: The groups of the `episodes` table: each episode and vehicle class.
+EPISODE_BY = [*metrics.KEYS, "is_cav"]
 
 
 @dataclass(frozen=True)
@@ -57,23 +65,79 @@ class EpisodeSpec:
         return hashlib.sha256(key.encode()).hexdigest()[:12]
 
 
+class Spool:
+    """A folder under the data root's cache where an evaluation's steps wait, one parquet file per
+    episode, from the worker that ran the episode until they are written: the process that asked
+    for the episodes never holds them all (README "Evaluation in SUMO"). Removed when the
+    `EvaluationResult` holding it goes (or at exit); one left by a process that died is removed by
+    the next evaluation on the same host."""
+
+    def __init__(self, root: DataRoot):
+        base = root.cache / "evaluations"
+        base.mkdir(parents=True, exist_ok=True)
+        _remove_orphans(base)
+        self.path = Path(tempfile.mkdtemp(prefix=f"{socket.gethostname()}-{os.getpid()}-", dir=base))
+        self._finalizer = weakref.finalize(self, shutil.rmtree, self.path, ignore_errors=True)
+
+    def file(self, index: int) -> Path:
+        return self.path / f"{index:06d}.parquet"
+
+
+def _remove_orphans(base: Path) -> None:
+    """Spools named `host-pid-random` of this host whose process is gone."""
+    for old in base.iterdir():
+        host, pid, _ = (old.name.rsplit("-", 2) + ["", ""])[:3]
+        if host == socket.gethostname() and pid.isdigit() and not _alive(int(pid)):
+            shutil.rmtree(old, ignore_errors=True)
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
 @dataclass
 class EvaluationResult:
-    steps: pl.DataFrame
+    #: One row per vehicle-step (`STEP_COLUMNS`), lazy: on disk in the spool where `evaluate` made
+    #: it, read a part at a time by the summaries and the writing (`step_rows` counts them).
+    steps: pl.LazyFrame
     #: One row per vehicle of the study approach per episode (`simulation.VEHICLE_COLUMNS` + keys).
     vehicles: pl.DataFrame
     episodes: pl.DataFrame
     collisions: pl.DataFrame
     #: One row per episode: the controller's decisions and time, the episode's window and zone.
     decisions: pl.DataFrame
+    #: Where `steps` lies (None for steps in memory); the result keeps it while it lives.
+    spool: Spool | None = field(default=None, repr=False, compare=False)
+
+    #: The tables `write_evaluation` writes beside the summary (`schemas.EVALUATION_TABLES`).
+    TABLES = ("steps", "vehicles", "episodes", "collisions", "decisions")
+
+    def __post_init__(self):
+        if isinstance(self.steps, pl.DataFrame):
+            self.steps = self.steps.lazy()
+
+    @property
+    def step_rows(self) -> int:
+        return metrics.rows(self.steps)
 
     def summary(self, by: list[str] | None = None) -> pl.DataFrame:
         by = by or ["method", "mpr", "volume", "variant", "fault", "is_cav"]
         return metrics.summarize(self.steps, self.vehicles, self.collisions, self.decisions, by)
 
+    def map(self, f: Callable[[pl.DataFrame | pl.LazyFrame], pl.DataFrame | pl.LazyFrame]) -> "EvaluationResult":
+        """The same evaluation with `f` applied to each table (a filter, a relabelling), on the same spool."""
+        return EvaluationResult(*(f(getattr(self, t)) for t in self.TABLES), spool=self.spool)
 
-def _run(spec: EpisodeSpec, home: str) -> dict:
-    """Worker: one episode, returned as plain tables (picklable)."""
+
+def _run(spec: EpisodeSpec, home: str, steps_file: str) -> dict:
+    """Worker: one episode; its steps written to `steps_file`, the rest returned as plain tables
+    (picklable), with the episode's own rows of `episodes`."""
     root = DataRoot.resolve(home)
     site = get_site(spec.site)
     res = run_episode(site, spec.scenario, make_controller(spec.method, root), spec.fault,
@@ -93,45 +157,73 @@ def _run(spec: EpisodeSpec, home: str) -> dict:
                          "warmup_s": scn.warmup_s, "duration_s": scn.duration_s, "step_s": scn.step_s,
                          "zone_start_m": res.meta["zone_start_m"], "approach_length_m": res.meta["approach_length_m"],
                          "free_speed_mps": site.speed_limit_mps, "cycle_s": site.cycle_s}])
-    return {"steps": steps, "vehicles": vehicles, "collisions": coll, "decisions": dec}
+    # The `episodes` table takes each episode alone (`metrics.episode_parts`), so its rows are made here.
+    episodes = metrics.summarize(steps, vehicles, coll, dec, EPISODE_BY)
+    steps.write_parquet(steps_file)
+    return {"vehicles": vehicles, "collisions": coll, "decisions": dec, "episodes": episodes}
 
 
 def evaluate(specs: list[EpisodeSpec], root: DataRoot, workers: int = 1,
              progress: Callable[[int, int], None] | None = None) -> EvaluationResult:
-    """Run every episode (in `workers` processes when more than one) and gather the tables."""
+    """Run every episode (in `workers` processes when more than one) and gather the tables; the
+    steps stay on disk in a `Spool`, one file per episode in the order of `specs`."""
+    if not specs:
+        raise ValueError("evaluate: no episodes to run")
+    spool = Spool(root)
+    files = [str(spool.file(i)) for i in range(len(specs))]
     parts = []
     if workers <= 1 or len(specs) <= 1:
         for i, spec in enumerate(specs, 1):
-            parts.append(_run(spec, str(root.home)))
+            parts.append(_run(spec, str(root.home), files[i - 1]))
             if progress:
                 progress(i, len(specs))
     else:
         with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn"),
                                  initializer=start_worker) as pool:
-            futures = [pool.submit(_run, spec, str(root.home)) for spec in specs]
+            futures = [pool.submit(_run, spec, str(root.home), f) for spec, f in zip(specs, files)]
             for i, fut in enumerate(futures, 1):
                 parts.append(fut.result())
                 if progress:
                     progress(i, len(specs))
-    steps = pl.concat([p["steps"] for p in parts])
     vehicles = pl.concat([p["vehicles"] for p in parts])
     collisions = pl.concat([p["collisions"] for p in parts], how="diagonal_relaxed")
     decisions = pl.concat([p["decisions"] for p in parts])
-    episodes = metrics.summarize(steps, vehicles, collisions, decisions, [*metrics.KEYS, "is_cav"])
-    return EvaluationResult(steps, vehicles, episodes, collisions, decisions)
+    episodes = metrics.join_parts([p["episodes"] for p in parts], EPISODE_BY)
+    return EvaluationResult(pl.scan_parquet(files), vehicles, episodes, collisions, decisions, spool=spool)
 
 
 def write_evaluation(out_dir: Path, result: EvaluationResult) -> dict[str, Path]:
     """steps, vehicles, episodes, summary, collisions and decisions as parquet, atomically each,
-    each checked first against its pandera model (`schemas.EVALUATION_TABLES`)."""
+    every one checked first against its pandera model (`schemas.EVALUATION_TABLES`), so a table
+    that fails writes none; the steps are checked an episode at a time and streamed from the
+    spool into one file."""
     out_dir = Path(out_dir)
-    tables = {"steps": result.steps, "vehicles": result.vehicles, "episodes": result.episodes, "summary": result.summary(),
+    _check_steps(result)
+    tables = {"vehicles": result.vehicles, "episodes": result.episodes, "summary": result.summary(),
               "collisions": result.collisions, "decisions": result.decisions}
-    paths = {}
     for name, df in tables.items():
         EVALUATION_TABLES[name].validate(df, lazy=True)
+    paths = {"steps": write_atomic(out_dir / "steps.parquet", lambda tmp: result.steps.sink_parquet(tmp))}
+    for name, df in tables.items():
         paths[name] = write_atomic(out_dir / f"{name}.parquet", lambda tmp, df=df: df.write_parquet(tmp))
     return paths
+
+
+def _check_steps(result: EvaluationResult) -> None:
+    """The steps against their model an episode at a time (the checks are row by row), the
+    episode named in the error's note."""
+    model, seen = EVALUATION_TABLES["steps"], 0
+    for ids, part in metrics.steps_of(result.steps, metrics.episode_parts(result.decisions, ["eval_id"]) or []):
+        try:
+            model.validate(part, lazy=True)
+        except pandera.errors.SchemaErrors as e:
+            row = result.decisions.filter(pl.col("eval_id") == ids[0]).row(0, named=True)
+            e.add_note(f"in the steps of episode {ids[0]} ({row['method']}, mpr {row['mpr']:g}, {row['volume']}, "
+                       f"seed {row['seed']}, variant {row['variant']}, fault {row['fault']})")
+            raise
+        seen += part.height
+    if seen != result.step_rows:  # steps of an episode `decisions` does not name
+        model.validate(result.steps.collect(), lazy=True)
 
 
 def base_scenario(profile: Profile, zone_start_m: float | None = None) -> ScenarioConfig:

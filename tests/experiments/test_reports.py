@@ -35,7 +35,7 @@ def relabel(res: EvaluationResult, column: str, mapping: dict[str, str], **fixed
     def f(df: pl.DataFrame) -> pl.DataFrame:
         return df.with_columns(pl.col("method").replace_strict(mapping).alias(column),
                                *[pl.lit(v).alias(k) for k, v in fixed.items()])
-    return EvaluationResult(f(res.steps), f(res.vehicles), f(res.episodes), f(res.collisions), f(res.decisions))
+    return res.map(f)
 
 
 def write_experiment(base: Path, name: str, res: EvaluationResult, **run) -> Path:

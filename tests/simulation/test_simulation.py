@@ -84,10 +84,10 @@ def test_parallel_evaluation_equals_serial_and_summaries_follow_their_definition
     specs = [EpisodeSpec("idm", ScenarioConfig(**{**SCN.as_dict(), "seed": s, "duration_s": 150.0})) for s in (1, 2)]
     serial = evaluate(specs, session_root, workers=1)
     parallel = evaluate(specs, session_root, workers=2)
-    assert serial.steps.equals(parallel.steps)
+    assert serial.steps.collect().equals(parallel.steps.collect())
     summary = serial.summary()
     cav = summary.filter("is_cav").row(0, named=True)
-    steps = serial.steps.filter("is_cav")
+    steps = serial.steps.filter("is_cav").collect()
     ttc = steps["ttc"].drop_nulls().clip(upper_bound=30.0)
     assert cav["ttc_mean"] == pytest.approx(ttc.mean())
     assert cav["ttc_cv"] == pytest.approx(ttc.std() / ttc.mean())

@@ -47,7 +47,6 @@ def test_the_warehouse_ddl_holds_each_evaluation_table_as_its_model_defines_it(d
 
 def test_every_table_an_evaluation_writes_has_its_model():
     from pipelines.evaluation.runs import EvaluationResult
-    from dataclasses import fields
 
-    written = {f.name for f in fields(EvaluationResult)} | {"summary"}
+    written = set(EvaluationResult.TABLES) | {"summary"}
     assert written == set(EVALUATION_TABLES)

@@ -48,7 +48,7 @@ def _materialize(context, ilsg: IlsgResource, experiment: X.Experiment, dataset:
             "champion": champion["version"], "control_zone_start_m": inputs.zone["start_m"],
             "run": dg.MetadataValue.json({k: v for k, v in out.run.items() if k != "scenario"})}
     if out.result is not None:
-        meta |= {"dagster/row_count": out.result.steps.height, "episodes": out.result.decisions.height,
+        meta |= {"dagster/row_count": out.result.step_rows, "episodes": out.result.decisions.height,
                  "collisions": out.result.collisions.height}
     try:
         meta.update(_section_metadata(experiment.report(out.path, root.reports / experiment.name, None)))
