@@ -224,7 +224,7 @@ def _summarize(steps: pl.DataFrame, vehicles: pl.DataFrame, collisions: pl.DataF
     at_bound = pl.col("a") <= -EMERGENCY_DECEL + EMERGENCY_TOL
     per = steps.group_by(by).agg(
         pl.len().alias("vehicle_steps"),
-        pl.col("veh_id").n_unique().alias("vehicles"),
+        pl.struct(VEHICLE).n_unique().alias("vehicles"),  # the demand's ids repeat across seeds
         *_stats(ttc.drop_nulls(), "ttc"),
         pl.when(defined > 0).then((pl.col("ttc") > TTC_CAP_S).sum() / defined).otherwise(None).alias("ttc_cap_share"),
         *_stats(jerk, "jerk"),

@@ -77,6 +77,8 @@ def test_throughput_zone_travel_time_reached_and_stopped_shares():
     assert per_episode["eligible"].to_list() == [13] * 4 and per_episode["entered"].to_list() == [12] * 4
     assert per_method["reached_line_share"].to_list() == pytest.approx([10 / 13] * 2)
     assert per_method["stopped_share"].to_list() == pytest.approx([1 / 13] * 2)
+    # Each seed's "v0" … "stall" are other vehicles: 13 with steps per episode, 26 per method.
+    assert per_episode["vehicles"].to_list() == [13] * 4 and per_method["vehicles"].to_list() == [26] * 2
     # Zone travel time of every vehicle that entered after the warm-up (in time to cross); the two
     # still in the zone at 100 s count with their time so far (60 s and 80 s), not dropped.
     assert per_method["travel_time_mean"].to_list() == pytest.approx([(10 * 1.5 + 60.0 + 80.0) / 12] * 2)

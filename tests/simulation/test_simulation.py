@@ -95,7 +95,8 @@ def test_parallel_evaluation_equals_serial_and_summaries_follow_their_definition
     assert cav["near_miss_2s"] == pytest.approx((steps["ttc"] < 2).sum() / steps["ttc"].count())
     assert cav["near_miss_2s_all_steps"] == pytest.approx((steps["ttc"] < 2).sum() / steps.height)
     assert cav["jerk_mean"] == pytest.approx(steps["jerk"].abs().mean())
-    assert cav["vehicles"] == steps["veh_id"].n_unique()
+    # Each episode's vehicles counted apart: the demand gives the same ids in every seed.
+    assert cav["vehicles"] == steps.select("eval_id", "veh_id").n_unique() > steps["veh_id"].n_unique()
     assert set(serial.episodes["seed"]) == {1, 2}
 
 
