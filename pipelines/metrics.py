@@ -147,36 +147,27 @@ def vehicle_table(steps: pl.DataFrame, vehicles: pl.DataFrame, episodes: pl.Data
 def summarize(steps: pl.DataFrame | pl.LazyFrame, vehicles: pl.DataFrame, collisions: pl.DataFrame,
               episodes: pl.DataFrame, by: list[str]) -> pl.DataFrame:
     """Metrics per group `by` (e.g. KEYS + is_cav for episodes, method + scenario for a table);
-    `vehicles` and `episodes` are the tables described in the module docstring. `steps` may be
-    lazy (an evaluation's steps on disk, `evaluation.runs.EvaluationResult`): then only one part's
-    steps are read at a time (`steps_of`), and the process never holds them all.
+    `vehicles` and `episodes` are the tables described in the module docstring; `steps` in memory
+    or lazy (an evaluation's steps on disk, `evaluation.runs.EvaluationResult`).
 
     A group's episodes share the values of `by`'s episode keys (those of `KEYS`), so the episodes
-    are taken a share of those values at a time (`episode_parts`): the group-by over the steps'
-    string keys peaks at about 2.7 times the steps it is given (+930 MB over 2.35 M steps of
-    paper-size episodes taken whole; README "Evaluation in SUMO",
-    docs/measurements/evaluation_memory.py).
+    are taken a share of those values at a time (`episode_parts`, `steps_of`): the group-by over
+    the steps' string keys peaks at about 2.7 times the steps it is given (+930 MB over 2.35 M
+    steps of paper-size episodes taken whole; README "Evaluation in SUMO",
+    docs/measurements/evaluation_memory.py), and lazy steps are never all read at once.
     Each group's rows reach its aggregations in the same order either way, so the tables are the
     same to the bit (tests/test_metrics.py)."""
     parts = episode_parts(episodes, by)
-    if isinstance(steps, pl.LazyFrame):
-        if parts is not None and len(parts) > 1:
-            frames, seen = [], 0
-            for ids, part in steps_of(steps, parts):
-                seen += part.height
-                frames.append(_summarize(part, _own(vehicles, ids), _own(collisions, ids), _own(episodes, ids), by))
-            if seen == rows(steps):
-                return join_parts(frames, by)
-        steps = steps.collect()  # one part, or steps of an episode `episodes` does not name: as below
-    if parts is None or len(parts) < 2:
-        return _summarize(steps, vehicles, collisions, episodes, by)
-    index = (steps.select("eval_id")
-             .join(pl.concat([ids.to_frame().with_columns(pl.lit(k, pl.UInt32).alias("_part")) for k, ids in enumerate(parts)]),
-                   on="eval_id", how="left", maintain_order="left")["_part"])
-    if index.null_count():
-        return _summarize(steps, vehicles, collisions, episodes, by)  # steps of an episode `episodes` does not name
-    return join_parts([_summarize(steps.filter(index == k), _own(vehicles, ids), _own(collisions, ids),
-                                  _own(episodes, ids), by) for k, ids in enumerate(parts)], by)
+    if parts is not None and len(parts) > 1:
+        lazy, frames, seen = steps.lazy(), [], 0
+        for ids, part in steps_of(lazy, parts):
+            seen += part.height
+            frames.append(_summarize(part, _own(vehicles, ids), _own(collisions, ids), _own(episodes, ids), by))
+        if seen == rows(lazy):
+            return join_parts(frames, by)
+        # Steps of an episode `episodes` does not name: the whole at once.
+    whole = steps.collect() if isinstance(steps, pl.LazyFrame) else steps
+    return _summarize(whole, vehicles, collisions, episodes, by)
 
 
 def join_parts(frames: list[pl.DataFrame], by: list[str]) -> pl.DataFrame:

@@ -96,8 +96,8 @@ def _alive(pid: int) -> bool:
         os.kill(pid, 0)
     except ProcessLookupError:
         return False
-    except PermissionError:
-        return True
+    except PermissionError:  # alive, another user's
+        pass
     return True
 
 
@@ -117,10 +117,6 @@ class EvaluationResult:
 
     #: The tables `write_evaluation` writes beside the summary (`schemas.EVALUATION_TABLES`).
     TABLES = ("steps", "vehicles", "episodes", "collisions", "decisions")
-
-    def __post_init__(self):
-        if isinstance(self.steps, pl.DataFrame):
-            self.steps = self.steps.lazy()
 
     @property
     def step_rows(self) -> int:

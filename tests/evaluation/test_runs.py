@@ -77,4 +77,5 @@ def test_the_spool_goes_with_its_result_and_a_dead_process_spool_with_the_next_e
         d.mkdir()
     Spool(session_root)
     assert not dead.exists() and alive.exists() and elsewhere.exists()
-    alive.rmdir(), elsewhere.rmdir()
+    alive.rmdir()
+    elsewhere.rmdir()
