@@ -37,7 +37,8 @@ def test_the_steps_wait_on_disk_one_file_per_episode_and_read_back_in_the_order_
 
 def test_every_table_equals_the_one_the_steps_taken_whole_give(result, tmp_path):
     steps = result.steps.collect()
-    whole = lambda by: metrics.summarize(steps, result.vehicles, result.collisions, result.decisions, by)  # noqa: E731
+    # Every episode's steps in one group-by (`_summarize`), as before the parts and the spool.
+    whole = lambda by: metrics._summarize(steps, result.vehicles, result.collisions, result.decisions, by)  # noqa: E731
     # The episode rows were made in the workers, each episode alone.
     assert result.episodes.equals(whole(EPISODE_BY))
     for by in BYS:
@@ -48,7 +49,7 @@ def test_every_table_equals_the_one_the_steps_taken_whole_give(result, tmp_path)
     # Relabelled (as the report tests do), still a part at a time, still the same.
     relabelled = result.map(lambda df: df.with_columns(pl.lit("other").alias("variant")))
     assert relabelled.summary(BYS[0]).equals(
-        metrics.summarize(relabelled.steps.collect(), relabelled.vehicles, relabelled.collisions,
+        metrics._summarize(relabelled.steps.collect(), relabelled.vehicles, relabelled.collisions,
                           relabelled.decisions, BYS[0]))
 
 
