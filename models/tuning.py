@@ -93,10 +93,7 @@ def _tune(data, cfg: TuningConfig, storage, study_name, evaluate, base, callback
     study = optuna.create_study(study_name=study_name, storage=storage, direction="maximize",
                                 load_if_exists=True, sampler=optuna.samplers.TPESampler(seed=0),
                                 pruner=cfg.pruner())
-    # A trial still RUNNING now was left by a process that died (kill -9), or runs in another tuner
-    # of a shared study: a shared storage (`pipelines.learning.studies`) fails only the first kind.
-    for t in study.get_trials(deepcopy=False, states=(optuna.trial.TrialState.RUNNING,)):
-        study.tell(t.number, state=optuna.trial.TrialState.FAIL)
+    close_orphans(study)
     study.set_user_attr("schedule", {"generation": cfg.generation, "seeds_per_trial": cfg.seeds,
                                      "rungs": cfg.rungs(), "pruner": "successive_halving",
                                      "reduction_factor": cfg.reduction_factor, "min_epochs": cfg.min_epochs,
@@ -116,6 +113,17 @@ def _tune(data, cfg: TuningConfig, storage, study_name, evaluate, base, callback
             _run_group(study, group, batch_size, data, cfg, evaluate, base, callbacks, precision)
         if full:
             return study
+
+
+def close_orphans(study: optuna.Study, running: list[optuna.trial.FrozenTrial] | None = None) -> None:
+    """Fail the trials a process that died (kill -9) left RUNNING. A trial still running may also
+    belong to another tuner of a shared study: the shared storages (`pipelines.learning.studies`)
+    fail only the first kind. `running` is what the caller read (default: read now); another tuner
+    may finish one of them in the meantime, which leaves nothing to close."""
+    if running is None:
+        running = study.get_trials(deepcopy=False, states=(optuna.trial.TrialState.RUNNING,))
+    for t in running:
+        study.tell(t.number, state=optuna.trial.TrialState.FAIL, skip_if_finished=True)
 
 
 def _by_batch_size(trials: list[optuna.Trial]) -> dict[int, list[tuple[optuna.Trial, dict]]]:

@@ -197,6 +197,10 @@ class _SharedTrials:
                     self._owned(trial_id)
                 return taken
             trial = self.get_trial(trial_id)
+            if trial.state.is_finished():
+                # Its own process finished it after the caller read it running: nothing to close.
+                _log.info("trial %s is already %s: not marked failed", trial.number, trial.state.name)
+                return False
             owner = trial.system_attrs.get(WORKER_ATTR) or {}
             mine = {k: owner.get(k) for k in ("host", "pid", "start")} == this_worker()
             if trial.state == TrialState.RUNNING and not mine and self._live(trial):

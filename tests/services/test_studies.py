@@ -30,6 +30,10 @@ HOLDER = textwrap.dedent("""
     time.sleep(600)
 """)
 
+#: Like HOLDER, but it finishes its trial (value 1.0) when a line comes on its stdin, and says so.
+FINISHER = HOLDER.replace("time.sleep(600)", "sys.stdin.readline()\nstudy.tell(0, 1.0)\nprint('done', flush=True)\n"
+                                              "time.sleep(600)")
+
 
 @pytest.fixture(params=["journal", "postgresql"])
 def store(request, tmp_path) -> StudyStore:
@@ -37,9 +41,9 @@ def store(request, tmp_path) -> StudyStore:
     return StudyStore(DataRoot(tmp_path / "home"), url=url)
 
 
-def _hold_a_trial(store: StudyStore) -> tuple[subprocess.Popen, int]:
-    proc = subprocess.Popen([sys.executable, "-c", HOLDER, str(store.root.home), store.url or ""],
-                            stdout=subprocess.PIPE, text=True)
+def _hold_a_trial(store: StudyStore, code: str = HOLDER) -> tuple[subprocess.Popen, int]:
+    proc = subprocess.Popen([sys.executable, "-c", code, str(store.root.home), store.url or ""],
+                            stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
     return proc, int(proc.stdout.readline())
 
 
@@ -66,6 +70,30 @@ def test_a_live_workers_trial_is_never_closed_by_another_tuner_and_holds_its_pla
     assert [t.state.name for t in study.trials] == ["COMPLETE", "FAIL", "COMPLETE"]
     with pytest.raises(StudyFull):
         study.ask()
+
+
+def test_a_trial_its_process_finishes_while_a_tuner_closes_orphans_stays_finished(store):
+    """The race of two tuners starting on one study (CI, 2a2010e): a tuner reads the trials left
+    RUNNING, and another tuner finishes one of them before it is told FAIL. Neither the tell (which
+    reads the trial again) nor the storage (which reads it again under its lock) may then fail it
+    or raise."""
+    from models.tuning import close_orphans
+
+    study = optuna.create_study(study_name="s", storage=store.storage("s", trials=2))
+    proc, number = _hold_a_trial(store, FINISHER)
+    try:
+        running = study.get_trials(deepcopy=False, states=(RUNNING,))
+        trial_id = running[0]._trial_id
+        proc.stdin.write("finish\n")
+        proc.stdin.flush()
+        assert proc.stdout.readline().strip() == "done"
+        close_orphans(study, running)  # what it read is stale: the trial is COMPLETE now
+        # The window after the tell's own read: the storage, under its claim lock, sees it finished.
+        assert study._storage.set_trial_state_values(trial_id, FAIL) is False
+        assert [(t.number, t.state.name, t.value) for t in study.trials] == [(number, "COMPLETE", 1.0)]
+    finally:
+        proc.kill()
+        proc.wait()
 
 
 def test_a_study_of_the_store_is_where_the_store_says(store):

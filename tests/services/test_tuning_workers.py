@@ -88,7 +88,10 @@ def test_tuners_of_two_machines_on_one_postgresql_study_never_exceed_its_trials(
                                "tune", "--study", "shared", "--trials", "3"], env=env, stdout=subprocess.PIPE,
                               stderr=subprocess.STDOUT, text=True) for i in range(2)]
     outputs = [p.communicate(timeout=600)[0] for p in procs]
-    assert [p.returncode for p in procs] == [0, 0], outputs
+    for i, (p, out) in enumerate(zip(procs, outputs)):
+        if p.returncode:  # whole, in the captured stdout: pytest cuts an assertion's message short
+            print(f"--- tuner {i} exited {p.returncode}:\n{out}")
+    assert [p.returncode for p in procs] == [0, 0]
     trials = _trials(pg_url, "shared")
     assert sum(state in FINISHED for _, state, _ in trials) == 3, trials
     assert not [t for t in trials if t[1] == "RUNNING"]
