@@ -42,8 +42,9 @@ def report(exp_dir: Path, out_dir: Path, report_dir: Path | None = None) -> Sect
     exp = Results.open(exp_dir)
     b = Builder(exp.name, "E2 — mixed traffic: MPR × volume, CAV vs HDV (Figs. 8–9)", out_dir, report_dir, exp.gaps)
     b.text(parts.run_summary(exp))
-    steps = exp.read("steps", [*metrics.KEYS, "veh_id", "is_cav", "t_s", "d", "v", "a", "controlled", "ood", "shield_cut", *parts.SAFETY])
-    if steps is None or steps.height == 0:
+    # Lazy: the summaries read one MPR x volume (all its seeds) at a time, never the whole run's steps.
+    steps = exp.scan("steps", [*metrics.KEYS, "veh_id", "is_cav", "t_s", "d", "v", "a", "controlled", "ood", "shield_cut", *parts.SAFETY])
+    if steps is None or steps.select(pl.len()).collect().item() == 0:
         if steps is not None:
             b.gap("steps.parquet is empty: no curves")
         return b.section()
@@ -54,8 +55,9 @@ def report(exp_dir: Path, out_dir: Path, report_dir: Path | None = None) -> Sect
         return b.section()
     shown = ["ttc_mean", "jerk_mean", "time_headway_mean"]
     kept = [*shown, "near_miss_2s", "throughput_veh_per_h", "collisions", "reached_line_share", "travel_time_mean"]
-    mprs = sorted(steps["mpr"].unique().to_list())
-    volumes = sorted(steps["volume"].unique().to_list(), key=_volume_key)
+    levels = steps.select("mpr", "volume").unique().collect()
+    mprs = sorted(levels["mpr"].unique().to_list())
+    volumes = sorted(levels["volume"].unique().to_list(), key=_volume_key)
     if len(mprs) == 1:
         b.gap(f"one MPR level only ({mprs[0]:g}): the curves are single points")
     if len(volumes) == 1:

@@ -73,6 +73,12 @@ class Experiment:
 
     def read(self, table: str, columns: Sequence[str] | None = None, where: pl.Expr | None = None) -> pl.DataFrame | None:
         """`<table>.parquet`, only `columns` (those present) and rows matching `where`; None (and a gap) if missing."""
+        lf = self.scan(table, columns, where)
+        return None if lf is None else lf.collect()
+
+    def scan(self, table: str, columns: Sequence[str] | None = None, where: pl.Expr | None = None) -> pl.LazyFrame | None:
+        """`read` left lazy, for a table too large to hold whole (a paper-size run's steps): what
+        `metrics.summarize` reads one method × scenario at a time."""
         file = self.path / f"{table}.parquet"
         if not file.exists():
             self.gaps.append(f"{file.name} is missing from {self.path}")
@@ -83,7 +89,7 @@ class Experiment:
         if columns is not None:
             names = lf.collect_schema().names()
             lf = lf.select([c for c in columns if c in names])
-        return lf.collect()
+        return lf
 
 
 class Builder:

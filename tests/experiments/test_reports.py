@@ -161,6 +161,26 @@ def test_sections_embed_their_figures_for_the_dagster_ui(sections):
     assert ".png)" not in inline
 
 
+def test_e2_reads_its_steps_lazily_and_gets_the_tables_of_the_whole_steps(sections, experiments):
+    """E2's summaries read its steps.parquet one MPR x volume at a time (`Experiment.scan`); its
+    tables are those of every episode's steps summarized in one group-by from memory."""
+    from pipelines import metrics
+    from pipelines.reports.tables import ci_over_seeds
+
+    _, made = sections
+    d = experiments["e2"]
+    steps, vehicles, decisions = (pl.read_parquet(d / f"{t}.parquet") for t in ("steps", "vehicles", "decisions"))
+    collisions = pl.read_parquet(d / "collisions.parquet")
+    kept = ["ttc_mean", "jerk_mean", "time_headway_mean", "near_miss_2s", "throughput_veh_per_h", "collisions",
+            "reached_line_share", "travel_time_mean"]
+    for key, by, cols in [("mpr_volume", ["mpr", "volume", "seed"], ["mpr", "volume"]),
+                          ("cav_hdv", ["mpr", "is_cav", "seed"], ["mpr", "is_cav"])]:
+        whole = ci_over_seeds(metrics._summarize(steps, vehicles, collisions, decisions, by), cols, kept)
+        table = made["e2"].tables[key]
+        assert table.height == whole.height > 0
+        assert table.sort(cols).equals(whole.select(table.columns).sort(cols)), key
+
+
 def test_method_table_has_table4_columns_intervals_and_the_papers_values(sections, experiments):
     episodes = pl.read_parquet(experiments["e1"] / "episodes.parquet")
     table = method_table(episodes)
