@@ -16,6 +16,10 @@ batch size, γ and β — the paper's 100 trials, spent where they tell.
 - The study's storage is passed in (`pipelines.learning.studies`): running again continues it,
   and tuning holds the data root's writer lock, so a study never holds more finished trials than
   asked for.
+- **One sampler seed per tuner.** Each tuning process seeds its TPE sampler with the number of the
+  first trial it gets (`sampler_seed`, recorded on every trial it runs): a lone tuner of a new study
+  draws with seed 0, as it always did, and tuners that share a study (workers, machines, a run
+  resumed after a kill) do not repeat one another's random draws.
 """
 
 from __future__ import annotations
@@ -91,8 +95,9 @@ def tune(data: TensorData, cfg: TuningConfig, storage, study_name: str, evaluate
 def _tune(data, cfg: TuningConfig, storage, study_name, evaluate, base, callbacks, precision) -> optuna.Study:
     # The sampler and pruner are not stored with the study (STACK-NOTES): pass them every time.
     study = optuna.create_study(study_name=study_name, storage=storage, direction="maximize",
-                                load_if_exists=True, sampler=optuna.samplers.TPESampler(seed=0),
+                                load_if_exists=True, sampler=sampler_for(0),
                                 pruner=cfg.pruner())
+    seed = None  # this process's sampler seed, from its first trial (`sampler_for`)
     close_orphans(study)
     study.set_user_attr("schedule", {"generation": cfg.generation, "seeds_per_trial": cfg.seeds,
                                      "rungs": cfg.rungs(), "pruner": "successive_halving",
@@ -105,14 +110,25 @@ def _tune(data, cfg: TuningConfig, storage, study_name, evaluate, base, callback
         trials, full = [], False
         for _ in range(min(cfg.generation, cfg.trials - done)):
             try:
-                trials.append(study.ask())
+                trial = study.ask()
             except NoTrialLeft:  # other tuners hold the rest: run what this one got, then stop
                 full = True
                 break
+            if seed is None:  # before any parameter is drawn: TPE draws them at `suggest_*`
+                seed = trial.number
+                study.sampler = sampler_for(seed)
+            trial.set_user_attr("sampler_seed", seed)
+            trials.append(trial)
         for batch_size, group in _by_batch_size(trials).items():
             _run_group(study, group, batch_size, data, cfg, evaluate, base, callbacks, precision)
         if full:
             return study
+
+
+def sampler_for(seed: int) -> optuna.samplers.BaseSampler:
+    """The search's sampler, seeded: with one seed for every tuner, two workers drew the same
+    settings (a paper-profile generation of 16 was the same 16 trials in both)."""
+    return optuna.samplers.TPESampler(seed=seed)
 
 
 def close_orphans(study: optuna.Study, running: list[optuna.trial.FrozenTrial] | None = None) -> None:

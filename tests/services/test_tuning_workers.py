@@ -60,6 +60,10 @@ def test_two_workers_share_one_postgresql_study_and_finish_exactly_its_trials(sm
     owners = {(o["host"], o["pid"]) for _, _, o in trials}
     assert len(owners) == 2 and os.getpid() not in {pid for _, pid in owners}
     assert sorted(n for ns in out["workers"].values() for n in ns) == [0, 1, 2, 3] and len(out["workers"]) == 2
+    # Each worker seeds its sampler with its first trial's number: no worker repeats another's draws.
+    study = optuna.load_study(study_name="w", storage=StudyStore(DataRoot(home), url=pg_url).storage("w"))
+    assert len({tuple(sorted(t.params.items())) for t in study.trials}) == 4, [t.params for t in study.trials]
+    assert len({t.user_attrs["sampler_seed"] for t in study.trials}) == 2
     assert out["trials"] == 4 and out["storage"].startswith("postgresql+psycopg2://") and "@127.0.0.1" in out["storage"]
     assert not (home / "optuna").exists()  # no journal anywhere
 
@@ -74,6 +78,7 @@ def test_two_workers_share_a_journal_file_on_one_machine(small_dataset, tmp_path
     finished = [t for t in study.trials if t.state.name in FINISHED]
     assert len(finished) == 4 and (home / "optuna" / "j.journal").exists()
     assert len({t.system_attrs[WORKER_ATTR]["pid"] for t in finished}) == 2
+    assert len({tuple(sorted(t.params.items())) for t in finished}) == 4
     # Never more than asked: a trial asked once the study was full was given up, never run.
     assert all(t.state.name in (*FINISHED, "FAIL") and not (t.state.name == "FAIL" and t.intermediate_values)
                for t in study.trials)
