@@ -136,6 +136,11 @@ def fail_orphaned_runs(instance: dg.DagsterInstance) -> list[str]:
         run_start = record.start_time or event_s or record.create_timestamp.timestamp()
         if started is not None and started <= run_start + 1.0:
             continue
+        # It may have ended on its own since it was listed (then its process exits): what it wrote
+        # stands. Its process gone, nothing changes its record any more, so this read is the last word.
+        run = instance.get_run_by_id(run.run_id)
+        if run is None or run.status not in _UNFINISHED:
+            continue
         message = (f"orphaned: its process (pid {pid} on {socket.gethostname()}) is gone (killed?); "
                    "marked as ended by ilsg")
         if run.status == dg.DagsterRunStatus.CANCELING:

@@ -166,3 +166,38 @@ def test_a_run_whose_process_was_killed_is_marked_failed_on_the_next_start(tmp_p
         assert fail_orphaned_runs(instance) == []
         assert PID_TAG in run.tags or how != "tagged"
         assert HOST_TAG in run.tags or how != "tagged"
+
+
+#: A tagged run that ends on its own once the file argv[3] exists.
+_FINISHING_RUN = _SLEEPY_RUN.replace(
+    "time.sleep(600)", "while not os.path.exists(sys.argv[3]):\n            time.sleep(0.05)").replace(
+    'if sys.argv[3] == "tagged" else {}', "")
+
+
+def test_a_run_that_ends_on_its_own_while_the_sweep_looks_keeps_its_success(tmp_path, monkeypatch):
+    """The sweep lists the run STARTED; the run then finishes and its process exits before the sweep
+    looks for that process (the landing sensor sweeps every 30 s, beside running runs): the run's
+    SUCCESS stands, not an 'orphaned' failure."""
+    from ilsg_assets import instance as instance_module
+
+    home = tmp_path / "dagster"
+    home.mkdir()
+    (home / "dagster.yaml").write_text((Path(__file__).resolve().parents[2] / "dagster.yaml").read_text())
+    marker, finish = tmp_path / "started", tmp_path / "finish"
+    proc = subprocess.Popen([sys.executable, "-c", _FINISHING_RUN, str(home), str(marker), str(finish)])
+    deadline = time.time() + 120
+    while not marker.exists() and time.time() < deadline:
+        time.sleep(0.2)
+    assert marker.exists(), "the run did not start"
+    looked_up = instance_module._process_start_s
+
+    def run_ends_first(pid: int):
+        finish.touch()  # the run ends now, between the sweep's listing and its look at the process
+        assert proc.wait(timeout=120) == 0
+        return looked_up(pid)
+
+    monkeypatch.setattr(instance_module, "_process_start_s", run_ends_first)
+    with dg.DagsterInstance.from_config(str(home)) as instance:
+        assert fail_orphaned_runs(instance) == []
+        (run,) = instance.get_runs()
+        assert run.status == dg.DagsterRunStatus.SUCCESS
