@@ -251,7 +251,13 @@ def train(algo: str, steps: int | None, epochs: int | None, no_eval: bool, seeds
             click.echo("--from-study tunes CRR only", err=True)
             sys.exit(2)
         study, storage = _study_or_exit(root, study_name)
-        params, lineage = {**params, **study.best_params}, recipe.study_lineage(study, study_name, storage)
+        try:
+            lineage = recipe.study_lineage(study, study_name, storage)
+        except ValueError:  # Optuna: no completed trial
+            click.echo(f"study {study_name!r} at {storage} has no completed trial yet: nothing to train from "
+                       f"({len(study.trials)} trials; ilsg tune --study {study_name})", err=True)
+            sys.exit(1)
+        params = {**params, **lineage["params"]}
     episodes = 0 if no_eval else None
     if algo == "td3":
         n = steps or prof.td3_env_steps

@@ -209,9 +209,12 @@ def tune_crr(root: DataRoot, profile: Profile, ds: Dataset, name: str, *, trials
 
 
 def study_lineage(study, name: str, storage: str) -> dict:
-    """What a version trained from a study's best trial records in its card."""
-    return {"study": name, "storage": str(storage), "trial": study.best_trial.number, "value": study.best_value,
-            "params": study.best_params, "schedule": study.user_attrs.get("schedule")}
+    """What a version trained from a study's best trial records in its card. The best trial is read
+    once: other tuners of a shared study may finish a better one between two reads, and the card
+    would name one trial and train with another's settings. Raises ValueError with no completed trial."""
+    best = study.best_trial
+    return {"study": name, "storage": str(storage), "trial": best.number, "value": best.value,
+            "params": best.params, "schedule": study.user_attrs.get("schedule")}
 
 
 #: The most members one variant ensemble holds; more variants train as several ensembles. Past about

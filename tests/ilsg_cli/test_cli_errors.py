@@ -68,3 +68,21 @@ def test_replace_drop_refuses_a_drop_that_is_not_in_the_lake(tmp_path, monkeypat
     monkeypatch.delenv("DAGSTER_HOME", raising=False)
     res = CliRunner().invoke(cli, ["--home", str(home), "replace-drop", "nothing_here"])
     _one_line_error(res, "not in the lake", "nothing_here")
+
+
+def test_train_from_a_study_without_a_completed_trial_says_so(small_dataset, tmp_path, monkeypatch):
+    import optuna
+
+    from pipelines.drops.dataset import write_dataset
+    from pipelines.learning.studies import POSTGRES_ENV, StudyStore
+    from pipelines.paths import DataRoot
+
+    monkeypatch.delenv(POSTGRES_ENV, raising=False)
+    root = DataRoot(tmp_path / "home")
+    write_dataset(root, small_dataset)
+    study = optuna.create_study(study_name="s", storage=StudyStore(root, url=None).storage("s"))
+    study.tell(study.ask(), state=optuna.trial.TrialState.FAIL)  # a study whose trials all failed so far
+    res = CliRunner().invoke(cli, ["--home", str(root.home), "--profile", "smoke", "train", "--algo", "crr",
+                                   "--from-study", "s", "--steps", "1", "--out", str(tmp_path / "m.pt")])
+    line = _one_line_error(res, "no completed trial", "'s'")
+    assert "1 trials" in line and not (tmp_path / "m.pt").exists()

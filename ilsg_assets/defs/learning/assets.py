@@ -138,8 +138,8 @@ def crr_tuning(context: dg.AssetExecutionContext, config: CrrTuningConfig, ilsg:
     value = {**recipe.study_lineage(study, name, storage), "dataset_id": mdp_dataset.dataset_id,
              "trials": len(study.trials)}
     return versioned_output(value, data_version=run_version(context), metadata={
-        "study": name, "best_trial": study.best_trial.number, "best_value": round(study.best_value, 4),
-        "best_params": dg.MetadataValue.json(study.best_params), "trials": len(study.trials),
+        "study": name, "best_trial": value["trial"], "best_value": round(value["value"], 4),
+        "best_params": dg.MetadataValue.json(value["params"]), "trials": len(study.trials),
         "trial_table": dg.MetadataValue.md(_trial_table(study)), "pruning": dg.MetadataValue.md(_pruning_table(study)),
         "storage": dg.MetadataValue.path(str(storage)),
         "dashboard": f"ilsg dashboard --study {name}"})
