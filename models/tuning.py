@@ -25,6 +25,7 @@ batch size, γ and β — the paper's 100 trials, spent where they tell.
 from __future__ import annotations
 
 import dataclasses
+import warnings
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -135,7 +136,18 @@ def close_orphans(study: optuna.Study, running: list[optuna.trial.FrozenTrial] |
     """Fail the trials a process that died (kill -9) left RUNNING. A trial still running may also
     belong to another tuner of a shared study: the shared storages (`pipelines.learning.studies`)
     fail only the first kind. `running` is what the caller read (default: read now); another tuner
-    may finish one of them in the meantime, which leaves nothing to close."""
+    may finish one of them in the meantime, which leaves nothing to close.
+
+    A storage with heartbeats (PostgreSQL) first fails the trials whose heartbeat stopped (another
+    machine's tuner that died) and, through its stale-trial callback, queues each once more with the
+    same settings; Optuna does that only inside `Study.optimize`, which a tuner that asks and tells
+    never calls. A study already full has no room for the retry."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
+        try:
+            optuna.storages.fail_stale_trials(study)
+        except NoTrialLeft:
+            pass
     if running is None:
         running = study.get_trials(deepcopy=False, states=(optuna.trial.TrialState.RUNNING,))
     for t in running:

@@ -4,6 +4,7 @@ file: a running trial belongs to its live process, a study admits no more than i
 
 from __future__ import annotations
 
+import os
 import subprocess
 import sys
 import textwrap
@@ -137,6 +138,33 @@ def test_a_postgresql_trial_of_another_machine_is_an_orphan_once_its_heartbeat_s
                   "RETURNING trial_id")
     other.tell(trial.number, state=FAIL)
     assert other.trials[trial.number].state == FAIL
+
+
+def test_a_tuner_retries_once_the_trial_of_a_machine_whose_heartbeat_stopped(pg_url, tmp_path):
+    """What `Study.optimize` would do with a stale trial, done by a tuner that asks and tells: the
+    trial is failed and queued once more with the same settings, which the next ask runs."""
+    from models.tuning import close_orphans, search_space
+
+    store = StudyStore(DataRoot(tmp_path), url=pg_url)
+    storage = store.storage("s", trials=3)
+    study = optuna.create_study(study_name="s", storage=storage, direction="maximize")
+    trial = study.ask()
+    params = search_space(trial)
+    owner = {**study.trials[trial.number].system_attrs[WORKER_ATTR], "host": "another-machine"}
+    storage.set_trial_system_attr(trial._trial_id, WORKER_ATTR, owner)
+    storage._beating.discard(trial._trial_id)
+    other = optuna.load_study(study_name="s", storage=store.storage("s", trials=3))
+    close_orphans(other)
+    assert [t.state.name for t in other.trials] == ["RUNNING"]  # its heartbeat is fresh: alive
+    query(pg_url, "UPDATE optuna.trial_heartbeats SET heartbeat = heartbeat - interval '2 minutes' "
+                  "RETURNING trial_id")
+    close_orphans(other)
+    assert [t.state.name for t in other.trials] == ["FAIL", "WAITING"]
+    retry = other.ask()
+    assert retry.number == 1 and search_space(retry) == params
+    assert other.trials[1].system_attrs[WORKER_ATTR]["pid"] == os.getpid()  # this tuner runs it now
+    other.tell(retry, 1.0)
+    assert [t.state.name for t in other.trials] == ["FAIL", "COMPLETE"]
 
 
 def test_the_storage_beats_for_its_running_trials_until_they_end(pg_url, tmp_path, monkeypatch):
