@@ -85,20 +85,24 @@ def search_space(trial: optuna.Trial) -> dict:
 
 def tune(data: TensorData, cfg: TuningConfig, storage, study_name: str, evaluate: Evaluate,
          root: DataRoot, base: CRRConfig = CRRConfig(), callbacks: list | None = None,
-         precision: str = "fp32") -> optuna.Study:
+         precision: str = "fp32", ready: Callable[[], None] | None = None) -> optuna.Study:
     """Run generations until the study holds `cfg.trials` finished trials (a re-run resumes), under
     the data root's writer lock (`pipelines.writer_lock`: a second tuner of the same root is
-    refused with who holds it). `callbacks(study, frozen_trial)` after each finished trial."""
+    refused with who holds it). `callbacks(study, frozen_trial)` after each finished trial; `ready()`
+    once the study is open, just before the first trial is asked (workers wait there for each other)."""
     with one_writer(root, f"ilsg tune {study_name}"):
-        return _tune(data, cfg, storage, study_name, evaluate, base, callbacks or [], precision)
+        return _tune(data, cfg, storage, study_name, evaluate, base, callbacks or [], precision, ready)
 
 
-def _tune(data, cfg: TuningConfig, storage, study_name, evaluate, base, callbacks, precision) -> optuna.Study:
+def _tune(data, cfg: TuningConfig, storage, study_name, evaluate, base, callbacks, precision,
+          ready=None) -> optuna.Study:
     # The sampler and pruner are not stored with the study (STACK-NOTES): pass them every time.
     study = optuna.create_study(study_name=study_name, storage=storage, direction="maximize",
                                 load_if_exists=True, sampler=sampler_for(0),
                                 pruner=cfg.pruner())
     seed = None  # this process's sampler seed, from its first trial (`sampler_for`)
+    if ready is not None:
+        ready()
     close_orphans(study)
     study.set_user_attr("schedule", {"generation": cfg.generation, "seeds_per_trial": cfg.seeds,
                                      "rungs": cfg.rungs(), "pruner": "successive_halving",

@@ -185,7 +185,7 @@ def study_path(root: DataRoot, name: str) -> str:
 
 
 def tune_crr(root: DataRoot, profile: Profile, ds: Dataset, name: str, *, trials: int | None = None,
-             callbacks: list | None = None, workers: int | None = None):
+             callbacks: list | None = None, workers: int | None = None, ready: Callable[[], None] | None = None):
     """The Optuna study of CRR on `ds` (continued up to `trials`, default the profile's), in `workers`
     processes (default the profile's `tune_workers`) sharing the study's storage
     (`pipelines.learning.workers`), one torch thread each; `callbacks` see every trial.
@@ -205,7 +205,7 @@ def tune_crr(root: DataRoot, profile: Profile, ds: Dataset, name: str, *, trials
     store = StudyStore(root)
     with _evaluator(root, profile, ds, profile.tune_eval_episodes) as evaluate:
         return tune(training_split(ds), cfg, store.storage(name, trials=n), name, evaluate, root,
-                    callbacks=callbacks, precision=precision_for(CRR))
+                    callbacks=callbacks, precision=precision_for(CRR), ready=ready)
 
 
 def study_lineage(study, name: str, storage: str) -> dict:

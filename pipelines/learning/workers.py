@@ -46,10 +46,9 @@ def _work(index: int, tune: Callable, args: tuple, kwargs: dict, threads: int, s
         events.put(("trial", index, trial))
 
     try:
-        # Every worker has imported what it needs before any asks for a trial: the first to start does
-        # not take the whole study while the others are still loading.
-        start.wait()
-        tune(*args, **kwargs, callbacks=[report])
+        # Every worker has opened the study (imports, storage, SUMO evaluator) before any asks for a
+        # trial: the first to start does not take the whole study while the others are still loading.
+        tune(*args, **kwargs, callbacks=[report], ready=start.wait)
     except BaseException as e:  # noqa: BLE001 - reported to the parent, which raises it
         events.put(("error", index, f"{type(e).__name__}: {e}\n{traceback.format_exc()}"))
         raise SystemExit(1) from None
@@ -58,7 +57,8 @@ def _work(index: int, tune: Callable, args: tuple, kwargs: dict, threads: int, s
 
 def in_workers(root: DataRoot, name: str, workers: int, tune: Callable, args: tuple, kwargs: dict,
                callbacks: list | None = None) -> optuna.Study:
-    """Run `tune(*args, **kwargs, callbacks=[…])` in `workers` processes on study `name` of `root`,
+    """Run `tune(*args, **kwargs, callbacks=[…], ready=…)` in `workers` processes on study `name` of
+    `root` (each calls `ready()` just before its first trial, and waits there for the others),
     under the data root's writer lock; returns the study once every worker has finished. `callbacks`
     (Optuna's signature, `(study, trial)`) see every worker's trials, in the parent. Raises
     `WorkerFailed` naming the first worker that failed, after the others have finished."""
