@@ -27,6 +27,11 @@ from pipelines.paths import DataRoot
 LOCK_FILE = "writer.lock"
 TOKEN_ENV = "ILSG_WRITER_TOKEN"
 
+#: Seconds a writer keeps trying before it is refused: `holder()` (the landing sensor's every tick,
+#: `ilsg status`) tests the lock by taking it for a moment, and a writer starting in that moment
+#: must not take the probe for another writer.
+PROBE_S = 0.5
+
 #: Locks this process holds: lock file -> [open file, depth, token].
 _HELD: dict[Path, list] = {}
 
@@ -110,20 +115,24 @@ def one_writer(root: DataRoot, what: str, *, wait_s: float = 0.0, poll_s: float 
         yield _read_holder(path)
         return
     f = open(path, "a+")
-    deadline, told = time.monotonic() + wait_s, False
+    start = time.monotonic()
+    deadline, told = start + max(wait_s, PROBE_S), False
     try:
         while True:
             try:
                 fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
                 break
             except BlockingIOError:
-                current = _read_holder(path)
-                if time.monotonic() >= deadline:
-                    raise DataRootBusy(root, current) from None
+                now = time.monotonic()
+                if now >= deadline:
+                    raise DataRootBusy(root, _read_holder(path)) from None
+                if now - start < PROBE_S:  # perhaps a probe (`holder`): it lets go at once
+                    time.sleep(0.01)
+                    continue
                 if on_wait is not None and not told:
-                    on_wait(current)
+                    on_wait(_read_holder(path))
                     told = True
-                time.sleep(poll_s)
+                time.sleep(min(poll_s, deadline - now))
     except BaseException:
         f.close()
         raise
