@@ -61,7 +61,7 @@ def in_workers(root: DataRoot, name: str, workers: int, tune: Callable, args: tu
     `root` (each calls `ready()` just before its first trial, and waits there for the others),
     under the data root's writer lock; returns the study once every worker has finished. `callbacks`
     (Optuna's signature, `(study, trial)`) see every worker's trials, in the parent. Raises
-    `WorkerFailed` naming the first worker that failed, after the others have finished."""
+    `WorkerFailed` naming the first worker seen to fail, after the others have finished."""
     if workers < 1:
         raise ValueError(f"workers must be at least 1, not {workers}")
     store = StudyStore(root)
@@ -96,8 +96,8 @@ def in_workers(root: DataRoot, name: str, workers: int, tune: Callable, args: tu
                     start.abort()
         for p in procs:
             p.join()
-    if errors:
-        index = min(errors)
+    if errors:  # the first to fail, in the order they were seen (the others may fail of its abort)
+        index = next(iter(errors))
         raise WorkerFailed(f"tuning worker {index} of {workers} on study {name}: {errors[index]}")
     return optuna.load_study(study_name=name, storage=store.storage(name))
 

@@ -119,9 +119,16 @@ def test_postgres_url_from_the_environment_makes_every_study_an_rdb_study(pg_url
     assert StudyStore(DataRoot(tmp_path)).kind == "journal"
 
 
-def test_a_postgresql_trial_of_another_machine_is_an_orphan_once_its_heartbeat_stops(pg_url, tmp_path):
+def _no_beat_after_the_first(monkeypatch) -> None:
+    """The trial's first heartbeat only: a beat of the storage's thread landing after the test has
+    aged the heartbeat would make the trial look alive again (on a slow machine, past HEARTBEAT_S)."""
+    monkeypatch.setattr(studies, "HEARTBEAT_S", 3600)
+
+
+def test_a_postgresql_trial_of_another_machine_is_an_orphan_once_its_heartbeat_stops(pg_url, tmp_path, monkeypatch):
     """Across machines only the heartbeat tells: the storage beats for its own trials (a tuner that
     asks and tells sends none of Optuna's own), and another machine's silent trial is closed."""
+    _no_beat_after_the_first(monkeypatch)
     store = StudyStore(DataRoot(tmp_path), url=pg_url)
     storage = store.storage("s")
     study = optuna.create_study(study_name="s", storage=storage)
@@ -140,11 +147,12 @@ def test_a_postgresql_trial_of_another_machine_is_an_orphan_once_its_heartbeat_s
     assert other.trials[trial.number].state == FAIL
 
 
-def test_a_tuner_retries_once_the_trial_of_a_machine_whose_heartbeat_stopped(pg_url, tmp_path):
+def test_a_tuner_retries_once_the_trial_of_a_machine_whose_heartbeat_stopped(pg_url, tmp_path, monkeypatch):
     """What `Study.optimize` would do with a stale trial, done by a tuner that asks and tells: the
     trial is failed and queued once more with the same settings, which the next ask runs."""
     from models.tuning import close_orphans, search_space
 
+    _no_beat_after_the_first(monkeypatch)
     store = StudyStore(DataRoot(tmp_path), url=pg_url)
     storage = store.storage("s", trials=3)
     study = optuna.create_study(study_name="s", storage=storage, direction="maximize")
