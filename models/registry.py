@@ -210,21 +210,26 @@ class Registry:
         return load_checkpoint(self.checkpoint(ref), device=device)
 
     def promote(self, version: str, alias: str, candidate: dict, incumbent: dict | None, *,
-                idm: dict | None) -> tuple[bool, str]:
+                idm: dict | None, evaluated_holder: str | None | object = ...) -> tuple[bool, str]:
         """Move `alias` to `version` if, measured in the same evaluation, it drives against plain
         IDM's `idm` row (`driving_shortfalls`), had no collision, and is not worse than the alias's
-        current holder on the E1 safety metrics (near-miss rates, collisions)."""
+        current holder on the E1 safety metrics (near-miss rates, collisions). `evaluated_holder`:
+        the holder when the evaluation began (`incumbent` is its row); if the alias has moved since
+        (another gate, `ilsg models promote`), the comparison is with the wrong version: refused."""
         if alias not in ALIASES:
             raise RegistryError(f"unknown alias {alias!r}; known: {list(ALIASES)}")
         with self._lock():
-            return self._promote(version, alias, candidate, incumbent, idm)
+            return self._promote(version, alias, candidate, incumbent, idm, evaluated_holder)
 
     def _promote(self, version: str, alias: str, candidate: dict, incumbent: dict | None,
-                 idm: dict | None) -> tuple[bool, str]:
+                 idm: dict | None, evaluated_holder: str | None | object = ...) -> tuple[bool, str]:
         self.card(version)
         current = self.aliases().get(alias)
         if current == version:
             return True, f"{version} already holds {alias}"  # no move, no history entry
+        if evaluated_holder is not ... and current != evaluated_holder:
+            return False, (f"{alias} moved to {current} while {version} was evaluated against "
+                           f"{evaluated_holder or 'no holder'}: run the gate again")
         if float(candidate["collisions"]) > 0:
             return False, f"{version} had {int(candidate['collisions'])} collision(s): never given an alias"
         if idm is None:

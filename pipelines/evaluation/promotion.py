@@ -62,5 +62,5 @@ def run_gate(root: DataRoot, profile: Profile, version: str, alias: str = "champ
                             f"entered in {profile.eval_duration_s:g} s); cannot judge it")
     incumbent = current if current in rows else None
     ok, why = reg.promote(version, alias, rows[version], rows.get(incumbent) if incumbent else None,
-                          idm=rows.get(REFERENCE))
+                          idm=rows.get(REFERENCE), evaluated_holder=current)
     return GateResult(ok, why, version, current, summary)

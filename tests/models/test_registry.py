@@ -86,6 +86,13 @@ def test_the_gate_moves_the_champion_only_when_not_worse(tmp_path):
     assert reg.promote("bc-v3", "champion", {**safe, "near_miss_2s": 0.005}, safe, idm=IDM)[0]
     assert reg.aliases()["champion"] == "bc-v3" and reg.card("champion")["version"] == "bc-v3"
     assert [c["aliases"] for c in reg.list()] == [[], [], ["champion"]]
+    # A gate that evaluated bc-v2 against bc-v1, while the alias moved to bc-v3: compared with the
+    # wrong holder, so refused (and the alias stays).
+    ok, why = reg.promote("bc-v2", "champion", safe, safe, idm=IDM, evaluated_holder="bc-v1")
+    assert not ok and "moved to bc-v3" in why and "against bc-v1" in why and reg.aliases()["champion"] == "bc-v3"
+    ok, why = reg.promote("bc-v2", "champion", safe, None, idm=IDM, evaluated_holder=None)
+    assert not ok and "against no holder" in why
+    assert reg.promote("bc-v2", "champion", safe, safe, idm=IDM, evaluated_holder="bc-v3")[0]
 
 
 def test_every_promotion_is_kept_in_the_history_with_its_metrics(tmp_path):
