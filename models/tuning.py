@@ -25,6 +25,7 @@ batch size, γ and β — the paper's 100 trials, spent where they tell.
 from __future__ import annotations
 
 import dataclasses
+import logging
 import warnings
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -40,6 +41,8 @@ from pipelines.paths import DataRoot
 from pipelines.writer_lock import one_writer
 
 FINISHED = (optuna.trial.TrialState.COMPLETE, optuna.trial.TrialState.PRUNED)
+
+_log = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True)
@@ -190,14 +193,20 @@ def _run_group(study, group, batch_size: int, data: TensorData, cfg: TuningConfi
         for pos, i in enumerate(alive):
             trial, rows = group[i][0], evals[pos * S:(pos + 1) * S]
             score = float(np.mean([r["return"] for r in rows]))
-            trial.report(score, rung)
-            trial.set_user_attr(f"epoch{rung - 1}", [{**r, "member": s} for s, r in enumerate(rows)])
-            if rung == rungs[-1]:
-                _finish(study, trial, callbacks, value=score)
-            elif trial.should_prune():
-                _finish(study, trial, callbacks, state=optuna.trial.TrialState.PRUNED)
-            else:
-                keep.append(pos)
+            try:
+                trial.report(score, rung)
+                trial.set_user_attr(f"epoch{rung - 1}", [{**r, "member": s} for s, r in enumerate(rows)])
+                if rung == rungs[-1]:
+                    _finish(study, trial, callbacks, value=score)
+                elif trial.should_prune():
+                    _finish(study, trial, callbacks, state=optuna.trial.TrialState.PRUNED)
+                else:
+                    keep.append(pos)
+            except optuna.exceptions.UpdateFinishedTrialError:
+                # Another tuner closed it (its heartbeat looked stopped, and it queued a retry): its
+                # members leave the ensemble, the other trials go on.
+                _log.warning("trial %s was closed by another tuner at epoch %s: dropped from this ensemble",
+                             trial.number, rung)
         if not keep:
             return
         if len(keep) < len(alive):
@@ -206,10 +215,11 @@ def _run_group(study, group, batch_size: int, data: TensorData, cfg: TuningConfi
 
 
 def _finish(study, trial, callbacks, value: float | None = None, state=None) -> None:
+    # skip_if_finished: closed by another tuner since its last report, it stays as that one left it.
     if value is not None:
-        study.tell(trial, value)
+        study.tell(trial, value, skip_if_finished=True)
     else:
-        study.tell(trial, state=state)
+        study.tell(trial, state=state, skip_if_finished=True)
     frozen = study.trials[trial.number]
     for cb in callbacks:
         cb(study, frozen)

@@ -94,3 +94,26 @@ def test_a_generation_is_one_ensemble_whose_trials_score_as_their_lone_runs(tmp_
                    member_params=(params, params))
         lone.fit(data, cfg.epochs * cfg.steps_per_epoch)
         assert abs(t.value - np.mean([r["return"] for r in bandit_return(lone)])) < 1e-6
+
+
+def test_a_trial_another_tuner_closes_mid_ensemble_leaves_it_and_the_others_go_on(tmp_path):
+    """A tuner's trial closed by another (its heartbeat looked stopped) while its ensemble trains:
+    its next report fails, its members leave, the generation's other trial finishes, and the study
+    still reaches its trials."""
+    data = bandit(n=300, terminal_share=0.5)
+    storage = journal(tmp_path / "s.journal")
+    cfg = TuningConfig(trials=2, seeds=1, epochs=1, steps_per_epoch=3, generation=2)
+    closed = []
+
+    def evaluate_then_lose_a_trial(model):
+        if not closed:  # the other tuner's clean-up, between this one's training and its report
+            study = optuna.load_study(study_name="lost", storage=storage)
+            running = study.get_trials(deepcopy=False, states=(optuna.trial.TrialState.RUNNING,))
+            storage.set_trial_state_values(running[0]._trial_id, optuna.trial.TrialState.FAIL)
+            closed.append(running[0].number)
+        return bandit_return(model)
+
+    study = tune(data, cfg, storage, "lost", evaluate_then_lose_a_trial, DataRoot(tmp_path), base=BASE)
+    states = {t.number: t.state.name for t in study.trials}
+    assert states[closed[0]] == "FAIL" and not study.trials[closed[0]].intermediate_values
+    assert sum(s in ("COMPLETE", "PRUNED") for s in states.values()) == 2 and "RUNNING" not in states.values()
