@@ -106,12 +106,14 @@ def _tune(data, cfg: TuningConfig, storage, study_name, evaluate, base, callback
     seed = None  # this process's sampler seed, from its first trial (`sampler_for`)
     if ready is not None:
         ready()
-    close_orphans(study)
     study.set_user_attr("schedule", {"generation": cfg.generation, "seeds_per_trial": cfg.seeds,
                                      "rungs": cfg.rungs(), "pruner": "successive_halving",
                                      "reduction_factor": cfg.reduction_factor, "min_epochs": cfg.min_epochs,
                                      "steps_per_epoch": cfg.steps_per_epoch, "precision": precision})
     while True:
+        # Before every generation, as Optuna's `optimize` does before every trial: a tuner that died
+        # meanwhile (another machine's) has its trial retried by those still going.
+        close_orphans(study)
         done = len(study.get_trials(deepcopy=False, states=FINISHED))
         if done >= cfg.trials:
             return study
@@ -158,7 +160,10 @@ def close_orphans(study: optuna.Study, running: list[optuna.trial.FrozenTrial] |
     if running is None:
         running = study.get_trials(deepcopy=False, states=(optuna.trial.TrialState.RUNNING,))
     for t in running:
-        study.tell(t.number, state=optuna.trial.TrialState.FAIL, skip_if_finished=True)
+        try:
+            study.tell(t.number, state=optuna.trial.TrialState.FAIL, skip_if_finished=True)
+        except optuna.exceptions.UpdateFinishedTrialError:  # its owner finished it in the same moment
+            pass
 
 
 def _by_batch_size(trials: list[optuna.Trial]) -> dict[int, list[tuple[optuna.Trial, dict]]]:

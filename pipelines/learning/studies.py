@@ -233,6 +233,19 @@ class SharedJournal(_SharedTrials, JournalStorage):
             return super().create_new_trial(study_id, self._admit(study_id, template_trial))
 
 
+class RetryStaleOnce(RetryHeartbeatStaleTrialCallback):
+    """Optuna's retry of a stale trial (once), as a fresh run of the same settings: the copy keeps
+    only the retry's own record (`failed_trial`, `retry_history`), not the dead run's attributes —
+    its pruner rungs (`completed_rung_k`: the copy would skip the checks at those rungs), its owner
+    and the tuner's per-epoch results."""
+
+    def __call__(self, study: optuna.Study, trial: FrozenTrial) -> None:
+        fresh = copy.copy(trial)
+        fresh.system_attrs = {k: v for k, v in trial.system_attrs.items() if k in ("failed_trial", "retry_history")}
+        fresh.user_attrs = {}
+        super().__call__(study, fresh)
+
+
 class SharedRDB(_SharedTrials, RDBStorage):
     """An RDB (PostgreSQL) storage whose running trials send heartbeats.
 
@@ -245,7 +258,7 @@ class SharedRDB(_SharedTrials, RDBStorage):
         with warnings.catch_warnings(), _setting_up(url):
             warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
             super().__init__(optuna_url(url), heartbeat_interval=HEARTBEAT_S, grace_period=GRACE_S,
-                             heartbeat_stale_trial_callback=RetryHeartbeatStaleTrialCallback(max_retry=1))
+                             heartbeat_stale_trial_callback=RetryStaleOnce(max_retry=1))
         self.trials = trials
         # Optuna warns on every `ask` from a storage with heartbeats outside `optimize`, where its own
         # heartbeat thread does not run; this storage beats itself, so the warning does not apply.
@@ -280,6 +293,10 @@ class SharedRDB(_SharedTrials, RDBStorage):
                 trial_ids = list(self._beating)
             for trial_id in trial_ids:
                 with contextlib.suppress(Exception):  # a lost connection: the next beat tries again
+                    if self.get_trial(trial_id).state.is_finished():  # closed by another tuner
+                        with self._beat_lock:
+                            self._beating.discard(trial_id)
+                        continue
                     self.record_heartbeat(trial_id)
 
     def _owned(self, trial_id: int) -> None:

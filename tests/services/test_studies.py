@@ -158,6 +158,8 @@ def test_a_tuner_retries_once_the_trial_of_a_machine_whose_heartbeat_stopped(pg_
     study = optuna.create_study(study_name="s", storage=storage, direction="maximize")
     trial = study.ask()
     params = search_space(trial)
+    trial.set_user_attr("epoch9", [{"return": 1.0}])  # what the dead run had got to: its rung
+    storage.set_trial_system_attr(trial._trial_id, "completed_rung_0", 1.0)
     owner = {**study.trials[trial.number].system_attrs[WORKER_ATTR], "host": "another-machine"}
     storage.set_trial_system_attr(trial._trial_id, WORKER_ATTR, owner)
     storage._beating.discard(trial._trial_id)
@@ -168,6 +170,9 @@ def test_a_tuner_retries_once_the_trial_of_a_machine_whose_heartbeat_stopped(pg_
                   "RETURNING trial_id")
     close_orphans(other)
     assert [t.state.name for t in other.trials] == ["FAIL", "WAITING"]
+    # A fresh run of the same settings: not the dead run's rungs (the pruner would skip them), owner or results.
+    waiting = other.trials[1]
+    assert waiting.system_attrs == {"failed_trial": 0, "retry_history": [0]} and waiting.user_attrs == {}
     retry = other.ask()
     assert retry.number == 1 and search_space(retry) == params
     assert other.trials[1].system_attrs[WORKER_ATTR]["pid"] == os.getpid()  # this tuner runs it now
@@ -192,3 +197,39 @@ def test_the_storage_beats_for_its_running_trials_until_they_end(pg_url, tmp_pat
     last = beat()
     time.sleep(1.5)
     assert beat() == last
+
+
+def test_a_running_tuner_retries_a_trial_whose_machine_died_mid_study(pg_url, tmp_path, monkeypatch):
+    """Another machine's tuner dies while this one runs its first generation: before its next
+    generation this tuner closes the dead trial and runs its retry (the same settings), instead of
+    leaving it RUNNING and filling its place with new ones."""
+    from models.crr import CRRConfig
+    from models.tuning import TuningConfig, tune
+    from tests.models.test_algorithms import bandit
+    from tests.models.test_tuning import bandit_return
+
+    _no_beat_after_the_first(monkeypatch)
+    store = StudyStore(DataRoot(tmp_path), url=pg_url)
+    cfg = TuningConfig(trials=3, seeds=1, epochs=1, steps_per_epoch=2, generation=1)
+    dead = {}
+
+    def evaluate_while_a_machine_dies(model):
+        if not dead:  # a tuner elsewhere takes a trial, then its machine goes silent
+            storage = store.storage("mid", trials=3)
+            elsewhere = optuna.load_study(study_name="mid", storage=storage)
+            trial = elsewhere.ask({"actor_lr": optuna.distributions.FloatDistribution(1e-5, 1e-3, log=True)})
+            owner = {**elsewhere.trials[trial.number].system_attrs[WORKER_ATTR], "host": "another-machine"}
+            storage.set_trial_system_attr(trial._trial_id, WORKER_ATTR, owner)
+            storage._beating.discard(trial._trial_id)
+            query(pg_url, "UPDATE optuna.trial_heartbeats SET heartbeat = heartbeat - interval '2 minutes' "
+                          "WHERE trial_id = %s RETURNING trial_id", (trial._trial_id,))
+            dead.update(number=trial.number, actor_lr=trial.params["actor_lr"])
+        return bandit_return(model)
+
+    study = tune(bandit(n=300, terminal_share=0.5), cfg, store.storage("mid", trials=3), "mid",
+                 evaluate_while_a_machine_dies, DataRoot(tmp_path), base=CRRConfig(hidden=(16,)))
+    states = [t.state.name for t in study.trials]
+    assert states[dead["number"]] == "FAIL" and "RUNNING" not in states and "WAITING" not in states
+    (retry,) = [t for t in study.trials if t.system_attrs.get("failed_trial") == dead["number"]]
+    assert retry.state.name in ("COMPLETE", "PRUNED") and retry.params["actor_lr"] == dead["actor_lr"]
+    assert sum(s in ("COMPLETE", "PRUNED") for s in states) == 3
