@@ -192,7 +192,8 @@ def champion(context: dg.AssetExecutionContext, ilsg: IlsgResource, crr_policy: 
     from pipelines.evaluation.promotion import run_gate
 
     gate = run_gate(ilsg.root(), ilsg.get_profile(), crr_policy["version"], "champion")
-    holder = gate.candidate if gate.promoted else gate.incumbent
+    # Who holds it now, not who held it when the gate began (another gate may have moved it meanwhile).
+    holder = Registry(ilsg.root()).aliases().get("champion")
     context.log.info(f"gate: {gate.reason}; champion {holder}")
     if holder is None:
         raise dg.Failure(f"no champion: {gate.reason}", metadata={"comparison": dg.MetadataValue.md(gate.table())})
