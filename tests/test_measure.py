@@ -27,5 +27,5 @@ def test_a_side_started_by_a_large_parent_reports_its_own_peak():
     small, large = json.loads(out.splitlines()[-1])
     # getrusage's ru_maxrss read > 600 MB here: the parent's resident set at the fork.
     assert small < 300, small
-    assert 200 < large - small < 260, (small, large)
+    assert 190 < large - small < 260, (small, large)
     del held

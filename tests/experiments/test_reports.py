@@ -161,9 +161,9 @@ def test_sections_embed_their_figures_for_the_dagster_ui(sections):
     assert ".png)" not in inline
 
 
-def test_e2_reads_its_steps_lazily_and_gets_the_tables_of_the_whole_steps(sections, experiments):
-    """E2's summaries read its steps.parquet one MPR x volume at a time (`Experiment.scan`); its
-    tables are those of every episode's steps summarized in one group-by from memory."""
+def test_e2_tables_from_its_lazy_scan_equal_those_of_the_whole_steps(sections, experiments, monkeypatch):
+    """E2's summaries read its steps.parquet one MPR x volume at a time (`Experiment.scan`, a lazy
+    scan); its tables are those of every episode's steps summarized in one group-by from memory."""
     from pipelines import metrics
     from pipelines.reports.tables import ci_over_seeds
 
@@ -179,6 +179,12 @@ def test_e2_reads_its_steps_lazily_and_gets_the_tables_of_the_whole_steps(sectio
         table = made["e2"].tables[key]
         assert table.height == whole.height > 0
         assert table.sort(cols).equals(whole.select(table.columns).sort(cols)), key
+    # And the steps reach the summaries as a lazy scan, not read whole first.
+    seen = []
+    summarize = metrics.summarize
+    monkeypatch.setattr(metrics, "summarize", lambda steps, *a, **k: seen.append(type(steps)) or summarize(steps, *a, **k))
+    report_e2(d, d.parent / "e2_lazy_check")
+    assert seen and all(t is pl.LazyFrame for t in seen), seen
 
 
 def test_method_table_has_table4_columns_intervals_and_the_papers_values(sections, experiments):

@@ -46,17 +46,20 @@ def test_a_second_writer_is_refused_naming_the_first_and_a_killed_writer_frees_t
     assert holder(root) is None
 
 
-def test_a_writer_starting_while_someone_asks_who_holds_the_lock_is_not_refused(root):
+def test_a_writer_starting_while_someone_asks_who_holds_the_lock_is_not_refused(root, monkeypatch):
     """`holder()` (every landing-sensor tick) tests the lock by taking it for a moment: a writer
     that tries in that moment waits it out (`PROBE_S`) instead of being refused."""
     import fcntl
 
-    from pipelines.writer_lock import PROBE_S, lock_path
+    from pipelines import writer_lock
+    from pipelines.writer_lock import lock_path
+
+    monkeypatch.setattr(writer_lock, "PROBE_S", 10.0)  # the probe below lets go after 0.1 s, however slow the machine
 
     lock_path(root).parent.mkdir(parents=True, exist_ok=True)
     probe = open(lock_path(root), "a+")  # another open file: flock conflicts even within one process
     fcntl.flock(probe, fcntl.LOCK_EX | fcntl.LOCK_NB)  # the probe, caught in the middle
-    release = threading.Timer(PROBE_S / 5, lambda: fcntl.flock(probe, fcntl.LOCK_UN))
+    release = threading.Timer(0.1, lambda: fcntl.flock(probe, fcntl.LOCK_UN))
     release.start()
     try:
         with one_writer(root, "ilsg run") as me:
