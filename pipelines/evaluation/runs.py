@@ -6,6 +6,7 @@ parent that has libsumo loaded is never forked). Each episode is deterministic p
 
 from __future__ import annotations
 
+import fcntl
 import hashlib
 import json
 import multiprocessing as mp
@@ -13,6 +14,7 @@ import os
 import shutil
 import socket
 import tempfile
+import time
 import weakref
 from collections.abc import Callable
 from concurrent.futures import ProcessPoolExecutor
@@ -65,29 +67,61 @@ class EpisodeSpec:
         return hashlib.sha256(key.encode()).hexdigest()[:12]
 
 
+#: In each spool, the file its process holds an exclusive flock on while it lives.
+OWNER_LOCK = ".owner.lock"
+#: A spool without its lock file (code before it, or one being made) is judged by age and pid only past this.
+_UNLOCKED_GRACE_S = 60.0
+
+
 class Spool:
     """A folder under the data root's cache where an evaluation's steps wait, one parquet file per
     episode, from the worker that ran the episode until they are written: the process that asked
     for the episodes never holds them all (README "Evaluation in SUMO"). Removed when the
     `EvaluationResult` holding it goes (or at exit); one left by a process that died is removed by
-    the next evaluation on the same host."""
+    the next evaluation. Whether its process lives is told by a lock it holds (`OWNER_LOCK`), which
+    the kernel drops when the process ends (kill -9 included): not by its pid, which another
+    container sharing the data root and the host's name could hold for another process."""
 
     def __init__(self, root: DataRoot):
         base = root.cache / "evaluations"
         base.mkdir(parents=True, exist_ok=True)
         _remove_orphans(base)
         self.path = Path(tempfile.mkdtemp(prefix=f"{socket.gethostname()}-{os.getpid()}-", dir=base))
-        self._finalizer = weakref.finalize(self, shutil.rmtree, self.path, ignore_errors=True)
+        lock = open(self.path / OWNER_LOCK, "w")
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        self._finalizer = weakref.finalize(self, _remove, self.path, lock)
 
     def file(self, index: int) -> Path:
         return self.path / f"{index:06d}.parquet"
 
 
+def _remove(path: Path, lock) -> None:
+    shutil.rmtree(path, ignore_errors=True)
+    lock.close()
+
+
 def _remove_orphans(base: Path) -> None:
-    """Spools named `host-pid-random` of this host whose process is gone."""
+    """Spools whose process is gone: their lock is free. One without a lock file (older code) is an
+    orphan once it is a minute old and named `host-pid-random` for this host and a dead pid."""
     for old in base.iterdir():
+        lock = old / OWNER_LOCK
+        if lock.exists():
+            try:
+                with open(lock, "a") as f:
+                    try:
+                        fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+                    except BlockingIOError:
+                        continue  # its process lives
+                    shutil.rmtree(old, ignore_errors=True)
+            except FileNotFoundError:
+                pass  # removed meanwhile
+            continue
         host, pid, _ = (old.name.rsplit("-", 2) + ["", ""])[:3]
-        if host == socket.gethostname() and pid.isdigit() and not _alive(int(pid)):
+        try:
+            young = time.time() - old.stat().st_mtime < _UNLOCKED_GRACE_S
+        except FileNotFoundError:
+            continue
+        if not young and host == socket.gethostname() and pid.isdigit() and not _alive(int(pid)):
             shutil.rmtree(old, ignore_errors=True)
 
 

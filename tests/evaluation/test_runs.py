@@ -6,6 +6,10 @@ from __future__ import annotations
 import gc
 import os
 import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
 
 import pandera.errors
 import polars as pl
@@ -15,6 +19,16 @@ from pipelines import metrics
 from pipelines.evaluation.runs import EPISODE_BY, EpisodeSpec, Spool, evaluate, write_evaluation
 from pipelines.simulation.scenario import ScenarioConfig
 
+#: Another process that makes a spool folder at argv[1], holds its lock as a Spool does, says where, and waits.
+HOLD_A_SPOOL = """
+import fcntl, sys, time
+from pathlib import Path
+from pipelines.evaluation.runs import OWNER_LOCK
+path = Path(sys.argv[1]); path.mkdir(parents=True)
+lock = open(path / OWNER_LOCK, "w"); fcntl.flock(lock, fcntl.LOCK_EX)
+print(path, flush=True)
+time.sleep(600)
+"""
 SCN = ScenarioConfig(volume="medium", mpr=0.5, duration_s=150.0, warmup_s=30.0)
 BYS = (["method", "mpr", "volume", "variant", "fault", "is_cav"], ["method", "is_cav"], ["mpr", "seed", "is_cav"], EPISODE_BY)
 
@@ -27,8 +41,9 @@ def result(session_root):
 
 def test_the_steps_wait_on_disk_one_file_per_episode_and_read_back_in_the_order_of_the_episodes(result):
     assert isinstance(result.steps, pl.LazyFrame)
-    files = sorted(result.spool.path.iterdir())
+    files = sorted(result.spool.path.glob("*.parquet"))
     assert [f.name for f in files] == [f"{i:06d}.parquet" for i in range(4)]
+    assert {f.name for f in result.spool.path.iterdir()} - {f.name for f in files} == {".owner.lock"}
     steps = result.steps.collect()
     assert result.step_rows == steps.height > 0
     assert steps["eval_id"].unique(maintain_order=True).to_list() == result.decisions["eval_id"].to_list()
@@ -72,11 +87,25 @@ def test_the_spool_goes_with_its_result_and_a_dead_process_spool_with_the_next_e
     assert not path.exists()
     base = session_root.cache / "evaluations"
     host = socket.gethostname()
-    dead, alive, elsewhere = (base / f"{host}-999999999-abc", base / f"{host}-{os.getpid()}-keep",
-                              base / f"otherhost-999999999-keep")
-    for d in (dead, alive, elsewhere):
-        d.mkdir()
+    # Spools of another process, alive and then killed: its lock tells, not the pid in its name
+    # (here a dead one, as another container's process sharing the host's name would look).
+    holder = subprocess.Popen([sys.executable, "-c", HOLD_A_SPOOL, str(base / f"{host}-999999999-other")],
+                              stdout=subprocess.PIPE, text=True)
+    held = Path(holder.stdout.readline().strip())
     Spool(session_root)
-    assert not dead.exists() and alive.exists() and elsewhere.exists()
-    alive.rmdir()
-    elsewhere.rmdir()
+    assert held.exists(), "a live process's spool was removed"
+    holder.kill()  # kill -9: the kernel drops its lock
+    holder.wait()
+    Spool(session_root)
+    assert not held.exists()
+    # Spools without a lock file (code before it): by pid and host, once a minute old.
+    dead, alive, elsewhere, young = (base / f"{host}-999999999-abc", base / f"{host}-{os.getpid()}-keep",
+                                     base / "otherhost-999999999-keep", base / f"{host}-999999998-new")
+    for d in (dead, alive, elsewhere, young):
+        d.mkdir()
+    for d in (dead, alive, elsewhere):
+        os.utime(d, (time.time() - 120, time.time() - 120))
+    Spool(session_root)
+    assert not dead.exists() and alive.exists() and elsewhere.exists() and young.exists()
+    for d in (alive, elsewhere, young):
+        d.rmdir()
