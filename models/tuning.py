@@ -159,11 +159,8 @@ def close_orphans(study: optuna.Study, running: list[optuna.trial.FrozenTrial] |
             pass
     if running is None:
         running = study.get_trials(deepcopy=False, states=(optuna.trial.TrialState.RUNNING,))
-    for t in running:
-        try:
-            study.tell(t.number, state=optuna.trial.TrialState.FAIL, skip_if_finished=True)
-        except optuna.exceptions.UpdateFinishedTrialError:  # its owner finished it in the same moment
-            pass
+    for t in running:  # (finished since it was read: the tell skips it, or the storage refuses it)
+        study.tell(t.number, state=optuna.trial.TrialState.FAIL, skip_if_finished=True)
 
 
 def _by_batch_size(trials: list[optuna.Trial]) -> dict[int, list[tuple[optuna.Trial, dict]]]:

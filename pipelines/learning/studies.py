@@ -36,6 +36,7 @@ from pathlib import Path
 import optuna
 from optuna.storages import RDBStorage, RetryHeartbeatStaleTrialCallback
 from optuna.storages.journal import JournalFileBackend, JournalFileOpenLock, JournalStorage
+from optuna.exceptions import UpdateFinishedTrialError
 from optuna.trial import FrozenTrial, TrialState, create_trial
 
 from models.shared_studies import NoTrialLeft
@@ -197,17 +198,19 @@ class _SharedTrials:
                     self._owned(trial_id)
                 return taken
             trial = self.get_trial(trial_id)
-            if trial.state.is_finished():
-                # Its own process finished it after the caller read it running: nothing to close.
-                _log.info("trial %s is already %s: not marked failed", trial.number, trial.state.name)
-                return False
             owner = trial.system_attrs.get(WORKER_ATTR) or {}
             mine = {k: owner.get(k) for k in ("host", "pid", "start")} == this_worker()
             if trial.state == TrialState.RUNNING and not mine and self._live(trial):
                 _log.warning("trial %s runs in pid %s on %s, which is alive: not marked failed", trial.number,
                              owner.get("pid"), owner.get("host"))
                 return False
-            return super().set_trial_state_values(trial_id, state, values)
+            try:
+                return super().set_trial_state_values(trial_id, state, values)
+            except UpdateFinishedTrialError:
+                # Its process finished it after the caller read it running (its COMPLETE does not wait
+                # for this lock): nothing to close.
+                _log.info("trial %s is already finished: not marked failed", trial.number)
+                return False
 
 
 class SharedJournal(_SharedTrials, JournalStorage):
