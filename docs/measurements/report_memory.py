@@ -32,7 +32,8 @@ import pipelines
 from pipelines.experiments import e2_mixed_traffic
 t = time.perf_counter()
 e2_mixed_traffic.report(Path(sys.argv[1]), Path(sys.argv[2]) / "e2", Path(sys.argv[2]))
-# VmHWM, not ru_maxrss: that one keeps the copying parent's peak across fork and exec.
+# VmHWM, not ru_maxrss (which keeps the copying parent's peak across fork and exec); read here, not
+# through pipelines.measure.peak_rss_mb, so that a checkout from before baa262f is measured alike.
 hwm = next(int(l.split()[1]) for l in open("/proc/self/status") if l.startswith("VmHWM"))
 print(json.dumps({"code": str(Path(pipelines.__file__).parent.parent), "seconds": round(time.perf_counter() - t, 1),
                   "peak_rss_gb": round(hwm / 2**20, 2)}))

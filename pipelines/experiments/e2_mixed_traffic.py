@@ -44,7 +44,7 @@ def report(exp_dir: Path, out_dir: Path, report_dir: Path | None = None) -> Sect
     b.text(parts.run_summary(exp))
     # Lazy: the summaries read one MPR x volume (all its seeds) at a time, never the whole run's steps.
     steps = exp.scan("steps", [*metrics.KEYS, "veh_id", "is_cav", "t_s", "d", "v", "a", "controlled", "ood", "shield_cut", *parts.SAFETY])
-    if steps is None or steps.select(pl.len()).collect().item() == 0:
+    if steps is None or metrics.rows(steps) == 0:
         if steps is not None:
             b.gap("steps.parquet is empty: no curves")
         return b.section()
