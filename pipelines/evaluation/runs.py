@@ -229,8 +229,7 @@ def write_evaluation(out_dir: Path, result: EvaluationResult) -> dict[str, Path]
     spool into one file."""
     out_dir = Path(out_dir)
     _check_steps(result)
-    tables = {"vehicles": result.vehicles, "episodes": result.episodes, "summary": result.summary(),
-              "collisions": result.collisions, "decisions": result.decisions}
+    tables = {t: getattr(result, t) for t in result.TABLES if t != "steps"} | {"summary": result.summary()}
     for name, df in tables.items():
         EVALUATION_TABLES[name].validate(df, lazy=True)
     paths = {"steps": write_atomic(out_dir / "steps.parquet", lambda tmp: result.steps.sink_parquet(tmp))}
